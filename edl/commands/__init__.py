@@ -1,0 +1,1 @@
+"""Sub-commands of moc-sim that belong to no single subsystem."""

@@ -1,0 +1,1 @@
+"""Flight software of moc-sim: navigation filter and guidance law (numbers in, numbers out)."""

@@ -1,0 +1,1 @@
+"""MJCF models of moc-sim (MuJoCo Menagerie layout), shipped as package data."""
