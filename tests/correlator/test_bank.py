@@ -1,0 +1,324 @@
+"""correlator.bank: synthesis from given views, the bank file format (safetensors + JSON manifest), loading.
+
+Views are small (64 x 64) seeded textures so the whole module runs in a few seconds.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy import ndimage
+
+import correlator
+from correlator.bank import (
+    FORMAT_VERSION,
+    MANIFEST_NAME,
+    TENSOR_FILE_NAME,
+    BankEntry,
+    FilterBank,
+    FilterSpec,
+    contact_panels,
+    manifest_checksum,
+    synthesize_bank,
+)
+from correlator.errors import BankFileError, CorrelatorError
+
+N = 64
+
+
+def texture(seed: int, n: int = N) -> np.ndarray:
+    """Band-limited random terrain-like texture (Gaussian-smoothed white noise), float32 in ~[0, 1]."""
+    rng = np.random.default_rng(seed)
+    img = ndimage.gaussian_filter(rng.standard_normal((n, n)), 2.0)
+    return ((img - img.min()) / np.ptp(img)).astype(np.float32)
+
+
+def rotated_views(ref: np.ndarray, angles) -> np.ndarray:
+    return np.stack([ndimage.rotate(ref, a, reshape=False, order=1, mode="reflect") for a in angles]).astype(
+        np.float32
+    )
+
+
+def small_bank(tradeoff=(0.3, 0.05, 0.8)) -> FilterBank:
+    specs = [
+        FilterSpec("site", (0.0, 0.0, -1200.0), (2000.0, 8000.0), (0.0, 360.0), (32.0, 32.0)),
+        FilterSpec("crater_a", (850.0, -420.0, -1150.0), (500.0, 2500.0), (-45.0, 45.0), (32.0, 32.0)),
+        FilterSpec("crater_a", (850.0, -420.0, -1150.0), (500.0, 2500.0), (45.0, 135.0), (32.0, 32.0)),
+    ]
+    sets = [(s, rotated_views(texture(k), range(0, 40, 10))) for k, s in enumerate(specs)]
+    return synthesize_bank(sets, tune=False, tradeoff=tradeoff, provenance={"scenario": "unit-test"})
+
+
+@pytest.fixture(scope="module")
+def bank() -> FilterBank:
+    return small_bank()
+
+
+@pytest.fixture
+def saved(bank, tmp_path) -> Path:
+    return bank.save(tmp_path / "bank")
+
+
+# ---- specs -----------------------------------------------------------------------------------------------
+
+
+def test_spec_validates_fields_with_named_errors():
+    with pytest.raises(CorrelatorError, match="band_m"):
+        FilterSpec("x", (0, 0, 0), (500.0, 100.0))
+    with pytest.raises(CorrelatorError, match="sector_deg"):
+        FilterSpec("x", (0, 0, 0), (100.0, 500.0), (10.0, 10.0))
+    with pytest.raises(CorrelatorError, match="r_LN_N"):
+        FilterSpec("x", (0, float("nan"), 0), (100.0, 500.0))
+    with pytest.raises(CorrelatorError, match="landmark_id"):
+        FilterSpec("", (0, 0, 0), (100.0, 500.0))
+
+
+def test_sector_membership_wraps_through_zero():
+    # (-30, 30) covers 330..360 and 0..30 deg; 40 deg is outside unless the margin reaches it.
+    s = FilterSpec("x", (0, 0, 0), (100.0, 500.0), (-30.0, 30.0))
+    assert s.in_sector(350.0) and s.in_sector(10.0) and s.in_sector(-20.0) and s.in_sector(30.0)
+    assert not s.in_sector(40.0) and not s.in_sector(180.0)
+    assert s.in_sector(40.0, margin_deg=10.0)
+    full = FilterSpec("x", (0, 0, 0), (100.0, 500.0), (0.0, 360.0))
+    assert all(full.in_sector(a) for a in np.linspace(-720, 720, 97))
+
+
+# ---- synthesis -------------------------------------------------------------------------------------------
+
+
+def test_synthesis_matches_independent_otmach(bank):
+    # The bank's ideal filter must be exactly otmach() of the same views and weights (same code path,
+    # computed independently here), and with no SLM the coded filter is the ideal one.
+    views = rotated_views(texture(1), range(0, 40, 10))
+    H = correlator.otmach(views, 0.3, 0.05, 0.8)
+    assert torch.equal(bank.ideal[1], H)
+    assert torch.equal(bank.coded, bank.ideal)
+    assert bank.entries[1].slm is None and not bank.entries[1].tuned
+    assert bank.frame_shape == (N, N) and bank.landmark_ids == ("site", "crater_a")
+    assert bank.indices_of("crater_a") == (1, 2)
+
+
+def test_filter_locates_landmark_at_ref_plus_displacement(bank):
+    # A frame holding the site texture shifted by (+5, -3) px (columns, rows): the site filter's peak must
+    # be at dx=+5, dy=-3, i.e. the landmark at ref_px + (dx, dy). Tolerance 0.3 px: the frame's fixed Tukey
+    # window weighs the moved texture differently from the (rotated, composite) training views, which
+    # skews the peak by a fraction of a pixel (measured 0.16 px here); a sign or axis error would be >= 3 px.
+    frame = np.roll(texture(0), shift=(-3, 5), axis=(0, 1))
+    pk = correlator.match(frame[None], bank.ideal[:1])
+    assert abs(float(pk.dx[0, 0]) - 5.0) < 0.3 and abs(float(pk.dy[0, 0]) + 3.0) < 0.3
+
+
+def test_spec_weights_override_default_tradeoff():
+    spec = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32), alpha=1.0, beta=0.0, gamma=0.0)
+    b = synthesize_bank([(spec, texture(3)[None])], tune=False, tradeoff=(0.0, 1.0, 0.0))
+    assert (b.entries[0].alpha, b.entries[0].beta, b.entries[0].gamma) == (1.0, 0.0, 0.0)
+    with pytest.raises(CorrelatorError, match="tradeoff"):
+        synthesize_bank([(FilterSpec("s", (0, 0, 0), (10.0, 20.0)), texture(3)[None])], tune=False)
+
+
+def test_synthesis_input_errors():
+    s = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32))
+    with pytest.raises(CorrelatorError, match="validation views"):
+        synthesize_bank([(s, texture(0)[None])], tune=True)
+    with pytest.raises(CorrelatorError, match=r"view_sets\[1\].train"):
+        synthesize_bank([(s, texture(0)[None]), (s, texture(1, 32)[None])], tune=False, tradeoff=(1, 1, 1))
+    with pytest.raises(CorrelatorError, match="ref_px"):
+        far = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(70, 3))
+        synthesize_bank([(far, texture(0)[None])], tune=False, tradeoff=(1, 1, 1))
+
+
+def test_tuned_synthesis_uses_tune_tradeoff_result():
+    tuning = pytest.importorskip("correlator.tuning")
+    spec = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32))
+    ref = texture(5)
+    train, val = rotated_views(ref, [0, 10, 20]), rotated_views(ref, [5, 15])
+    b = synthesize_bank([(spec, train, val)], tune=True)
+    res = tuning.tune_tradeoff(train, val)  # independent call: same inputs, same deterministic grid
+    e = b.entries[0]
+    assert (e.alpha, e.beta, e.gamma) == (float(res.alpha), float(res.beta), float(res.gamma))
+    assert e.tuned and e.metric == float(res.metric) and (e.n_train, e.n_val) == (3, 2)
+    assert torch.equal(b.ideal[0], correlator.otmach(train, res.alpha, res.beta, res.gamma))
+
+
+def test_slm_coded_synthesis_matches_encode_filter(tmp_path):
+    slm_mod = pytest.importorskip("correlator.slm")
+    spec = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32))
+    views = rotated_views(texture(6), [0, 20])
+    device = _default_slm(slm_mod)
+    b = synthesize_bank([(spec, views)], tune=False, tradeoff=(0.3, 0.05, 0.8), slm=device, stretch_k=2.5)
+    Hc, _ = slm_mod.encode_filter(correlator.otmach(views, 0.3, 0.05, 0.8), device, stretch_k=2.5)
+    assert torch.equal(b.coded[0], torch.as_tensor(Hc).to(torch.complex64))
+    assert b.entries[0].slm == json.loads(json.dumps(device.to_dict()))
+    back = FilterBank.load(b.save(tmp_path / "coded"))
+    assert torch.equal(back.coded, b.coded) and back.entries[0].slm == b.entries[0].slm
+
+
+def _default_slm(slm_mod):
+    for spec in ("binary-phase", "bipolar-amplitude", "8bit", "phase"):
+        try:
+            return slm_mod.make_slm(spec)
+        except Exception:
+            continue
+    pytest.skip("correlator.slm: none of the probed SLM specs is known to make_slm")
+
+
+# ---- file format -----------------------------------------------------------------------------------------
+
+
+def test_round_trip_is_bit_exact(bank, saved):
+    back = FilterBank.load(saved)
+    # Bit-exact: float32 real/imag pairs are stored verbatim, JSON floats round-trip via repr.
+    assert torch.equal(back.ideal, bank.ideal) and torch.equal(back.coded, bank.coded)
+    assert back.entries == bank.entries and back.creation == json.loads(json.dumps(bank.creation))
+    assert back.ideal.dtype == torch.complex64
+    assert FilterBank.load(saved / MANIFEST_NAME).entries == bank.entries  # manifest path accepted too
+    m = json.loads((saved / MANIFEST_NAME).read_text())
+    assert m["format_version"] == FORMAT_VERSION and m["created"]["provenance"] == {"scenario": "unit-test"}
+    assert m["filters"][1]["sector_deg"] == [-45.0, 45.0] and m["filters"][0]["band_m"] == [2000.0, 8000.0]
+
+
+def test_reindented_manifest_still_loads(saved):
+    # The manifest checksum is over the canonical JSON, so whitespace/key order changes are harmless.
+    p = saved / MANIFEST_NAME
+    p.write_text(json.dumps(json.loads(p.read_text()), indent=7))
+    FilterBank.load(saved)
+
+
+def test_flipped_byte_in_tensors_is_refused(saved):
+    p = saved / TENSOR_FILE_NAME
+    raw = bytearray(p.read_bytes())
+    raw[len(raw) - 1000] ^= 0x01  # one bit of one float in the data section
+    p.write_bytes(bytes(raw))
+    with pytest.raises(BankFileError, match=r"tensor file checksum mismatch.*moc-sim bank build"):
+        FilterBank.load(saved)
+
+
+def test_edited_manifest_is_refused(saved):
+    p = saved / MANIFEST_NAME
+    m = json.loads(p.read_text())
+    m["filters"][0]["alpha"] = 0.31
+    p.write_text(json.dumps(m, indent=2))
+    with pytest.raises(BankFileError, match=r"manifest checksum mismatch.*expected '[0-9a-f]{64}'"):
+        FilterBank.load(saved)
+
+
+def test_wrong_version_is_refused(saved):
+    p = saved / MANIFEST_NAME
+    m = json.loads(p.read_text())
+    m["format_version"] = FORMAT_VERSION + 1
+    m["manifest_sha256"] = manifest_checksum(m)  # consistent checksum: only the version is wrong
+    p.write_text(json.dumps(m))
+    with pytest.raises(BankFileError, match=rf"format_version {FORMAT_VERSION + 1} found.*reads version"):
+        FilterBank.load(saved)
+
+
+def test_missing_files_are_refused(saved, tmp_path):
+    with pytest.raises(BankFileError, match=r"no manifest\.json"):
+        FilterBank.load(tmp_path / "nowhere")
+    (saved / TENSOR_FILE_NAME).unlink()
+    with pytest.raises(BankFileError, match=r"tensor file filters\.safetensors is missing"):
+        FilterBank.load(saved)
+
+
+def _rewrite_consistently(saved: Path, arrays: dict, edit_manifest=None) -> None:
+    """Rewrite the tensor file and fix both checksums, so only the structural defect remains."""
+    from safetensors.numpy import save_file
+
+    from correlator.bank import _sha256_file
+
+    save_file(arrays, str(saved / TENSOR_FILE_NAME))
+    p = saved / MANIFEST_NAME
+    m = json.loads(p.read_text())
+    m["tensors_sha256"] = _sha256_file(saved / TENSOR_FILE_NAME)
+    if edit_manifest:
+        edit_manifest(m)
+    m["manifest_sha256"] = manifest_checksum(m)
+    p.write_text(json.dumps(m))
+
+
+def test_shape_mismatch_between_manifest_and_tensors_is_refused(bank, saved):
+    arrays = bank._tensor_dict()
+    arrays["coded_im"] = np.ascontiguousarray(arrays["coded_im"][:, :, :32])
+    _rewrite_consistently(saved, arrays)
+    with pytest.raises(BankFileError, match=r"'coded_im' shape/dtype mismatch.*\[3, 64, 32\]"):
+        FilterBank.load(saved)
+
+
+def test_filter_count_mismatch_is_refused(bank, saved):
+    # Tensors and their table agree, but the manifest lists 2 filter records for 3 filters.
+    _rewrite_consistently(saved, bank._tensor_dict(), lambda m: m["filters"].pop())
+    with pytest.raises(BankFileError, match=r"expected \[2 filters"):
+        FilterBank.load(saved)
+
+
+def test_non_finite_and_missing_tensor_are_refused(bank, saved):
+    arrays = bank._tensor_dict()
+    arrays["ideal_re"][0, 0, 0] = np.nan
+    _rewrite_consistently(saved, arrays)
+    with pytest.raises(BankFileError, match="non-finite"):
+        FilterBank.load(saved)
+    arrays = bank._tensor_dict()
+    del arrays["coded_re"]
+    _rewrite_consistently(saved, arrays)
+    with pytest.raises(BankFileError, match="tensor names mismatch"):
+        FilterBank.load(saved)
+
+
+def test_bad_record_field_is_refused_by_name(bank, saved):
+    def edit(m):
+        m["filters"][2]["band_m"] = [900.0, 100.0]
+
+    _rewrite_consistently(saved, bank._tensor_dict(), edit)
+    with pytest.raises(BankFileError, match=r"filters\[2\].*band_m"):
+        FilterBank.load(saved)
+
+
+def test_no_pickle_in_bank_files(saved):
+    # safetensors: 8-byte little-endian header length, then a JSON header; no pickle opcodes (0x80 PROTO).
+    raw = (saved / TENSOR_FILE_NAME).read_bytes()
+    n = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8 : 8 + n])
+    assert set(header) - {"__metadata__"} == {"ideal_re", "ideal_im", "coded_re", "coded_im"}
+    assert raw[0] != 0x80
+
+
+# ---- contact sheet ---------------------------------------------------------------------------------------
+
+
+def test_contact_panels_show_the_spatial_filter():
+    # ACH-like OT-MACH (alpha = beta = 0, one view) gives H = conj(X)/S_floor: a scaled conj spectrum, whose
+    # spatial form |ifft2(H)| is the (point-reflected) preprocessed view itself; correlation with the
+    # independently computed reflected view must be ~1 (float32 FFTs: 1e-4).
+    view = texture(9)
+    H = correlator.otmach(view[None], 0.0, 0.0, 1.0)
+    h, c, hc = contact_panels(H, H)
+    pre = correlator.DEFAULT_PREPROCESS(torch.from_numpy(view)[None])[0].numpy()
+    refl = np.roll(pre[::-1, ::-1], shift=(1, 1), axis=(0, 1))
+    expect = np.fft.fftshift(np.abs(refl))
+    r = np.corrcoef(h.ravel(), expect.ravel())[0, 1]
+    assert r > 1 - 1e-4
+    assert np.array_equal(h, hc) and c.shape == (N, N)
+
+
+def test_contact_sheet_writes_png(bank, tmp_path):
+    import matplotlib.image as mpimg
+
+    out = bank.contact_sheet(tmp_path / "sheet.png", dpi=50)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = mpimg.imread(out)
+    # figsize (6.6 in, 2.3 in per filter) at 50 dpi -> 330 x 345 px for 3 filters.
+    assert img.shape[:2] == (345, 330)
+    assert float(img[..., :3].std()) > 0.05  # panels are drawn (not a blank canvas)
+
+
+def test_bank_rejects_inconsistent_entries(bank):
+    e = bank.entries[0]
+    other = BankEntry(e.spec, 1.0, 0.0, 0.0, preprocess={"taper": 0.5, "zero_mean": True})
+    with pytest.raises(CorrelatorError, match="preprocess"):
+        FilterBank([e, other], bank.ideal[:2], bank.coded[:2])
+    with pytest.raises(CorrelatorError, match="K=2"):
+        FilterBank([e, e], bank.ideal, bank.coded)
