@@ -639,7 +639,8 @@ def synthesize_bank(
             (M, H, W) validation views. Every view set must have the same (H, W).
         tune: tune (α, β, γ) per view set with :func:`correlator.tuning.tune_tradeoff` on its validation
             views (required when True). False: use the spec's weights, else ``tradeoff``.
-        slm: an SLM (:func:`correlator.slm.make_slm`) to code the filters for; None keeps the ideal filter
+        slm: an SLM, or a spec for :func:`correlator.slm.make_slm` (e.g. ``"bipolar_real"``, the seed's
+            8-bit real SLM), to code the filters for; None keeps the ideal filter
             as the coded one (an ideal, unconstrained filter SLM) and records ``slm: null``.
         stretch_k: histogram-stretch clip in standard deviations for :func:`correlator.slm.encode_filter`
             (seed §3.2: ±3σ).
@@ -663,8 +664,9 @@ def synthesize_bank(
     encode_filter = None
     slm_dict = None
     if slm is not None:
-        from .slm import encode_filter
+        from .slm import encode_filter, make_slm
 
+        slm = make_slm(slm)
         slm_dict = _jsonable(slm.to_dict(), "slm")
     entries, ideal, coded = [], [], []
     shape = None

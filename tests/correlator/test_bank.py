@@ -148,22 +148,20 @@ def test_slm_coded_synthesis_matches_encode_filter(tmp_path):
     slm_mod = pytest.importorskip("correlator.slm")
     spec = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32))
     views = rotated_views(texture(6), [0, 20])
-    device = _default_slm(slm_mod)
-    b = synthesize_bank([(spec, views)], tune=False, tradeoff=(0.3, 0.05, 0.8), slm=device, stretch_k=2.5)
+    device = slm_mod.make_slm("bipolar_real")  # the seed's 8-bit real SLM
+    b = synthesize_bank(
+        [(spec, views)], tune=False, tradeoff=(0.3, 0.05, 0.8), slm="bipolar_real", stretch_k=2.5
+    )
     Hc, _ = slm_mod.encode_filter(correlator.otmach(views, 0.3, 0.05, 0.8), device, stretch_k=2.5)
     assert torch.equal(b.coded[0], torch.as_tensor(Hc).to(torch.complex64))
     assert b.entries[0].slm == json.loads(json.dumps(device.to_dict()))
+    # Independent physics check of the coded filter: a bipolar 8-bit SLM realises c/127, c in -127..127.
+    codes = b.coded[0].real * 127
+    assert float(b.coded[0].imag.abs().max()) == 0.0
+    assert float((codes - codes.round()).abs().max()) < 1e-4 and float(codes.abs().max()) <= 127 + 1e-4
+    assert b.entries[0].coding["stretch_k"] == 2.5 and 0 < b.entries[0].coding["clipped_fraction"] < 0.1
     back = FilterBank.load(b.save(tmp_path / "coded"))
     assert torch.equal(back.coded, b.coded) and back.entries[0].slm == b.entries[0].slm
-
-
-def _default_slm(slm_mod):
-    for spec in ("binary-phase", "bipolar-amplitude", "8bit", "phase"):
-        try:
-            return slm_mod.make_slm(spec)
-        except Exception:
-            continue
-    pytest.skip("correlator.slm: none of the probed SLM specs is known to make_slm")
 
 
 # ---- file format -----------------------------------------------------------------------------------------
