@@ -1,0 +1,260 @@
+"""Correlation-peak detection: location, sub-pixel refinement, peak-to-sidelobe ratio (PSR).
+
+**PSR** = (peak − mean(sidelobe)) / std(sidelobe). The sidelobe region is the ``(2·sidelobe+1)²`` square
+centred on the peak minus the ``(2·exclusion+1)²`` core around it. Defaults: ``sidelobe=20`` (41 × 41
+window), ``exclusion=5`` (11 × 11 core, as OpenCV's MOSSE excludes); groups differ (Bolme's MOSSE uses the
+whole plane minus 11 × 11, JPL a window), so both are parameters — pass ``sidelobe=None`` for the whole
+plane minus the core. Windows wrap around the plane edges (the FFT correlation is circular). ``std`` is the
+population standard deviation. Planes are intensities |c|² as the MOC's detector sees them.
+
+**Displacement.** A plane index (row i, col j) is a circular shift; ``dx``/``dy`` wrap it to
+[−W/2, W/2) × [−H/2, H/2): the displacement of the target in the frame relative to its place in the
+filter's reference view, +x along columns, +y along rows.
+
+**Sub-pixel.** Separable three-point fits through the peak and its neighbours on each axis, of a Gaussian
+(parabola on log-intensity) — exact for Gaussian-shaped peaks, the shape of a broadband scene's
+autocorrelation — falling back to a parabola on amplitude √I where a neighbour is not positive. The
+refinement is clipped to ±0.5 px.
+
+**Top-k** peaks are found greedily: after each maximum a ``(2·min_separation+1)²`` square around it is
+suppressed before the next search.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ._checks import as_tensor, check_finite, check_real
+from .errors import CorrelatorError
+
+
+@dataclass(frozen=True)
+class Peaks:
+    """Peaks of correlation planes; every field has shape (B, K) for k = 1, else (B, K, k).
+
+    Attributes:
+        dx, dy: sub-pixel displacement in px (float32), wrapped to [−W/2, W/2) and [−H/2, H/2).
+        psr: peak-to-sidelobe ratio (float32).
+        peak: peak intensity at the integer maximum (float32, plane units).
+        valid: psr >= psr_threshold (all True when no threshold was given).
+        row, col: integer plane indices of the maximum (int64).
+    """
+
+    dx: torch.Tensor
+    dy: torch.Tensor
+    psr: torch.Tensor
+    peak: torch.Tensor
+    valid: torch.Tensor
+    row: torch.Tensor
+    col: torch.Tensor
+
+    def __getitem__(self, idx) -> Peaks:
+        return Peaks(**{f: getattr(self, f)[idx] for f in self.__dataclass_fields__})
+
+    @staticmethod
+    def cat(parts: list[Peaks], dim: int = 1) -> Peaks:
+        return Peaks(
+            **{f: torch.cat([getattr(p, f) for p in parts], dim=dim) for f in Peaks.__dataclass_fields__}
+        )
+
+
+def _check_window(name: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise CorrelatorError(f"{name}={value!r}: expected an integer >= {minimum} (half-width in px)")
+    return int(value)
+
+
+def _offsets(half: int, device) -> torch.Tensor:
+    return torch.arange(-half, half + 1, device=device)
+
+
+def _argmax_flat(flat: torch.Tensor) -> torch.Tensor:
+    """Argmax along the last axis; numpy on CPU (several times faster than torch's CPU argmax here)."""
+    if flat.device.type == "cpu" and not flat.requires_grad:
+        return torch.from_numpy(np.argmax(flat.numpy(), axis=-1))
+    return flat.argmax(dim=-1)
+
+
+def _subpixel(f_m: torch.Tensor, f_0: torch.Tensor, f_p: torch.Tensor) -> torch.Tensor:
+    """Offset in (−0.5, 0.5) of the extremum through three equally spaced samples (see module docs)."""
+    tiny = torch.finfo(torch.float32).tiny
+    pos = (f_m > tiny) & (f_0 > tiny) & (f_p > tiny)
+    lm, l0, lp = (torch.log(v.clamp_min(tiny)) for v in (f_m, f_0, f_p))
+    den_g = lm - 2 * l0 + lp
+    off_g = 0.5 * (lm - lp) / torch.where(den_g.abs() > 1e-12, den_g, torch.full_like(den_g, -1e-12))
+    am, a0, ap = (v.clamp_min(0).sqrt() for v in (f_m, f_0, f_p))
+    den_p = am - 2 * a0 + ap
+    off_p = 0.5 * (am - ap) / torch.where(den_p.abs() > 1e-12, den_p, torch.full_like(den_p, -1e-12))
+    off = torch.where(pos, off_g, off_p)
+    return off.clamp(-0.5, 0.5)
+
+
+def _peaks_at(
+    planes3: torch.Tensor,
+    idx: torch.Tensor,
+    exclusion: int,
+    sidelobe: int | None,
+    H: int,
+    W: int,
+    amplitude: bool = False,
+):
+    """PSR and sub-pixel for planes3 (P, H, W) at flat indices idx (P,). Returns tensors of shape (P,).
+
+    With ``amplitude`` the planes hold real amplitudes c and every gathered value is squared (intensity
+    |c|²), so the hot path never squares whole planes.
+    """
+    dev = planes3.device
+    flat = planes3.reshape(planes3.shape[0], -1)
+    r = idx // W
+    c = idx % W
+
+    def gather(index):
+        v = flat.gather(1, index)
+        return v * v if amplitude else v
+
+    peak = gather(idx[:, None])[:, 0]
+
+    def at(dr, dc):  # neighbours for the sub-pixel fit (wrapping)
+        return gather((((r + dr) % H) * W + (c + dc) % W)[:, None])[:, 0]
+
+    ox = _subpixel(at(0, -1), peak, at(0, 1))
+    oy = _subpixel(at(-1, 0), peak, at(1, 0))
+    if sidelobe is None:
+        inten = flat.double() ** 2 if amplitude else flat.double()
+        total = inten.sum(dim=1)
+        total_sq = (inten**2).sum(dim=1)
+        oc = _offsets(exclusion, dev)
+        core_idx = ((r[:, None, None] + oc[None, :, None]) % H) * W + (
+            c[:, None, None] + oc[None, None, :]
+        ) % W
+        core = gather(core_idx.reshape(len(idx), -1)).double()
+        n = H * W - core.shape[1]
+        s1 = total - core.sum(dim=1)
+        s2 = total_sq - (core**2).sum(dim=1)
+        mean = s1 / n
+        var = (s2 / n - mean**2).clamp_min(0)
+    else:
+        o = _offsets(sidelobe, dev)
+        win_idx = ((r[:, None, None] + o[None, :, None]) % H) * W + (c[:, None, None] + o[None, None, :]) % W
+        win = gather(win_idx.reshape(len(idx), -1)).double()
+        side = 2 * sidelobe + 1
+        keep = torch.ones(side, side, dtype=torch.bool, device=dev)
+        keep[
+            sidelobe - exclusion : sidelobe + exclusion + 1, sidelobe - exclusion : sidelobe + exclusion + 1
+        ] = False
+        sl = win[:, keep.reshape(-1)]
+        mean = sl.mean(dim=1)
+        var = sl.var(dim=1, unbiased=False)
+    std = var.sqrt()
+    psr = ((peak.double() - mean) / std.clamp_min(1e-300)).to(torch.float32)
+    psr = torch.where(std > 0, psr, torch.full_like(psr, float("inf")))
+    fr = r.to(torch.float32) + oy
+    fc = c.to(torch.float32) + ox
+    dy = torch.remainder(fr + H / 2, H) - H / 2
+    dx = torch.remainder(fc + W / 2, W) - W / 2
+    return dx, dy, psr, peak.to(torch.float32), r, c
+
+
+def _validate_windows(H: int, W: int, k, exclusion, sidelobe, min_separation):
+    k = _check_window("k", k, 1)
+    exclusion = _check_window("exclusion", exclusion, 0)
+    if sidelobe is not None:
+        sidelobe = _check_window("sidelobe", sidelobe, exclusion + 1)
+        if 2 * sidelobe + 1 > min(H, W):
+            raise CorrelatorError(
+                f"sidelobe={sidelobe}: the {2 * sidelobe + 1}-px window exceeds the {H}x{W} plane; use a smaller "
+                "half-width or sidelobe=None (whole plane)"
+            )
+    if 2 * exclusion + 1 >= min(H, W):
+        raise CorrelatorError(
+            f"exclusion={exclusion}: core covers the whole {H}x{W} plane; use a smaller one"
+        )
+    sep = exclusion if min_separation is None else _check_window("min_separation", min_separation, 0)
+    return k, exclusion, sidelobe, sep
+
+
+def _valid(psr: torch.Tensor, psr_threshold) -> torch.Tensor:
+    if psr_threshold is None:
+        return torch.ones_like(psr, dtype=torch.bool)
+    if not np.isfinite(psr_threshold):
+        raise CorrelatorError(f"psr_threshold={psr_threshold!r} must be a finite number or None")
+    return psr >= float(psr_threshold)
+
+
+def peaks_of_amplitude(
+    amp: np.ndarray, *, exclusion: int = 5, sidelobe: int | None = 20, psr_threshold: float | None = None
+) -> Peaks:
+    """Hot-path single peak of real *amplitude* planes ``amp`` (P, H, W) float32 (CPU numpy, not copied).
+
+    Same definitions as :func:`find_peaks` on the intensity ``amp**2`` (the strongest of the positive and
+    negative extremes), without squaring the planes. Returns fields of shape (P,).
+    """
+    P, H, W = amp.shape
+    _, exclusion, sidelobe, _ = _validate_windows(H, W, 1, exclusion, sidelobe, None)
+    flat = amp.reshape(P, -1)
+    i_max = np.argmax(flat, axis=1)
+    i_min = np.argmin(flat, axis=1)
+    rows = np.arange(P)
+    idx = np.where(np.abs(flat[rows, i_min]) > np.abs(flat[rows, i_max]), i_min, i_max)
+    t = torch.from_numpy(amp)
+    dx, dy, psr, peak, r, c = _peaks_at(t, torch.from_numpy(idx), exclusion, sidelobe, H, W, amplitude=True)
+    return Peaks(dx=dx, dy=dy, psr=psr, peak=peak, valid=_valid(psr, psr_threshold), row=r, col=c)
+
+
+def find_peaks(
+    planes,
+    *,
+    k: int = 1,
+    exclusion: int = 5,
+    sidelobe: int | None = 20,
+    min_separation: int | None = None,
+    psr_threshold: float | None = None,
+) -> Peaks:
+    """Locate the strongest peak(s) of correlation planes and score them by PSR.
+
+    Args:
+        planes: (B, K, H, W) (or (K, H, W) / (H, W)) real intensity planes, as from ``correlate``.
+        k: number of peaks per plane (greedy, see module docs).
+        exclusion: half-width of the excluded core around the peak (px); default 5 → 11 × 11.
+        sidelobe: half-width of the sidelobe window (px); default 20 → 41 × 41; None = whole plane.
+        min_separation: half-width of the suppression square between top-k peaks; default = exclusion.
+        psr_threshold: PSR below which a peak is "no target" (``valid`` False); None = all valid.
+
+    Returns:
+        :class:`Peaks` with fields of shape (B, K) for k = 1 or (B, K, k), batch dims as given
+        (a 2-D plane gives shape () / (k,), a 3-D stack (K,) / (K, k)).
+    """
+    t = as_tensor(planes, "planes")
+    check_real(t, "planes")
+    if t.ndim not in (2, 3, 4):
+        raise CorrelatorError(
+            f"planes: expected (B, K, H, W), (K, H, W) or (H, W), got shape {tuple(t.shape)}"
+        )
+    check_finite(t, "planes")
+    t = t.to(torch.float32) if t.dtype != torch.float32 else t
+    H, W = t.shape[-2:]
+    k, exclusion, sidelobe, sep = _validate_windows(H, W, k, exclusion, sidelobe, min_separation)
+    batch = t.shape[:-2]
+    p3 = t.reshape(-1, H, W).contiguous()
+    flat = p3.reshape(p3.shape[0], -1)
+    outs = []
+    work = flat
+    for j in range(k):
+        idx = _argmax_flat(work).to(t.device)
+        outs.append(_peaks_at(p3, idx, exclusion, sidelobe, H, W))
+        if j + 1 < k:
+            if work is flat:
+                work = flat.clone()
+            o = _offsets(sep, t.device)
+            r, c = idx // W, idx % W
+            sup = ((r[:, None, None] + o[None, :, None]) % H) * W + (c[:, None, None] + o[None, None, :]) % W
+            work.scatter_(1, sup.reshape(len(idx), -1), float("-inf"))
+    fields = [torch.stack([o[i] for o in outs], dim=-1) for i in range(6)]
+    if k == 1:
+        fields = [f[..., 0] for f in fields]
+    shape = tuple(batch) + ((k,) if k > 1 else ())
+    dx, dy, psr, peak, row, col = (f.reshape(shape) for f in fields)
+    return Peaks(dx=dx, dy=dy, psr=psr, peak=peak, valid=_valid(psr, psr_threshold), row=row, col=col)
