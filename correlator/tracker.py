@@ -322,14 +322,16 @@ class Tracker:
                 raise CorrelatorError(f"peaks: has no field {name!r}; pass a correlator.Peaks")
             a = a.detach().cpu().numpy() if hasattr(a, "detach") else np.asarray(a)
             a = np.asarray(a, dtype=np.float64)
-            if a.ndim >= 1 and a.shape[0] == 1 and (a.ndim == 3 or (a.ndim == 2 and k_sched != 1)):
-                a = a[0]  # drop B = 1
+            if a.ndim in (2, 3) and a.shape[0] == 1:
+                a = a[0]  # Peaks layout: (B=1, K) for k = 1, (B=1, K, k) for top-k
+            elif a.ndim != 1:
+                a = np.empty((0, 0))  # refused below
             if a.ndim == 1:
                 a = a[:, None]
-            if a.ndim != 2 or a.shape[0] != k_sched:
+            if a.shape[0] != k_sched or a.shape[1] < 1:
                 raise CorrelatorError(
                     f"peaks.{name}: shape {np.shape(getattr(peaks, name))} does not match the {k_sched} "
-                    "scheduled filters; pass the Peaks of one frame, (1, K) or (1, K, k)"
+                    "scheduled filters; pass the Peaks of one frame: (1, K), (1, K, k) or (K,)"
                 )
             arrs.append(a)
         return arrs
@@ -340,8 +342,8 @@ class Tracker:
         Args:
             hint: the frame's navigation hint (time, altitude, optional pixel predictions).
             schedule: the schedule the frame was correlated with (``schedule.t_ns`` must equal ``hint.t_ns``).
-            peaks: :class:`correlator.Peaks` (or any object with ``dx``, ``dy``, ``psr``) of shape (1, K),
-                (K,), (1, K, k) or (K, k) with K = len(schedule).
+            peaks: :class:`correlator.Peaks` (or any object with ``dx``, ``dy``, ``psr``) of one frame,
+                shaped (1, K), (1, K, k) (top-k candidates per filter) or (K,), K = len(schedule).
         """
         if not isinstance(hint, NavHint):
             raise CorrelatorError(f"hint: expected a NavHint, got {type(hint).__name__}")
@@ -355,18 +357,19 @@ class Tracker:
             raise CorrelatorError(
                 f"hint.t_ns={t}: frames must advance in time (last frame at {self._t_ns} ns)"
             )
-        self._t_ns = t
-        c = self.config
-        H, W = self.frame_shape
         dx, dy, psr = self._peaks_arrays(peaks, len(schedule))
-
-        # Candidates per attempted landmark: (psr, u, v, dx, dy, filter index).
-        cands: dict[str, list] = {}
         for j, fi in enumerate(schedule.indices):
             if not (0 <= fi < len(self.specs)):
                 raise CorrelatorError(
                     f"schedule.indices[{j}]={fi}: not a filter of this bank (K={len(self.specs)})"
                 )
+        self._t_ns = t
+        c = self.config
+        H, W = self.frame_shape
+
+        # Candidates per attempted landmark: (psr, u, v, dx, dy, filter index).
+        cands: dict[str, list] = {}
+        for j, fi in enumerate(schedule.indices):
             s = self.specs[fi]
             lst = cands.setdefault(s.landmark_id, [])
             for kk in range(dx.shape[1]):
