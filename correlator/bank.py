@@ -607,16 +607,17 @@ def _read_tensors(tpath: Path) -> dict[str, np.ndarray]:
 
 
 def _unpack_view_set(item, i: int):
-    if not isinstance(item, list | tuple) or len(item) not in (2, 3):
+    if not isinstance(item, list | tuple) or len(item) not in (2, 3, 4):
         raise CorrelatorError(
-            f"view_sets[{i}]: expected (FilterSpec, train (N, H, W)[, val (M, H, W)]), "
+            f"view_sets[{i}]: expected (FilterSpec, train (N, H, W)[, val (M, H, W)[, val_truth_px (M, 2)]]), "
             f"got {type(item).__name__}"
         )
     spec, train = item[0], item[1]
-    val = item[2] if len(item) == 3 else None
+    val = item[2] if len(item) >= 3 else None
+    truth = item[3] if len(item) == 4 else None
     if not isinstance(spec, FilterSpec):
         raise CorrelatorError(f"view_sets[{i}][0]: expected a FilterSpec, got {type(spec).__name__}")
-    return spec, train, val
+    return spec, train, val, truth
 
 
 def synthesize_bank(
@@ -629,14 +630,16 @@ def synthesize_bank(
     preprocess: Preprocess = DEFAULT_PREPROCESS,
     noise_psd=None,
     tune_kwargs: Mapping | None = None,
+    generator: np.random.Generator | None = None,
     provenance: Mapping | None = None,
 ) -> FilterBank:
     """Synthesize a :class:`FilterBank` from rendered view sets.
 
     Args:
-        view_sets: sequence of ``(spec, train, val)`` (``val`` optional): a :class:`FilterSpec`, the (N, H, W)
-            real training views (raw intensities, centred on the landmark at ``spec.ref_px``) and optional
-            (M, H, W) validation views. Every view set must have the same (H, W).
+        view_sets: sequence of ``(spec, train[, val[, val_truth_px]])``: a :class:`FilterSpec`, the
+            (N, H, W) real training views (raw intensities, centred on the landmark at ``spec.ref_px``),
+            optional (M, H, W) validation views and their (M, 2) true (dx, dy) displacements from the
+            reference (zeros if omitted). Every view set must have the same (H, W).
         tune: tune (α, β, γ) per view set with :func:`correlator.tuning.tune_tradeoff` on its validation
             views (required when True). False: use the spec's weights, else ``tradeoff``.
         slm: an SLM, or a spec for :func:`correlator.slm.make_slm` (e.g. ``"bipolar_real"``, the seed's
@@ -647,7 +650,10 @@ def synthesize_bank(
         tradeoff: default (α, β, γ) for ``tune=False`` where the spec gives none.
         preprocess: the preprocessing of views and frames (recorded in the bank).
         noise_psd: optional (H, W) input-noise PSD for OT-MACH's ONV term.
-        tune_kwargs: extra keyword arguments for ``tune_tradeoff`` (grids, metric, ...).
+        tune_kwargs: extra keyword arguments for ``tune_tradeoff`` (``levels``, ``metric``, ``noise_rel``,
+            ``tol_px``); ``preprocess`` and ``noise_psd`` are passed from this call.
+        generator: seeded numpy Generator for the tuner's validation noise (required by ``tune_tradeoff``
+            when its ``noise_rel`` > 0, its default); drawn from in view-set order, so a bank is reproducible.
         provenance: JSON-safe dict recorded in the manifest's creation info (scenario, seed, ...).
 
     Returns:
@@ -671,7 +677,7 @@ def synthesize_bank(
     entries, ideal, coded = [], [], []
     shape = None
     for i, item in enumerate(view_sets):
-        spec, train, val = _unpack_view_set(item, i)
+        spec, train, val, val_truth = _unpack_view_set(item, i)
         x = real_images(train, f"view_sets[{i}].train", layout="(N, H, W)")
         if shape is None:
             shape = tuple(x.shape[-2:])
@@ -702,10 +708,18 @@ def synthesize_bank(
             from .tuning import tune_tradeoff
 
             kw = dict(tune_kwargs or {})
-            res = tune_tradeoff(x, xv, **kw)
+            for k in ("preprocess", "noise_psd", "generator", "truth_px"):
+                if k in kw:
+                    raise CorrelatorError(
+                        f"tune_kwargs[{k!r}]: pass it as synthesize_bank's own argument / in the view set"
+                    )
+            res = tune_tradeoff(
+                x, xv, val_truth, preprocess=preprocess, noise_psd=noise_psd, generator=generator, **kw
+            )
             a, b, g = float(res.alpha), float(res.beta), float(res.gamma)
             metric = float(res.metric)
-            metric_name = getattr(res, "metric_name", None) or str(kw.get("metric", "tuning metric"))
+            m = kw.get("metric", "psr_height")
+            metric_name = m if isinstance(m, str) else getattr(m, "__name__", "custom")
         else:
             abg = (spec.alpha, spec.beta, spec.gamma)
             if any(w is None for w in abg):

@@ -136,11 +136,13 @@ def test_tuned_synthesis_uses_tune_tradeoff_result():
     spec = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32))
     ref = texture(5)
     train, val = rotated_views(ref, [0, 10, 20]), rotated_views(ref, [5, 15])
-    b = synthesize_bank([(spec, train, val)], tune=True)
-    res = tuning.tune_tradeoff(train, val)  # independent call: same inputs, same deterministic grid
+    b = synthesize_bank([(spec, train, val)], tune=True, generator=np.random.default_rng(4))
+    # Independent call: same inputs, same grid, same seeded validation noise.
+    res = tuning.tune_tradeoff(train, val, generator=np.random.default_rng(4))
     e = b.entries[0]
     assert (e.alpha, e.beta, e.gamma) == (float(res.alpha), float(res.beta), float(res.gamma))
     assert e.tuned and e.metric == float(res.metric) and (e.n_train, e.n_val) == (3, 2)
+    assert e.metric_name == "psr_height" and max(e.alpha, e.beta, e.gamma) == 1.0
     assert torch.equal(b.ideal[0], correlator.otmach(train, res.alpha, res.beta, res.gamma))
 
 
