@@ -439,8 +439,19 @@ class FilterBank:
         return d
 
     @classmethod
-    def load(cls, path) -> FilterBank:
+    def load(
+        cls,
+        path,
+        *,
+        expect_frame_shape: tuple[int, int] | None = None,
+        expect_preprocess: Preprocess | None = None,
+        expect_slm: Mapping | None = None,
+    ) -> FilterBank:
         """Read a bank directory (or its ``manifest.json``), verifying everything the module doc lists.
+
+        The ``expect_*`` arguments state what the device that will use the bank has (frame size, the
+        preprocessing it applies to frames, its filter SLM as ``SLM.to_dict()``); a bank built for
+        anything else is refused as mismatched.
 
         Raises:
             BankFileError: missing file, unreadable JSON, wrong format/version, checksum mismatch of the
@@ -541,9 +552,41 @@ class FilterBank:
             )
 
         try:
-            return cls(entries, cplx("ideal"), cplx("coded"), creation=manifest["created"])
+            bank = cls(entries, cplx("ideal"), cplx("coded"), creation=manifest["created"])
         except CorrelatorError as exc:
             raise BankFileError(f"bank {d}: {exc}; {REBUILD_HINT}") from exc
+        bank.check_compatible(
+            frame_shape=expect_frame_shape, preprocess=expect_preprocess, slm=expect_slm, where=f"bank {d}"
+        )
+        return bank
+
+    def check_compatible(
+        self,
+        *,
+        frame_shape: tuple[int, int] | None = None,
+        preprocess: Preprocess | None = None,
+        slm: Mapping | None = None,
+        where: str = "bank",
+    ) -> None:
+        """Refuse (:class:`BankFileError`) a bank built for another frame size, preprocessing or SLM."""
+        if frame_shape is not None and tuple(int(n) for n in frame_shape) != self.frame_shape:
+            raise BankFileError(
+                f"{where}: built for {list(self.frame_shape)} px frames, the device has "
+                f"{list(frame_shape)}; {REBUILD_HINT} for this camera"
+            )
+        if preprocess is not None and preprocess.to_dict() != self.entries[0].preprocess:
+            raise BankFileError(
+                f"{where}: built with preprocess {self.entries[0].preprocess}, the device applies "
+                f"{preprocess.to_dict()}; {REBUILD_HINT} with the device's preprocessing"
+            )
+        if slm is not None:
+            want = _jsonable(dict(slm), "slm")
+            for i, e in enumerate(self.entries):
+                if e.slm != want:
+                    raise BankFileError(
+                        f"{where}: filters[{i}] coded for SLM {e.slm}, the device has {want}; {REBUILD_HINT} "
+                        "for this SLM"
+                    )
 
     # ---- display ---------------------------------------------------------------------------------------
     def contact_sheet(self, path, *, max_filters: int | None = None, dpi: int = 80) -> Path:

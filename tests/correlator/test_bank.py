@@ -277,6 +277,17 @@ def test_bad_record_field_is_refused_by_name(bank, saved):
         FilterBank.load(saved)
 
 
+def test_bank_for_another_device_is_refused(saved):
+    # A valid file, but built for 64x64 frames / the default Tukey taper / no SLM coding.
+    FilterBank.load(saved, expect_frame_shape=(N, N), expect_preprocess=correlator.DEFAULT_PREPROCESS)
+    with pytest.raises(BankFileError, match=r"built for \[64, 64\] px frames, the device has \[512, 512\]"):
+        FilterBank.load(saved, expect_frame_shape=(512, 512))
+    with pytest.raises(BankFileError, match="preprocess"):
+        FilterBank.load(saved, expect_preprocess=correlator.Preprocess(taper=0.5))
+    with pytest.raises(BankFileError, match="coded for SLM None"):
+        FilterBank.load(saved, expect_slm={"kind": "bipolar_real", "bits": 8})
+
+
 def test_no_pickle_in_bank_files(saved):
     # safetensors: 8-byte little-endian header length, then a JSON header; no pickle opcodes (0x80 PROTO).
     raw = (saved / TENSOR_FILE_NAME).read_bytes()
@@ -322,3 +333,28 @@ def test_bank_rejects_inconsistent_entries(bank):
         FilterBank([e, other], bank.ideal[:2], bank.coded[:2])
     with pytest.raises(CorrelatorError, match="K=2"):
         FilterBank([e, e], bank.ideal, bank.coded)
+
+
+def test_sector_membership_matches_brute_force():
+    # Property: in_sector(a, m) <=> some a + 360 k lies in [start - m, end + m] (checked over k in -3..3).
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=300, deadline=None, derandomize=True)
+    @given(
+        st.floats(-400, 400),
+        st.floats(0.5, 360),
+        st.floats(-1000, 1000),
+        st.floats(0, 30),
+    )
+    def check(start, width, angle, margin):
+        s = FilterSpec("x", (0, 0, 0), (1.0, 2.0), (start, start + width))
+        lo, hi = s.sector_deg[0] - margin, s.sector_deg[1] + margin
+        brute = hi - lo >= 360 or any(lo <= angle + 360 * k <= hi for k in range(-4, 5))
+        # Float rounding of (angle - lo) % 360 can flip exact boundary cases: skip those within 1e-9 deg.
+        d = [(angle - lo) % 360, (angle - hi) % 360]
+        if min(min(x, 360 - x) for x in d) < 1e-9:
+            return
+        assert s.in_sector(angle, margin) == brute
+
+    check()

@@ -294,3 +294,22 @@ def test_real_correlator_peaks_drive_the_tracker():
         (fix,) = r.fixes
         assert abs(fix.u - (ref[0] + i)) < 0.3 and abs(fix.v - ref[1]) < 0.3
         assert r.states["t"] is (L if i >= 2 else A)
+
+
+def test_out_of_band_drops_the_track():
+    # Band 1000-4000 m, band_margin 0.05: below 950 m the landmark can no longer be seen by any filter.
+    specs, sch = one_landmark()
+    tr = Tracker(specs, FRAME)
+    alts = [2000.0, 1500.0, 1000.0, 960.0, 940.0]
+    out = []
+    for i, h in enumerate(alts):
+        hint = NavHint(i * PERIOD_NS, h)
+        s = tr.schedule(sch, hint)
+        pk = (
+            peaks_of(HIT)
+            if s.indices
+            else SimpleNamespace(dx=np.zeros((1, 0)), dy=np.zeros((1, 0)), psr=np.zeros((1, 0)))
+        )
+        out.append(tr.update(hint, s, pk))
+    assert states(out) == [A, A, L, L, Lo]
+    assert out[-1].events == (("a", L, C_, "not scheduled"), ("a", C_, Lo, "out_of_band"))
