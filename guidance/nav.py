@@ -1,0 +1,723 @@
+"""Navigation filter: a 15-state error-state (multiplicative) extended Kalman filter for powered descent.
+
+Model (site frame N = landing site's East-North-Up plane, flat Mars, uniform gravity ``gravity_N``):
+
+- Nominal state: position ``r_BN_N`` (m), velocity ``v_BN_N`` (m/s), attitude ``q_BN`` (scalar-first unit
+  quaternion, see :mod:`guidance.rotation`), accelerometer bias ``b_a`` (m/s^2), gyro bias ``b_g`` (rad/s).
+- Error state (15): ``[dr, dv, dtheta, db_a, db_g]`` with the attitude error composed on the right in the
+  body frame, ``q_true = q_hat ⊗ exp(dtheta)`` (Trawny & Roumeliotis 2005, *Indirect Kalman filter for 3D
+  attitude estimation*; Solà 2017, *Quaternion kinematics for the error-state Kalman filter*, §5, §7).
+- IMU: ``f_meas = f_B + b_a + n_a``, ``omega_meas = omega_BN_B + b_g + n_g`` with white noise densities
+  ``accel_noise_density`` (m/s^2/√Hz) and ``gyro_noise_density`` (rad/s/√Hz) and bias random walks
+  ``accel_bias_rw`` (m/s^3/√Hz), ``gyro_bias_rw`` (rad/s^2/√Hz). A sample stamped ``t_k`` is held (zero-order
+  hold) over ``[t_k, t_k+1)``: the state at time ``t`` depends only on samples stamped before ``t`` (the
+  first sample is also held back to the initial time ``t0_ns``).
+- Kinematics: ``dr/dt = v``, ``dv/dt = [NB] f_B + g_N``, ``dq/dt = 0.5 q ⊗ (0, omega)``. The nominal state is
+  integrated with the exact rotation increment and the mid-interval attitude for the specific force; the
+  error covariance with ``Phi = I + F dt + (F dt)^2 / 2`` and a trapezoidal ``Q_d``.
+
+Measurements (each an iterated EKF update, Gauss-Newton on the measurement model; Bell & Cathey 1993):
+
+- Radar altimeter: slant range (m) along the body-fixed unit beam ``beam_B`` from the body origin to the
+  ground, flat (a height) or a callable terrain height ``h(x, y)``; the range solves
+  ``r_z + rho d_z = h(r_x + rho d_x, r_y + rho d_y)`` (Newton), Jacobian by implicit differentiation.
+- MOC landmark fixes: the measured pixel ``(u, v)`` of a landmark whose map position ``r_LN_N`` is known,
+  through a pinhole camera (``fx, fy, cx, cy``; camera-to-body rotation ``R_BC``, lever arm ``r_CB_B``),
+  with a per-fix 2x2 pixel covariance (from the correlator's PSR).
+
+Outliers are gated per measurement by the chi-square test on the normalised innovation squared (NIS)
+against the prior; every rejection is counted by reason in :attr:`NavFilter.counters`.
+
+Latency: every processed event (IMU sample or measurement) is kept for ``history_ns`` together with the
+filter state after it. A measurement stamped before the filter time (a MOC fix arrives after its exposure
+``t_exp_ns``) is inserted at its exposure time: the filter restores the state just before it, applies it,
+and re-processes the later events (each later measurement keeps the gate decision it got first). The
+result equals the one obtained had the fix arrived on time (tested to 1e-9 relative).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+from scipy.stats import chi2
+
+from guidance._checks import (
+    as_covariance,
+    as_matrix,
+    as_time_ns,
+    as_unit_quaternion,
+    as_vector,
+    in_range,
+    positive,
+    readonly,
+)
+from guidance.errors import GuidanceError, GuidanceInputError
+from guidance.rotation import dcm_NB, quat_exp, quat_mul, skew
+
+MARS_GRAVITY_N = (0.0, 0.0, -3.711)
+"""Uniform Mars surface gravity in the site ENU frame (m/s^2)."""
+
+STATE_DIM = 15
+"""Error-state size: dr(3), dv(3), dtheta(3), db_a(3), db_g(3)."""
+
+_I3 = np.eye(3)
+_NS = 1e-9
+
+
+# ----------------------------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class ImuNoise:
+    """IMU error model (continuous-time densities). All fields > 0.
+
+    accel_noise_density: accelerometer white noise, m/s^2/√Hz (velocity random walk).
+    gyro_noise_density: gyro white noise, rad/s/√Hz (angle random walk).
+    accel_bias_rw: accelerometer bias random walk, m/s^3/√Hz.
+    gyro_bias_rw: gyro bias random walk, rad/s^2/√Hz.
+    """
+
+    accel_noise_density: float
+    gyro_noise_density: float
+    accel_bias_rw: float
+    gyro_bias_rw: float
+
+    def __post_init__(self) -> None:
+        for name in ("accel_noise_density", "gyro_noise_density", "accel_bias_rw", "gyro_bias_rw"):
+            object.__setattr__(self, name, positive(f"ImuNoise.{name}", getattr(self, name)))
+
+
+@dataclass(frozen=True, eq=False)
+class PinholeCamera:
+    """Pinhole camera rigidly mounted on the body.
+
+    fx, fy: focal lengths (px); cx, cy: principal point (px); width, height: image size (px).
+    R_BC: 3x3 rotation, camera components -> body components (``v_B = R_BC v_C``). The camera looks along
+    its +z axis; +x is the image column direction (u), +y the row direction (v).
+    r_CB_B: camera origin relative to the body origin, in body components (m).
+    min_depth_m: a landmark closer than this along the boresight is treated as behind the camera.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    R_BC: np.ndarray = field(default_factory=lambda: np.eye(3))
+    r_CB_B: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    min_depth_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy"):
+            object.__setattr__(self, name, positive(f"PinholeCamera.{name}", getattr(self, name)))
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise GuidanceInputError(f"PinholeCamera.{name} must be a positive integer (px), got {v!r}")
+        object.__setattr__(self, "cx", in_range("PinholeCamera.cx", self.cx, 0.0, float(self.width)))
+        object.__setattr__(self, "cy", in_range("PinholeCamera.cy", self.cy, 0.0, float(self.height)))
+        R = as_matrix("PinholeCamera.R_BC", self.R_BC, (3, 3))
+        if not np.allclose(R.T @ R, _I3, atol=1e-9) or np.linalg.det(R) < 0:
+            raise GuidanceInputError(
+                "PinholeCamera.R_BC must be a proper rotation matrix (R^T R = I, det = +1)"
+            )
+        object.__setattr__(self, "R_BC", readonly(R))
+        object.__setattr__(self, "r_CB_B", readonly(as_vector("PinholeCamera.r_CB_B", self.r_CB_B, 3)))
+        object.__setattr__(self, "min_depth_m", positive("PinholeCamera.min_depth_m", self.min_depth_m))
+
+    def project(
+        self, r_BN_N: np.ndarray, R_NB: np.ndarray, r_LN_N: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Pixel ``(u, v)`` of the landmark and its 2x15 Jacobian w.r.t. the error state, or None if behind.
+
+        ``p_C = R_BC^T ([NB]^T (r_LN_N - r_BN_N) - r_CB_B)``, ``u = fx p_x / p_z + cx``, ``v = fy p_y / p_z + cy``.
+        With ``w_B = [NB]^T (r_LN_N - r_BN_N)``: ``dp_C/dr = -R_BC^T [NB]^T``, ``dp_C/dtheta = R_BC^T [w_B×]``.
+        """
+        w_B = R_NB.T @ (r_LN_N - r_BN_N)
+        p_C = self.R_BC.T @ (w_B - self.r_CB_B)
+        z = p_C[2]
+        if z < self.min_depth_m:
+            return None
+        uv = np.array([self.fx * p_C[0] / z + self.cx, self.fy * p_C[1] / z + self.cy])
+        J = np.array(
+            [[self.fx / z, 0.0, -self.fx * p_C[0] / (z * z)], [0.0, self.fy / z, -self.fy * p_C[1] / (z * z)]]
+        )
+        H = np.zeros((2, STATE_DIM))
+        H[:, 0:3] = J @ (-self.R_BC.T @ R_NB.T)
+        H[:, 6:9] = J @ (self.R_BC.T @ skew(w_B))
+        return uv, H
+
+
+TerrainHeight = Callable[[float, float], float]
+
+
+@dataclass(frozen=True, eq=False)
+class RadarAltimeter:
+    """Radar altimeter measuring slant range along a body-fixed beam.
+
+    beam_B: beam direction in body components (normalised here).
+    sigma_m: range noise standard deviation (m), > 0.
+    terrain: ground height (m, site frame z) as a constant, or a callable ``h(x, y) -> z`` (m).
+    gradient_step_m: central-difference step for the terrain gradient of a callable terrain (m).
+    max_iterations / tolerance_m: Newton iterations for the ray-terrain intersection.
+    min_incidence_cos: the beam must point down with ``-d_z >= min_incidence_cos`` (else no ground return).
+    """
+
+    beam_B: np.ndarray
+    sigma_m: float
+    terrain: float | TerrainHeight = 0.0
+    gradient_step_m: float = 1.0
+    max_iterations: int = 20
+    tolerance_m: float = 1e-4
+    min_incidence_cos: float = 0.1
+
+    def __post_init__(self) -> None:
+        b = as_vector("RadarAltimeter.beam_B", self.beam_B, 3)
+        n = float(np.linalg.norm(b))
+        if n < 1e-9:
+            raise GuidanceInputError("RadarAltimeter.beam_B must be a non-zero direction")
+        object.__setattr__(self, "beam_B", readonly(b / n))
+        object.__setattr__(self, "sigma_m", positive("RadarAltimeter.sigma_m", self.sigma_m))
+        if not callable(self.terrain):
+            t = float(self.terrain)
+            if not math.isfinite(t):
+                raise GuidanceInputError(
+                    f"RadarAltimeter.terrain must be finite or callable, got {self.terrain!r}"
+                )
+            object.__setattr__(self, "terrain", t)
+        object.__setattr__(
+            self, "gradient_step_m", positive("RadarAltimeter.gradient_step_m", self.gradient_step_m)
+        )
+        if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
+            raise GuidanceInputError(
+                f"RadarAltimeter.max_iterations must be an int >= 1, got {self.max_iterations!r}"
+            )
+        object.__setattr__(self, "tolerance_m", positive("RadarAltimeter.tolerance_m", self.tolerance_m))
+        object.__setattr__(
+            self,
+            "min_incidence_cos",
+            in_range("RadarAltimeter.min_incidence_cos", self.min_incidence_cos, 0.0, 1.0, lo_open=True),
+        )
+
+    def _height_and_gradient(self, x: float, y: float) -> tuple[float, float, float]:
+        if not callable(self.terrain):
+            return float(self.terrain), 0.0, 0.0
+        h = float(self.terrain(x, y))
+        s = self.gradient_step_m
+        hx = (float(self.terrain(x + s, y)) - float(self.terrain(x - s, y))) / (2 * s)
+        hy = (float(self.terrain(x, y + s)) - float(self.terrain(x, y - s))) / (2 * s)
+        if not (math.isfinite(h) and math.isfinite(hx) and math.isfinite(hy)):
+            raise GuidanceInputError(f"RadarAltimeter.terrain({x:.3f}, {y:.3f}) returned a non-finite height")
+        return h, hx, hy
+
+    def predict(self, r_BN_N: np.ndarray, R_NB: np.ndarray) -> tuple[float, np.ndarray] | None:
+        """Predicted slant range (m) and its 1x15 Jacobian, or None if the beam finds no ground.
+
+        With ``d = [NB] beam_B`` and the terrain normal ``n = (-h_x, -h_y, 1)`` at the hit point:
+        ``d rho / dr = -n^T / (n·d)``, ``d rho / dtheta = rho n^T [NB] [beam_B×] / (n·d)``.
+        """
+        d = R_NB @ self.beam_B
+        if -d[2] < self.min_incidence_cos:
+            return None
+        h, hx, hy = self._height_and_gradient(r_BN_N[0], r_BN_N[1])
+        rho = (h - r_BN_N[2]) / d[2]
+        for _ in range(self.max_iterations):
+            p = r_BN_N + rho * d
+            h, hx, hy = self._height_and_gradient(p[0], p[1])
+            G = p[2] - h
+            dG = d[2] - hx * d[0] - hy * d[1]
+            if abs(dG) < 1e-9:
+                return None
+            step = G / dG
+            rho -= step
+            if abs(step) < self.tolerance_m:
+                break
+        else:
+            return None
+        if rho <= 0.0:
+            return None
+        p = r_BN_N + rho * d
+        h, hx, hy = self._height_and_gradient(p[0], p[1])
+        n = np.array([-hx, -hy, 1.0])
+        nd = float(n @ d)
+        H = np.zeros((1, STATE_DIM))
+        H[0, 0:3] = -n / nd
+        H[0, 6:9] = rho * (n @ R_NB @ skew(self.beam_B)) / nd
+        return float(rho), H
+
+
+@dataclass(frozen=True, eq=False)
+class NavConfig:
+    """Navigation filter configuration (validated once).
+
+    imu: the IMU error model used for the process noise.
+    gravity_N: gravity vector in the site frame (m/s^2), default flat Mars ``(0, 0, -3.711)``.
+    camera / altimeter: sensor models; None disables that update.
+    gate_probability: chi-square gate probability in (0, 1); the NIS threshold is ``chi2.ppf(p, dof)``.
+    history_ns: how far back (ns) late measurements can be inserted; older ones are rejected as stale.
+    iterations: iterated-EKF Gauss-Newton iterations per update (1 = plain EKF).
+    """
+
+    imu: ImuNoise
+    gravity_N: np.ndarray = field(default_factory=lambda: np.array(MARS_GRAVITY_N))
+    camera: PinholeCamera | None = None
+    altimeter: RadarAltimeter | None = None
+    gate_probability: float = 0.9999
+    history_ns: int = 2_000_000_000
+    iterations: int = 3
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.imu, ImuNoise):
+            raise GuidanceInputError(f"NavConfig.imu must be an ImuNoise, got {type(self.imu).__name__}")
+        object.__setattr__(self, "gravity_N", readonly(as_vector("NavConfig.gravity_N", self.gravity_N, 3)))
+        if self.camera is not None and not isinstance(self.camera, PinholeCamera):
+            raise GuidanceInputError("NavConfig.camera must be a PinholeCamera or None")
+        if self.altimeter is not None and not isinstance(self.altimeter, RadarAltimeter):
+            raise GuidanceInputError("NavConfig.altimeter must be a RadarAltimeter or None")
+        object.__setattr__(
+            self,
+            "gate_probability",
+            in_range(
+                "NavConfig.gate_probability", self.gate_probability, 0.0, 1.0, lo_open=True, hi_open=True
+            ),
+        )
+        h = as_time_ns("NavConfig.history_ns", self.history_ns)
+        if h < 0:
+            raise GuidanceInputError(f"NavConfig.history_ns must be >= 0, got {h}")
+        object.__setattr__(self, "history_ns", h)
+        if (
+            isinstance(self.iterations, bool)
+            or not isinstance(self.iterations, int)
+            or not 1 <= self.iterations <= 50
+        ):
+            raise GuidanceInputError(
+                f"NavConfig.iterations must be an int in [1, 50], got {self.iterations!r}"
+            )
+
+
+# ----------------------------------------------------------------------------------------------- data
+@dataclass(frozen=True, eq=False)
+class LandmarkFix:
+    """One MOC fix: measured pixel of a mapped landmark.
+
+    uv_px: measured pixel (u, v) (px). r_LN_N: landmark map position in the site frame (m).
+    cov_px2: 2x2 pixel covariance (px^2), symmetric positive definite (e.g. from the PSR).
+    landmark_id: identifier carried through to the rejection log.
+    """
+
+    uv_px: np.ndarray
+    r_LN_N: np.ndarray
+    cov_px2: np.ndarray
+    landmark_id: int = -1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "uv_px", readonly(as_vector("LandmarkFix.uv_px", self.uv_px, 2)))
+        object.__setattr__(self, "r_LN_N", readonly(as_vector("LandmarkFix.r_LN_N", self.r_LN_N, 3)))
+        object.__setattr__(self, "cov_px2", readonly(as_covariance("LandmarkFix.cov_px2", self.cov_px2, 2)))
+
+
+@dataclass(frozen=True, eq=False)
+class NavEstimate:
+    """A snapshot of the filter: time (ns), nominal state and 15x15 error covariance (all copies)."""
+
+    t_ns: int
+    r_BN_N: np.ndarray
+    v_BN_N: np.ndarray
+    q_BN: np.ndarray
+    b_a: np.ndarray
+    b_g: np.ndarray
+    P: np.ndarray
+
+    @property
+    def position_sigma_m(self) -> np.ndarray:
+        """1-sigma position uncertainty per site axis (m)."""
+        return np.sqrt(np.diag(self.P)[0:3])
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """Outcome of one measurement call: accepted count, ``(id, reason)`` rejections, NIS per measurement."""
+
+    accepted: int
+    rejected: tuple[tuple[int, str], ...]
+    nis: tuple[float, ...]
+
+
+@dataclass
+class _State:
+    t_ns: int
+    r: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    ba: np.ndarray
+    bg: np.ndarray
+    P: np.ndarray
+    held: tuple[np.ndarray, np.ndarray] | None  # (f_B, omega_B) of the last IMU sample
+
+    def copy(self) -> _State:
+        return _State(
+            self.t_ns, self.r.copy(), self.v.copy(), self.q.copy(), self.ba.copy(), self.bg.copy(),
+            self.P.copy(), self.held,
+        )  # fmt: skip
+
+
+@dataclass
+class _Event:
+    t_ns: int
+    kind: str  # "imu" | "altimeter" | "landmarks"
+    payload: object
+    decision: tuple[bool, ...] | None = None  # per-measurement accept flags after first processing
+
+
+# ----------------------------------------------------------------------------------------------- filter
+class NavFilter:
+    """Error-state EKF fusing IMU, radar altimeter and MOC landmark fixes (see the module docstring).
+
+    Args:
+        config: :class:`NavConfig`.
+        t0_ns: time of the initial state (integer ns).
+        r_BN_N, v_BN_N: initial position (m) and velocity (m/s) in the site frame.
+        q_BN: initial attitude, scalar-first unit quaternion.
+        P0: 15x15 initial error covariance (order dr, dv, dtheta, db_a, db_g; SI units, rad).
+        b_a, b_g: initial bias estimates (m/s^2, rad/s); zero by default.
+    """
+
+    def __init__(
+        self,
+        config: NavConfig,
+        t0_ns: int,
+        r_BN_N: Sequence[float],
+        v_BN_N: Sequence[float],
+        q_BN: Sequence[float],
+        P0: np.ndarray,
+        b_a: Sequence[float] | None = None,
+        b_g: Sequence[float] | None = None,
+    ) -> None:
+        if not isinstance(config, NavConfig):
+            raise GuidanceInputError(f"config must be a NavConfig, got {type(config).__name__}")
+        self.config = config
+        self._x = _State(
+            t_ns=as_time_ns("t0_ns", t0_ns),
+            r=as_vector("r_BN_N", r_BN_N, 3),
+            v=as_vector("v_BN_N", v_BN_N, 3),
+            q=as_unit_quaternion("q_BN", q_BN),
+            ba=np.zeros(3) if b_a is None else as_vector("b_a", b_a, 3),
+            bg=np.zeros(3) if b_g is None else as_vector("b_g", b_g, 3),
+            P=as_covariance("P0", P0, STATE_DIM),
+            held=None,
+        )
+        imu = config.imu
+        self._Qc = np.diag(
+            [imu.accel_noise_density**2] * 3
+            + [imu.gyro_noise_density**2] * 3
+            + [imu.accel_bias_rw**2] * 3
+            + [imu.gyro_bias_rw**2] * 3
+        )
+        self._gate = {dof: float(chi2.ppf(config.gate_probability, dof)) for dof in (1, 2)}
+        self._events: list[_Event] = []
+        self._times: list[int] = []
+        self._after: list[_State] = []  # state after each event in self._events
+        self._base = self._x.copy()  # state before the oldest kept event
+        self._last_imu_ns: int | None = None
+        self._counters: dict[str, int] = dict.fromkeys(
+            (
+                "imu_samples",
+                "altimeter_accepted",
+                "altimeter_rejected_chi2",
+                "altimeter_rejected_no_ground",
+                "landmark_accepted",
+                "landmark_rejected_chi2",
+                "landmark_rejected_behind_camera",
+                "landmark_rejected_outside_image",
+                "measurement_rejected_stale",
+                "late_events",
+                "replayed_events",
+            ),
+            0,
+        )
+
+    # -------------------------------------------------------------------------------- public API
+    @property
+    def t_ns(self) -> int:
+        """Time of the current estimate (ns)."""
+        return self._x.t_ns
+
+    @property
+    def counters(self) -> MappingProxyType:
+        """Read-only counts: IMU samples, accepted/rejected measurements by reason, late fixes, replays."""
+        return MappingProxyType(self._counters)
+
+    def estimate(self) -> NavEstimate:
+        """The current estimate (copies)."""
+        x = self._x
+        return NavEstimate(x.t_ns, x.r.copy(), x.v.copy(), x.q.copy(), x.ba.copy(), x.bg.copy(), x.P.copy())
+
+    def imu(self, t_ns: int, f_B: Sequence[float], omega_B: Sequence[float]) -> None:
+        """Process an IMU sample stamped ``t_ns``: specific force ``f_B`` (m/s^2), body rate ``omega_B`` (rad/s).
+
+        Propagates to ``t_ns`` with the previous sample, then holds this one. Samples must be strictly
+        increasing in time and may not precede the oldest kept history.
+        """
+        t = as_time_ns("t_ns", t_ns)
+        f = as_vector("f_B", f_B, 3)
+        w = as_vector("omega_B", omega_B, 3)
+        if self._last_imu_ns is not None and t <= self._last_imu_ns:
+            raise GuidanceInputError(
+                f"IMU samples must be strictly increasing: t_ns={t} after {self._last_imu_ns}; drop duplicates"
+            )
+        if t < self._base.t_ns:
+            raise GuidanceInputError(
+                f"IMU sample t_ns={t} precedes the filter start/history {self._base.t_ns}"
+            )
+        self._last_imu_ns = t
+        self._counters["imu_samples"] += 1
+        self._insert(_Event(t, "imu", (f, w)))
+
+    def altimeter(self, t_ns: int, range_m: float) -> UpdateResult:
+        """Process a radar altimeter slant range (m) measured at ``t_ns`` (may be late)."""
+        if self.config.altimeter is None:
+            raise GuidanceInputError("altimeter(): NavConfig.altimeter is None; configure a RadarAltimeter")
+        t = as_time_ns("t_ns", t_ns)
+        rng = positive("range_m", range_m)
+        return self._insert(_Event(t, "altimeter", rng))
+
+    def landmarks(self, t_exp_ns: int, fixes: Sequence[LandmarkFix]) -> UpdateResult:
+        """Process the MOC fixes of one frame exposed at ``t_exp_ns`` (usually before the filter time)."""
+        if self.config.camera is None:
+            raise GuidanceInputError("landmarks(): NavConfig.camera is None; configure a PinholeCamera")
+        t = as_time_ns("t_exp_ns", t_exp_ns)
+        fixes = tuple(fixes)
+        for i, f in enumerate(fixes):
+            if not isinstance(f, LandmarkFix):
+                raise GuidanceInputError(f"fixes[{i}] must be a LandmarkFix, got {type(f).__name__}")
+        return self._insert(_Event(t, "landmarks", fixes))
+
+    # -------------------------------------------------------------------------------- event history
+    def _insert(self, ev: _Event) -> UpdateResult:
+        if ev.t_ns >= self._x.t_ns:
+            result = self._process(ev)
+            self._record(ev)
+            return result
+        # late event: restore the state before it, apply it, replay the later events
+        if ev.t_ns < self._base.t_ns:
+            self._counters["measurement_rejected_stale"] += 1
+            n = len(ev.payload) if ev.kind == "landmarks" else 1  # type: ignore[arg-type]
+            return UpdateResult(0, tuple((-1, "stale") for _ in range(n)), ())
+        self._counters["late_events"] += 1
+        i = bisect.bisect_right(self._times, ev.t_ns)
+        later = self._events[i:]
+        del self._events[i:], self._times[i:], self._after[i:]
+        self._x = (self._after[-1] if self._after else self._base).copy()
+        result = self._process(ev)
+        self._record(ev)
+        for old in later:
+            self._process(old, replay=True)
+            self._record(old)
+        self._counters["replayed_events"] += len(later)
+        return result
+
+    def _record(self, ev: _Event) -> None:
+        self._events.append(ev)
+        self._times.append(ev.t_ns)
+        self._after.append(self._x.copy())
+        horizon = self._x.t_ns - self.config.history_ns
+        k = bisect.bisect_left(self._times, horizon)
+        if k > 0:
+            self._base = self._after[k - 1]
+            del self._events[:k], self._times[:k], self._after[:k]
+
+    def _process(self, ev: _Event, replay: bool = False) -> UpdateResult:
+        if ev.kind == "imu" and self._x.held is None:
+            self._x.held = ev.payload  # type: ignore[assignment]  # first sample: held back to t0
+        self._propagate_to(ev.t_ns)
+        if ev.kind == "imu":
+            self._x.held = ev.payload  # type: ignore[assignment]
+            return UpdateResult(0, (), ())
+        if ev.kind == "altimeter":
+            return self._update_altimeter(ev, replay)
+        return self._update_landmarks(ev, replay)
+
+    # -------------------------------------------------------------------------------- propagation
+    def _propagate_to(self, t_ns: int) -> None:
+        x = self._x
+        if t_ns == x.t_ns:
+            return
+        if x.held is None:
+            raise GuidanceError(
+                f"cannot propagate from t={x.t_ns} ns to {t_ns} ns: no IMU sample yet; feed imu() first"
+            )
+        dt = (t_ns - x.t_ns) * _NS
+        f_m, w_m = x.held
+        f = f_m - x.ba
+        w = w_m - x.bg
+        R0 = dcm_NB(x.q)
+        R_mid = dcm_NB(quat_mul(x.q, quat_exp(0.5 * dt * w)))
+        a = R_mid @ f + self.config.gravity_N
+        F = np.zeros((STATE_DIM, STATE_DIM))
+        F[0:3, 3:6] = _I3
+        F[3:6, 6:9] = -R_mid @ skew(f)
+        F[3:6, 9:12] = -R_mid
+        F[6:9, 6:9] = -skew(w)
+        F[6:9, 12:15] = -_I3
+        Fdt = F * dt
+        Phi = np.eye(STATE_DIM) + Fdt + 0.5 * Fdt @ Fdt
+        G = np.zeros((STATE_DIM, 12))
+        G[3:6, 0:3] = -R0
+        G[6:9, 3:6] = -_I3
+        G[9:12, 6:9] = _I3
+        G[12:15, 9:12] = _I3
+        Qc = G @ self._Qc @ G.T
+        Qd = 0.5 * (Phi @ Qc @ Phi.T + Qc) * dt
+        x.r = x.r + x.v * dt + 0.5 * a * dt * dt
+        x.v = x.v + a * dt
+        q = quat_mul(x.q, quat_exp(dt * w))
+        x.q = q / np.linalg.norm(q)
+        P = Phi @ x.P @ Phi.T + Qd
+        x.P = 0.5 * (P + P.T)
+        x.t_ns = t_ns
+
+    # -------------------------------------------------------------------------------- updates
+    @staticmethod
+    def _compose(x: _State, e: np.ndarray) -> _State:
+        y = x.copy()
+        y.r = x.r + e[0:3]
+        y.v = x.v + e[3:6]
+        y.q = quat_mul(x.q, quat_exp(e[6:9]))
+        y.ba = x.ba + e[9:12]
+        y.bg = x.bg + e[12:15]
+        return y
+
+    def _iekf(
+        self, measure: Callable[[_State], tuple[np.ndarray, np.ndarray] | None], z: np.ndarray, Rm: np.ndarray
+    ) -> None:
+        """Iterated EKF update of self._x with measurement z ~ h(x) + N(0, Rm). ``measure`` gives (h, H)."""
+        x = self._x
+        P = x.P
+        e = np.zeros(STATE_DIM)
+        K = H = None
+        for it in range(self.config.iterations):
+            xi = self._compose(x, e) if it else x
+            out = measure(xi)
+            if out is None:  # the iterate left the model's domain: keep the previous iterate
+                break
+            zh, Hi = out
+            S = Hi @ P @ Hi.T + Rm
+            Ki = np.linalg.solve(S, Hi @ P).T  # P H^T S^-1 (S, P symmetric)
+            e_new = Ki @ (z - zh + Hi @ e)
+            K, H = Ki, Hi
+            converged = np.max(np.abs(e_new - e)) < 1e-9 * (1.0 + np.max(np.abs(e_new)))
+            e = e_new
+            if converged:
+                break
+        if K is None:
+            return
+        IKH = np.eye(STATE_DIM) - K @ H
+        Pn = IKH @ P @ IKH.T + K @ Rm @ K.T  # Joseph form
+        xn = self._compose(x, e)
+        Gr = np.eye(STATE_DIM)
+        Gr[6:9, 6:9] = _I3 - 0.5 * skew(e[6:9])  # covariance reset for the injected attitude error
+        Pn = Gr @ Pn @ Gr.T
+        xn.P = 0.5 * (Pn + Pn.T)
+        self._x = xn
+
+    def _nis(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray) -> float:
+        S = H @ self._x.P @ H.T + Rm
+        return float(y @ np.linalg.solve(S, y))
+
+    def _update_altimeter(self, ev: _Event, replay: bool) -> UpdateResult:
+        alt = self.config.altimeter
+        if alt is None:  # unreachable through the public API (altimeter() checks it)
+            raise GuidanceError("altimeter update without a configured RadarAltimeter")
+        z = np.array([ev.payload], dtype=float)
+        Rm = np.array([[alt.sigma_m**2]])
+
+        def measure(x: _State) -> tuple[np.ndarray, np.ndarray] | None:
+            out = alt.predict(x.r, dcm_NB(x.q))
+            return None if out is None else (np.array([out[0]]), out[1])
+
+        if replay:
+            if ev.decision and ev.decision[0]:
+                self._iekf(measure, z, Rm)
+            return UpdateResult(0, (), ())
+        pred = measure(self._x)
+        if pred is None:
+            self._counters["altimeter_rejected_no_ground"] += 1
+            ev.decision = (False,)
+            return UpdateResult(0, ((-1, "no_ground"),), ())
+        nis = self._nis(z - pred[0], pred[1], Rm)
+        if nis > self._gate[1]:
+            self._counters["altimeter_rejected_chi2"] += 1
+            ev.decision = (False,)
+            return UpdateResult(0, ((-1, "chi2"),), (nis,))
+        self._iekf(measure, z, Rm)
+        self._counters["altimeter_accepted"] += 1
+        ev.decision = (True,)
+        return UpdateResult(1, (), (nis,))
+
+    def _update_landmarks(self, ev: _Event, replay: bool) -> UpdateResult:
+        cam = self.config.camera
+        if cam is None:  # unreachable through the public API (landmarks() checks it)
+            raise GuidanceError("landmark update without a configured PinholeCamera")
+        fixes: tuple[LandmarkFix, ...] = ev.payload  # type: ignore[assignment]
+        if replay:
+            keep = [f for f, ok in zip(fixes, ev.decision or (), strict=False) if ok]
+            self._apply_fixes(keep)
+            return UpdateResult(0, (), ())
+        R_NB = dcm_NB(self._x.q)
+        accepted: list[LandmarkFix] = []
+        rejected: list[tuple[int, str]] = []
+        decision: list[bool] = []
+        nis_all: list[float] = []
+        for fix in fixes:
+            reason = None
+            u, v = fix.uv_px
+            if not (0.0 <= u <= cam.width and 0.0 <= v <= cam.height):
+                reason = "outside_image"
+            else:
+                out = cam.project(self._x.r, R_NB, fix.r_LN_N)
+                if out is None:
+                    reason = "behind_camera"
+                else:
+                    nis = self._nis(fix.uv_px - out[0], out[1], fix.cov_px2)
+                    nis_all.append(nis)
+                    if nis > self._gate[2]:
+                        reason = "chi2"
+            if reason is None:
+                accepted.append(fix)
+                decision.append(True)
+            else:
+                self._counters[f"landmark_rejected_{reason}"] += 1
+                rejected.append((fix.landmark_id, reason))
+                decision.append(False)
+        ev.decision = tuple(decision)
+        self._apply_fixes(accepted)
+        self._counters["landmark_accepted"] += len(accepted)
+        return UpdateResult(len(accepted), tuple(rejected), tuple(nis_all))
+
+    def _apply_fixes(self, fixes: Sequence[LandmarkFix]) -> None:
+        if not fixes:
+            return
+        cam = self.config.camera
+        if cam is None:
+            raise GuidanceError("landmark update without a configured PinholeCamera")
+        z = np.concatenate([f.uv_px for f in fixes])
+        Rm = np.zeros((2 * len(fixes), 2 * len(fixes)))
+        for i, f in enumerate(fixes):
+            Rm[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = f.cov_px2
+
+        def measure(x: _State) -> tuple[np.ndarray, np.ndarray] | None:
+            R_NB = dcm_NB(x.q)
+            zs, Hs = [], []
+            for f in fixes:
+                out = cam.project(x.r, R_NB, f.r_LN_N)
+                if out is None:
+                    return None
+                zs.append(out[0])
+                Hs.append(out[1])
+            return np.concatenate(zs), np.vstack(Hs)
+
+        self._iekf(measure, z, Rm)

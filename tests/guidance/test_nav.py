@@ -1,0 +1,378 @@
+"""Navigation filter: Jacobians, consistency (NEES), convergence, gating, latency, drift and bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from guidance_truth import landmark_fixes, landmark_grid, nadir_camera, simulate_imu_truth
+from scipy.stats import chi2
+
+from guidance.errors import GuidanceError, GuidanceInputError
+from guidance.nav import (
+    STATE_DIM,
+    ImuNoise,
+    LandmarkFix,
+    NavConfig,
+    NavFilter,
+    PinholeCamera,
+    RadarAltimeter,
+)
+from guidance.rotation import dcm_NB, quat_conj, quat_exp, quat_log, quat_mul
+
+IMU = ImuNoise(accel_noise_density=2e-3, gyro_noise_density=1e-4, accel_bias_rw=1e-4, gyro_bias_rw=1e-6)
+SIG0 = np.array([50.0] * 3 + [1.0] * 3 + [2e-3] * 3 + [5e-3] * 3 + [1e-5] * 3)
+DT_NS = 20_000_000  # 50 Hz IMU
+
+
+def accel_profile(t):
+    """Non-gravitational acceleration (m/s^2): hover thrust plus lateral and vertical manoeuvres."""
+    return np.array([0.3 * np.sin(0.3 * t), 0.2 * np.cos(0.2 * t), 3.711 + 0.2 * np.sin(0.5 * t)])
+
+
+def rate_profile(t):
+    """Body rate (rad/s): slow wobble and spin so that every attitude axis is excited."""
+    return np.array([0.02 * np.sin(0.4 * t), 0.01, 0.03 * np.cos(0.3 * t)])
+
+
+def error_state(truth, k, est):
+    """Truth minus estimate in the filter's error-state convention (attitude: q_true = q_hat ⊗ exp(dth))."""
+    dth = quat_log(quat_mul(quat_conj(est.q_BN), truth.q[k]))
+    return np.concatenate(
+        [truth.r[k] - est.r_BN_N, truth.v[k] - est.v_BN_N, dth, truth.ba[k] - est.b_a, truth.bg[k] - est.b_g]
+    )
+
+
+def make_filter(cfg, truth, rng, sig0=SIG0, offset=None):
+    """Filter initialised at truth + a draw from P0 = diag(sig0^2) (or + a given offset)."""
+    e0 = rng.standard_normal(STATE_DIM) * sig0 if offset is None else offset
+    q0 = quat_mul(truth.q[0], quat_exp(-e0[6:9]))
+    return NavFilter(
+        cfg, 0, truth.r[0] - e0[0:3], truth.v[0] - e0[3:6], q0, np.diag(sig0**2),
+        b_a=truth.ba[0] - e0[9:12], b_g=truth.bg[0] - e0[12:15],
+    )  # fmt: skip
+
+
+def slant_range(r, q, beam_B, ground=0.0):
+    d = dcm_NB(q) @ beam_B
+    return (ground - r[2]) / d[2]
+
+
+# ------------------------------------------------------------------------------------------ Jacobians
+def test_measurement_jacobians_match_finite_differences():
+    # Analytic H against central differences of the measurement models on the error-state manifold;
+    # 1e-5 relative is the truncation of a 1e-4-step central difference on these smooth models.
+    cam = nadir_camera(30.0)
+    alt = RadarAltimeter(
+        [0.2, 0.1, -1.0], 1.0, terrain=lambda x, y: 40.0 + 0.05 * x - 0.02 * y + 1e-5 * x * y
+    )
+    r = np.array([120.0, -80.0, 1500.0])
+    q = quat_exp(np.array([0.05, -0.08, 0.3]))
+    L = np.array([200.0, 50.0, 10.0])
+    _, H = cam.project(r, dcm_NB(q), L)
+    _, Ha = alt.predict(r, dcm_NB(q))
+    for j in list(range(3)) + list(range(6, 9)):
+        h = 1e-4
+        e = np.zeros(3)
+        e[j % 3] = h
+        if j < 3:
+            p = cam.project(r + e, dcm_NB(q), L)[0], alt.predict(r + e, dcm_NB(q))[0]
+            m = cam.project(r - e, dcm_NB(q), L)[0], alt.predict(r - e, dcm_NB(q))[0]
+        else:
+            qp, qm = quat_mul(q, quat_exp(e)), quat_mul(q, quat_exp(-e))
+            p = cam.project(r, dcm_NB(qp), L)[0], alt.predict(r, dcm_NB(qp))[0]
+            m = cam.project(r, dcm_NB(qm), L)[0], alt.predict(r, dcm_NB(qm))[0]
+        np.testing.assert_allclose((p[0] - m[0]) / (2 * h), H[:, j], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose((p[1] - m[1]) / (2 * h), Ha[0, j], rtol=1e-5, atol=1e-6)
+    assert np.all(H[:, 3:6] == 0) and np.all(H[:, 9:] == 0)
+
+
+def test_altimeter_range_on_a_plane_matches_closed_form():
+    # Ray-plane intersection in closed form: rho = (c + a x + b y - z) / (d_z - a d_x - b d_y).
+    a, b, c = 0.1, -0.05, 25.0
+    alt = RadarAltimeter([0.3, -0.2, -1.0], 1.0, terrain=lambda x, y: a * x + b * y + c)
+    r = np.array([300.0, -100.0, 900.0])
+    q = quat_exp(np.array([0.02, 0.05, 1.0]))
+    d = dcm_NB(q) @ alt.beam_B
+    expected = (c + a * r[0] + b * r[1] - r[2]) / (d[2] - a * d[0] - b * d[1])
+    assert alt.predict(r, dcm_NB(q))[0] == pytest.approx(expected, rel=1e-9)
+    flat = RadarAltimeter([0.0, 0.0, -1.0], 1.0, terrain=-10.0)
+    assert flat.predict(r, np.eye(3))[0] == pytest.approx(910.0, rel=1e-12)
+    assert flat.predict(r, dcm_NB(quat_exp(np.array([np.pi * 0.6, 0, 0])))) is None  # beam above horizon
+
+
+# ------------------------------------------------------------------------------------------ consistency
+def test_nees_monte_carlo_within_chi_square_bounds():
+    """Average NEES over M runs at each 0.5 s sample must lie in the two-sided 95 % chi-square band.
+
+    Truth: 20 s of manoeuvring flight at 1.5-3 km with the IMU model above, landmark fixes at 2 Hz
+    (0.5 px), altimeter at 10 Hz (1 m). For a consistent filter M * NEES_avg ~ chi2(15 M); we require
+    >= 85 % of the samples inside the 95 % band (sampling slack on 40 correlated samples) and the grand
+    mean within 15 % of 15 (its spread over 20 runs of correlated samples is ~5 %)."""
+    M, dur = 20, 20.0
+    cam = nadir_camera(60.0)
+    alt = RadarAltimeter([0.0, 0.0, -1.0], 1.0)
+    cfg = NavConfig(imu=IMU, camera=cam, altimeter=alt)
+    lm = landmark_grid(3000.0, 300.0)
+    nees = []
+    for run in range(M):
+        rng = np.random.default_rng(1000 + run)
+        truth = simulate_imu_truth(
+            rng, duration_s=dur, imu_dt_ns=DT_NS, r0=np.array([0.0, 0.0, 3000.0]), v0=np.array([10.0, 0, -50]),
+            q0=np.array([1.0, 0, 0, 0]), accel_N=accel_profile, omega_B=rate_profile, imu=IMU,
+            ba0=rng.standard_normal(3) * SIG0[9], bg0=rng.standard_normal(3) * SIG0[12],
+        )  # fmt: skip
+        nav = make_filter(cfg, truth, rng)
+        run_nees = []
+        for k, t in enumerate(truth.t_ns):
+            nav.imu(int(t), truth.f_meas[k], truth.w_meas[k])
+            if k and k % 5 == 0:
+                nav.altimeter(int(t), slant_range(truth.r[k], truth.q[k], alt.beam_B) + rng.standard_normal())
+            if k and k % 25 == 0:
+                nav.landmarks(int(t), landmark_fixes(rng, cam, truth.r[k], truth.q[k], lm, 0.5))
+                est = nav.estimate()
+                e = error_state(truth, k, est)
+                run_nees.append(float(e @ np.linalg.solve(est.P, e)))
+        assert nav.counters["landmark_rejected_chi2"] <= 2  # 1e-4 gate: ~0 false rejections expected
+        nees.append(run_nees)
+    avg = np.mean(nees, axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], STATE_DIM * M) / M
+    inside = np.mean((avg >= lo) & (avg <= hi))
+    print(
+        f"NEES avg over {M} runs: mean {avg.mean():.2f} (n=15), band [{lo:.2f}, {hi:.2f}], inside {inside:.0%}"
+    )
+    assert inside >= 0.85
+    assert abs(avg.mean() - STATE_DIM) / STATE_DIM < 0.15
+
+
+def test_converges_from_3km_initial_error_with_landmark_fixes():
+    # Under the parachute at 8 km: a 3 km horizontal error (1.5 sigma of P0's 2 km per axis) must fall
+    # to <= 15 m within 30 s of 1 Hz fixes (0.5 px at 8 km with a 30 deg camera ~ 4 m per fix, 6+ fixes per
+    # frame), and the final error must be within 3 sigma of the filter's own covariance.
+    rng = np.random.default_rng(7)
+    cam = nadir_camera(30.0)
+    cfg = NavConfig(imu=IMU, camera=cam)
+    truth = simulate_imu_truth(
+        rng, duration_s=30.0, imu_dt_ns=DT_NS, r0=np.array([0.0, 0.0, 8000.0]), v0=np.array([5.0, -3, -70]),
+        q0=quat_exp(np.array([0.02, -0.01, 0.5])), accel_N=lambda t: np.array([0, 0, 3.711]),
+        omega_B=lambda t: np.array([0.01 * np.sin(t), 0.01 * np.cos(t), 0.05]), imu=IMU,
+        ba0=np.zeros(3), bg0=np.zeros(3),
+    )  # fmt: skip
+    sig0 = SIG0.copy()
+    sig0[0:3] = [2000.0, 2000.0, 300.0]
+    sig0[3:6] = 10.0
+    offset = np.zeros(STATE_DIM)
+    offset[0:3] = [-2400.0, 1800.0, 0.0]  # 3 km
+    nav = make_filter(cfg, truth, rng, sig0=sig0, offset=offset)
+    lm = landmark_grid(6000.0, 700.0)
+    for k, t in enumerate(truth.t_ns):
+        nav.imu(int(t), truth.f_meas[k], truth.w_meas[k])
+        if k and k % 50 == 0:
+            nav.landmarks(int(t), landmark_fixes(rng, cam, truth.r[k], truth.q[k], lm, 0.5))
+    est = nav.estimate()
+    err = truth.r[-1] - est.r_BN_N
+    print(
+        f"3 km initial error -> {np.linalg.norm(err):.2f} m after 30 s; sigma {est.position_sigma_m.round(2)}"
+    )
+    assert np.linalg.norm(err) <= 15.0
+    assert np.all(np.abs(err) <= 3 * est.position_sigma_m)
+    assert nav.counters["landmark_accepted"] >= 6 * 29
+
+
+# ------------------------------------------------------------------------------------------ gating
+def _hover_filter(cfg, rng):
+    truth = simulate_imu_truth(
+        rng, duration_s=2.0, imu_dt_ns=DT_NS, r0=np.array([0.0, 0.0, 2000.0]), v0=np.zeros(3),
+        q0=np.array([1.0, 0, 0, 0]), accel_N=lambda t: np.array([0, 0, 3.711]), omega_B=lambda t: np.zeros(3),
+        imu=IMU, ba0=np.zeros(3), bg0=np.zeros(3),
+    )  # fmt: skip
+    sig0 = SIG0.copy()
+    sig0[0:3] = 2.0  # a converged filter: the 50-sigma outlier then stays inside the image
+    nav = make_filter(cfg, truth, rng, sig0=sig0, offset=np.zeros(STATE_DIM))
+    for k, t in enumerate(truth.t_ns):
+        nav.imu(int(t), truth.f_meas[k], truth.w_meas[k])
+    return nav, truth
+
+
+def test_gate_rejects_a_50_sigma_outlier_and_keeps_the_rest():
+    cam = nadir_camera(30.0)
+    cfg = NavConfig(imu=IMU, camera=cam)
+    rng = np.random.default_rng(11)
+    nav, truth = _hover_filter(cfg, rng)
+    twin, _ = _hover_filter(cfg, np.random.default_rng(11))
+    fixes = landmark_fixes(rng, cam, truth.r[-1], truth.q[-1], landmark_grid(500.0, 100.0), 0.5)
+    assert len(fixes) >= 4
+    est = nav.estimate()
+    # 50 sigma of the *innovation* (prior + pixel noise), along u
+    _, H = cam.project(est.r_BN_N, dcm_NB(est.q_BN), fixes[0].r_LN_N)
+    S = H @ est.P @ H.T + fixes[0].cov_px2
+    bad = LandmarkFix(
+        fixes[0].uv_px + np.array([50.0 * np.sqrt(S[0, 0]), 0.0]), fixes[0].r_LN_N, fixes[0].cov_px2, 99
+    )
+    res = nav.landmarks(int(truth.t_ns[-1]), [bad, *fixes[1:]])
+    assert res.accepted == len(fixes) - 1
+    assert res.rejected == ((99, "chi2"),)
+    assert nav.counters["landmark_rejected_chi2"] == 1
+    assert max(res.nis) > 2000.0  # (50 sigma)^2 = 2500 minus the other-axis share
+    # with the outlier gated out, the estimate equals processing the good fixes alone (bit for bit)
+    twin.landmarks(int(truth.t_ns[-1]), fixes[1:])
+    np.testing.assert_array_equal(nav.estimate().r_BN_N, twin.estimate().r_BN_N)
+    # an altimeter outlier of 50 sigma is gated too
+    alt_cfg = NavConfig(imu=IMU, altimeter=RadarAltimeter([0, 0, -1.0], 1.0))
+    nav2, truth2 = _hover_filter(alt_cfg, np.random.default_rng(12))
+    s = np.sqrt(nav2.estimate().P[2, 2] + 1.0)
+    assert nav2.altimeter(int(truth2.t_ns[-1]), 2000.0 + 50 * s).rejected == ((-1, "chi2"),)
+    assert nav2.altimeter(int(truth2.t_ns[-1]), 2000.3).accepted == 1
+    assert nav2.counters["altimeter_rejected_chi2"] == 1 and nav2.counters["altimeter_accepted"] == 1
+
+
+def test_fixes_outside_image_or_behind_camera_are_counted():
+    cam = nadir_camera(30.0)
+    nav, truth = _hover_filter(NavConfig(imu=IMU, camera=cam), np.random.default_rng(5))
+    t = int(truth.t_ns[-1])
+    res = nav.landmarks(
+        t,
+        [
+            LandmarkFix([600.0, 10.0], [0, 0, 0.0], np.eye(2), 1),  # u beyond the 512 px width
+            LandmarkFix([256.0, 256.0], [0, 0, 2500.0], np.eye(2), 2),  # landmark above the vehicle
+        ],
+    )
+    assert res.rejected == ((1, "outside_image"), (2, "behind_camera"))
+    assert nav.counters["landmark_rejected_outside_image"] == 1
+    assert nav.counters["landmark_rejected_behind_camera"] == 1
+
+
+# ------------------------------------------------------------------------------------------ latency
+def _descent_streams(seed, latency_ns):
+    rng = np.random.default_rng(seed)
+    cam = nadir_camera(30.0)
+    truth = simulate_imu_truth(
+        rng, duration_s=6.0, imu_dt_ns=DT_NS, r0=np.array([100.0, -50.0, 3000.0]), v0=np.array([20.0, 5, -80]),
+        q0=quat_exp(np.array([0.03, 0.02, 0.4])), accel_N=accel_profile, omega_B=rate_profile, imu=IMU,
+        ba0=np.zeros(3), bg0=np.zeros(3),
+    )  # fmt: skip
+    lm = landmark_grid(1500.0, 150.0)
+    fixes = {
+        int(truth.t_ns[k]): landmark_fixes(rng, cam, truth.r[k], truth.q[k], lm, 0.5)
+        for k in range(25, 250, 25)
+    }
+    return NavConfig(imu=IMU, camera=cam, history_ns=1_000_000_000), truth, fixes
+
+
+@pytest.mark.parametrize("latency_ns", [60_000_000, 150_000_000, 990_000_000])
+def test_delayed_fix_equals_on_time_fix(latency_ns):
+    # The same fixes, exposed at t_exp, delivered at t_exp (on time) or t_exp + latency. Re-propagation
+    # from the stored history must reproduce the on-time result to rounding (1e-9 relative, 1e-9 m).
+    cfg, truth, fixes = _descent_streams(3, latency_ns)
+    sig0 = SIG0.copy()
+    sig0[6:9] = 2e-4  # star-tracker-grade attitude: the fixes then pin position to ~1 m, not 6 m
+    on_time, late, naive = (make_filter(cfg, truth, np.random.default_rng(1), sig0=sig0) for _ in range(3))
+    pending = []
+    for k, t in enumerate(truth.t_ns):
+        t = int(t)
+        for f in (on_time, late, naive):
+            f.imu(t, truth.f_meas[k], truth.w_meas[k])
+        if t in fixes:
+            on_time.landmarks(t, fixes[t])
+            pending.append((t, t + latency_ns))
+        for t_exp, t_rx in [p for p in pending if p[1] <= t]:
+            late.landmarks(t_exp, fixes[t_exp])
+            naive.landmarks(t_rx, fixes[t_exp])  # the wrong way: stamped at reception
+            pending.remove((t_exp, t_rx))
+    assert not pending
+    a, b, c = on_time.estimate(), late.estimate(), naive.estimate()
+    assert a.t_ns == b.t_ns
+    np.testing.assert_allclose(b.r_BN_N, a.r_BN_N, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(b.v_BN_N, a.v_BN_N, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(b.q_BN, a.q_BN, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.P, a.P, rtol=1e-9, atol=1e-15)
+    assert late.counters["late_events"] == len(fixes)
+    assert late.counters["replayed_events"] >= len(fixes) * (latency_ns // DT_NS)
+    err_late = np.linalg.norm(truth.r[-1] - b.r_BN_N)
+    err_naive = np.linalg.norm(truth.r[-1] - c.r_BN_N)
+    print(
+        f"latency {latency_ns / 1e6:.0f} ms: position error {err_late:.2f} m handled, {err_naive:.2f} m naive"
+    )
+    # stamping at reception shifts each fix by ~|v| * latency (>= 4.9 m at 82 m/s and 60 ms)
+    assert err_late < 2.0
+    assert err_naive > 2.0 * err_late + 0.5 * 82.0 * latency_ns * 1e-9
+
+
+def test_fix_older_than_history_is_rejected_as_stale():
+    cfg, truth, fixes = _descent_streams(4, 0)
+    nav = make_filter(cfg, truth, np.random.default_rng(1))
+    for k, t in enumerate(truth.t_ns[:200]):
+        nav.imu(int(t), truth.f_meas[k], truth.w_meas[k])
+    t_exp = int(truth.t_ns[25])  # 3.48 s before the filter time, history is 1 s
+    res = nav.landmarks(t_exp, fixes[t_exp])
+    assert res.accepted == 0 and all(reason == "stale" for _, reason in res.rejected)
+    assert nav.counters["measurement_rejected_stale"] == 1
+
+
+# ------------------------------------------------------------------------------------------ drift
+def test_imu_only_drift_follows_the_bias():
+    """Hover, no IMU noise, an uncompensated accelerometer bias b_a and gyro bias b_g (level attitude).
+
+    Position error must follow 0.5 b_a t^2 (vertical; horizontally the gyro-bias tilt adds
+    -g_z-coupled (b_g x f) t^3 / 6), and the filter's vertical sigma must follow
+    sqrt(s_r^2 + s_v^2 t^2 + s_ba^2 t^4 / 4) from its P0 (noise densities negligible here)."""
+    quiet = ImuNoise(1e-12, 1e-12, 1e-12, 1e-12)
+    cfg = NavConfig(imu=quiet)
+    ba = np.array([0.004, -0.003, 0.002])
+    bg = np.array([2e-6, -1e-6, 5e-6])
+    T = 60.0
+    truth = simulate_imu_truth(
+        np.random.default_rng(0), duration_s=T, imu_dt_ns=DT_NS, r0=np.array([0.0, 0, 1000]),
+        v0=np.zeros(3), q0=np.array([1.0, 0, 0, 0]), accel_N=lambda t: np.array([0, 0, 3.711]),
+        omega_B=lambda t: np.zeros(3), imu=quiet, ba0=ba, bg0=bg, noise=False,
+    )  # fmt: skip
+    sig0 = np.array([5.0] * 3 + [0.1] * 3 + [1e-3] * 3 + [3e-3] * 3 + [1e-5] * 3)
+    nav = NavFilter(cfg, 0, truth.r[0], truth.v[0], truth.q[0], np.diag(sig0**2))
+    for k, t in enumerate(truth.t_ns):
+        nav.imu(int(t), truth.f_meas[k], truth.w_meas[k])
+    est = nav.estimate()
+    drift = est.r_BN_N - truth.r[-1]
+    f = np.array([0, 0, 3.711])
+    expected = 0.5 * ba * T**2 + np.cross(bg, f) * T**3 / 6.0
+    print(f"IMU-only drift after {T:.0f} s: {drift.round(3)} m, predicted {expected.round(3)} m")
+    # 0.2 % covers the first-order small-angle coupling (tilt ~ 3e-4 rad) and the midpoint integrator
+    np.testing.assert_allclose(drift, expected, rtol=2e-3)
+    s_pred = np.sqrt(sig0[2] ** 2 + sig0[5] ** 2 * T**2 + sig0[11] ** 2 * T**4 / 4)
+    assert est.position_sigma_m[2] == pytest.approx(s_pred, rel=1e-3)
+
+
+# ------------------------------------------------------------------------------------------ bad inputs
+def test_bad_inputs_raise_with_clear_messages():
+    cfg = NavConfig(imu=IMU)
+    P0 = np.diag(SIG0**2)
+    with pytest.raises(GuidanceInputError, match=r"ImuNoise\.gyro_bias_rw"):
+        ImuNoise(1e-3, 1e-4, 1e-4, -1.0)
+    with pytest.raises(GuidanceInputError, match="gate_probability"):
+        NavConfig(imu=IMU, gate_probability=1.0)
+    with pytest.raises(GuidanceInputError, match="R_BC"):
+        PinholeCamera(500, 500, 256, 256, 512, 512, R_BC=np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(GuidanceInputError, match="q_BN must be a unit quaternion"):
+        NavFilter(cfg, 0, [0, 0, 0], [0, 0, 0], [1, 0.1, 0, 0], P0)
+    bad_P = P0.copy()
+    bad_P[0, 0] = -1.0
+    with pytest.raises(GuidanceInputError, match="P0 must be positive definite"):
+        NavFilter(cfg, 0, [0, 0, 0], [0, 0, 0], [1, 0, 0, 0], bad_P)
+    with pytest.raises(GuidanceInputError, match="t0_ns must be an integer"):
+        NavFilter(cfg, 0.5, [0, 0, 0], [0, 0, 0], [1, 0, 0, 0], P0)
+    nav = NavFilter(cfg, 0, [0, 0, 100], [0, 0, 0], [1, 0, 0, 0], P0)
+    with pytest.raises(GuidanceInputError, match="f_B must be finite"):
+        nav.imu(1, [0, np.nan, 3.7], [0, 0, 0])
+    with pytest.raises(GuidanceInputError, match=r"omega_B must have shape \(3,\)"):
+        nav.imu(1, [0, 0, 3.7], [0, 0])
+    nav.imu(10, [0, 0, 3.711], [0, 0, 0])
+    with pytest.raises(GuidanceInputError, match="strictly increasing"):
+        nav.imu(10, [0, 0, 3.711], [0, 0, 0])
+    with pytest.raises(GuidanceInputError, match=r"NavConfig\.camera is None"):
+        nav.landmarks(10, [])
+    with pytest.raises(GuidanceInputError, match=r"NavConfig\.altimeter is None"):
+        nav.altimeter(10, 100.0)
+    with pytest.raises(GuidanceInputError, match="cov_px2 must be positive definite"):
+        LandmarkFix([1.0, 2.0], [0, 0, 0], [[1.0, 2.0], [2.0, 1.0]])
+    fresh = NavFilter(NavConfig(imu=IMU, altimeter=RadarAltimeter([0, 0, -1.0], 1.0)), 0, [0, 0, 100],
+                      [0, 0, 0], [1, 0, 0, 0], P0)  # fmt: skip
+    with pytest.raises(GuidanceError, match="no IMU sample yet"):
+        fresh.altimeter(5, 100.0)
