@@ -595,13 +595,10 @@ class FilterBank:
         Panels (one row per filter): ``fftshift(|IFFT2(H)|)`` of the ideal filter (its spatial impulse
         response, centred: the trained landmark's appearance, whitened by the trade-off),
         ``fftshift(Re H_coded)`` (the SLM plane as written: the coded frequency-domain values) and
-        ``fftshift(|IFFT2(H_coded)|)``. Titles give landmark, band and sector. Uses matplotlib's Agg
-        backend (no display needed). Returns the path written.
+        ``fftshift(|IFFT2(H_coded)|)``. Titles give landmark, band and sector. Renders with a bare
+        matplotlib Figure (Agg canvas; no display, no pyplot state). Returns the path written.
         """
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
-        from matplotlib.figure import Figure
+        from matplotlib.figure import Figure  # no pyplot: no global backend state, no display
 
         n = len(self) if max_filters is None else max(1, min(int(max_filters), len(self)))
         fig = Figure(figsize=(3 * 2.2, n * 2.3), dpi=dpi)

@@ -428,7 +428,8 @@ class Tracker:
                 S = Hm @ P_pred @ Hm.T + R
                 K = P_pred @ Hm.T @ np.linalg.inv(S)
                 tr.x = x_pred + K @ (np.array([u, v]) - x_pred[:2])
-                tr.P = (np.eye(4) - K @ Hm) @ P_pred
+                IKH = np.eye(4) - K @ Hm
+                tr.P = IKH @ P_pred @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive definite
                 tr.t_ns, tr.t_hit_ns = t, t
                 tr.history.append(True)
                 tr.misses = 0
