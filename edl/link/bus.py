@@ -43,13 +43,17 @@ class LinkBusConfig:
 
     def __post_init__(self):
         if not isinstance(self.interface, str) or not self.interface:
-            raise LinkError(f"LinkBusConfig.interface={self.interface!r}: expected a python-can interface name")
+            raise LinkError(
+                f"LinkBusConfig.interface={self.interface!r}: expected a python-can interface name"
+            )
         if not isinstance(self.channel, str) or not self.channel:
             raise LinkError(f"LinkBusConfig.channel={self.channel!r}: expected a non-empty channel name")
         for name in ("bitrate", "data_bitrate"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not 10_000 <= v <= 12_000_000:
-                raise LinkError(f"LinkBusConfig.{name}={v!r}: expected an integer bit rate in [10 kbit/s, 12 Mbit/s]")
+                raise LinkError(
+                    f"LinkBusConfig.{name}={v!r}: expected an integer bit rate in [10 kbit/s, 12 Mbit/s]"
+                )
         if self.data_bitrate < self.bitrate:
             raise LinkError(
                 f"LinkBusConfig.data_bitrate={self.data_bitrate}: must be >= bitrate={self.bitrate} (CAN FD BRS)"
@@ -109,5 +113,7 @@ class SimClock:
 
     def set(self, t_ns: int) -> None:
         if isinstance(t_ns, bool) or not isinstance(t_ns, int) or t_ns < self._t:
-            raise LinkError(f"SimClock.set t_ns={t_ns!r}: must be an integer >= the current time {self._t} ns")
+            raise LinkError(
+                f"SimClock.set t_ns={t_ns!r}: must be an integer >= the current time {self._t} ns"
+            )
         self._t = t_ns

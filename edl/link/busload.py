@@ -36,7 +36,9 @@ FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 def _check_len(n_bytes: int, fd: bool) -> None:
     allowed = FD_LENGTHS if fd else tuple(range(9))
     if isinstance(n_bytes, bool) or n_bytes not in allowed:
-        raise LinkError(f"n_bytes={n_bytes!r}: not a {'CAN FD' if fd else 'classic CAN'} payload length {allowed}")
+        raise LinkError(
+            f"n_bytes={n_bytes!r}: not a {'CAN FD' if fd else 'classic CAN'} payload length {allowed}"
+        )
 
 
 def classic_frame_bits(n_bytes: int, *, extended: bool = False) -> int:

@@ -27,7 +27,9 @@ def _demo(args: argparse.Namespace) -> int:
         if v is not None
     }
     if args.bus_off_ms is not None:
-        overrides["bus_off_windows"] = ((int(args.bus_off_at_ms * 1e6), int(args.bus_off_ms * 1e6)),) if args.bus_off_ms > 0 else ()
+        overrides["bus_off_windows"] = (
+            ((int(args.bus_off_at_ms * 1e6), int(args.bus_off_ms * 1e6)),) if args.bus_off_ms > 0 else ()
+        )
     faults = FaultConfig(**{**{f: getattr(base, f) for f in base.__dataclass_fields__}, **overrides})
 
     rng = np.random.default_rng(args.seed)
@@ -55,16 +57,26 @@ def _demo(args: argparse.Namespace) -> int:
         if m.frame_counter in run.truth
     ]
     if args.json:
-        print(json.dumps({"accounting": run.accounting, "gnc": run.gnc.summary(), "faults": run.faults}, indent=2))
+        print(
+            json.dumps(
+                {"accounting": run.accounting, "gnc": run.gnc.summary(), "faults": run.faults}, indent=2
+            )
+        )
     else:
         print(f"faults: {faults}")
         print(format_accounting(run.accounting))
         print(f"GN&C: {json.dumps(run.gnc.summary())}")
         if err:
-            print(f"fix error vs true drift: median {np.median(err):.3f} px, max {np.max(err):.3f} px over {len(err)} fixes")
+            print(
+                f"fix error vs true drift: median {np.median(err):.3f} px, max {np.max(err):.3f} px over {len(err)} fixes"
+            )
         if args.log:
             print(f"log written to {args.log} (replay with edl.link.replay)")
-    ok = run.accounting["moc_balanced"] and run.accounting["link_balanced"] and run.accounting.get("missing_explained", True)
+    ok = (
+        run.accounting["moc_balanced"]
+        and run.accounting["link_balanced"]
+        and run.accounting.get("missing_explained", True)
+    )
     return 0 if ok else 1
 
 
@@ -72,12 +84,16 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("link", help="the MOC <-> GN&C CAN link (demo with faults)")
     sub = p.add_subparsers(dest="link_command", metavar="SUBCOMMAND", required=True)
     d = sub.add_parser("demo", help="run MOC and GN&C nodes with faults on and print the fix accounting")
-    d.add_argument("--seconds", type=float, default=2.0, help="simulated time with video frames (default 2 s)")
+    d.add_argument(
+        "--seconds", type=float, default=2.0, help="simulated time with video frames (default 2 s)"
+    )
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--size", type=int, default=128, help="image size in px (default 128)")
     d.add_argument("--landmarks", type=int, default=20, help="filters = fixes per frame (default 20)")
     d.add_argument("--frame-period-ms", type=float, default=20.0, help="video frame period (default 20 ms)")
-    d.add_argument("--no-faults", action="store_true", help="start from a clean link instead of the combined mix")
+    d.add_argument(
+        "--no-faults", action="store_true", help="start from a clean link instead of the combined mix"
+    )
     d.add_argument("--drop", type=float, help="independent drop probability (default 0.10)")
     d.add_argument("--corrupt", type=float, help="payload corruption probability (default 0.01)")
     d.add_argument("--latency-ms", type=float)

@@ -241,7 +241,9 @@ class LinkCodec:
             try:
                 msg = self.db.get_message_by_name(name)
             except KeyError as exc:
-                raise LinkError(f"dbc_path={str(path)!r}: message {name} missing; use edl/link/moc.dbc") from exc
+                raise LinkError(
+                    f"dbc_path={str(path)!r}: message {name} missing; use edl/link/moc.dbc"
+                ) from exc
             if msg.frame_id != frame_id or msg.is_extended_frame:
                 raise LinkError(
                     f"dbc_path={str(path)!r}: {name} has id {msg.frame_id:#x}, the link expects {frame_id:#x} (11 bit)"
@@ -264,7 +266,9 @@ class LinkCodec:
             raise LinkError(f"{msg_name}.{sig_name}={value!r}: expected a real number")
         if spec.scale == 1:
             if not isinstance(value, numbers.Integral):
-                raise LinkError(f"{msg_name}.{sig_name}={value!r}: expected an integer (the signal has scale 1)")
+                raise LinkError(
+                    f"{msg_name}.{sig_name}={value!r}: expected an integer (the signal has scale 1)"
+                )
             raw = int(value)
         else:
             v = float(value)
@@ -302,8 +306,12 @@ class LinkCodec:
         elif isinstance(frame, StateHintFrame):
             name = "GNC_STATE_HINT"
         else:
-            raise LinkError(f"frame: expected one of FixFrame, CommandFrame, StatusFrame, StateHintFrame, got {frame!r}")
+            raise LinkError(
+                f"frame: expected one of FixFrame, CommandFrame, StatusFrame, StateHintFrame, got {frame!r}"
+            )
         raw = {sig: self._raw(name, sig, getattr(frame, field)) for field, sig in _FIELDS[name].items()}
+        if name == "MOC_FIX" and raw["flags"] & FIX_FLAGS_RESERVED:
+            raise LinkError(f"MOC_FIX.flags={frame.flags:#04x}: bits 4..7 are reserved and must be zero")
         if name == "GNC_STATE_HINT":
             if len(frame.q_BN) != 4:
                 raise LinkError(f"GNC_STATE_HINT.q_BN={frame.q_BN!r}: expected 4 components (w, x, y, z)")
@@ -334,7 +342,9 @@ class LinkCodec:
             raise FrameRejected(RejectReason.MALFORMED, f"{name}: error/remote frame")
         data = bytes(msg.data)
         if len(data) != self.lengths[arb]:
-            raise FrameRejected(RejectReason.MALFORMED, f"{name}: {len(data)} bytes, expected {self.lengths[arb]}")
+            raise FrameRejected(
+                RejectReason.MALFORMED, f"{name}: {len(data)} bytes, expected {self.lengths[arb]}"
+            )
         crc = data[0] | (data[1] << 8)
         want = e2e_crc(arb, data[2:])
         if crc != want:
@@ -372,7 +382,9 @@ class LinkCodec:
                 t_exposure_ns=raw["t_exposure_ns"],
             )
         if name == "MOC_STATUS":
-            return StatusFrame(**{f: raw[f] for f in StatusFrame.__slots__ if f != "mode"}, mode=Mode(raw["mode"]))
+            return StatusFrame(
+                **{f: raw[f] for f in StatusFrame.__slots__ if f != "mode"}, mode=Mode(raw["mode"])
+            )
         if name == "MOC_CMD":
             return CommandFrame(
                 seq=raw["seq"],

@@ -17,6 +17,7 @@ import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import can
 import numpy as np
 
 from edl.errors import LinkError
@@ -57,9 +58,14 @@ class LinkRun:
     measurements: list
     truth: dict  # frame_id -> (dx_px, dy_px) true drift, when the frame source provides it
     accounting: dict = field(default_factory=dict)
+    moc_state: dict = field(default_factory=dict)  # mode, bank, psr_threshold at the end of the run
+    last_status: object = None  # the last MOC_STATUS the GN&C accepted
+    fault_counts: dict = field(default_factory=dict)  # "moc" / "gnc" -> FaultyBus.counts
 
 
-def accounting(moc: MocCounters, gnc: GncStats, fault_bus: FaultyBus | None = None, fix_id: int = ID_MOC_FIX) -> dict:
+def accounting(
+    moc: MocCounters, gnc: GncStats, fault_bus: FaultyBus | None = None, fix_id: int = ID_MOC_FIX
+) -> dict:
     """Balance the fix books of one run (call after ``GncAdapter.finalize``).
 
     Returns a dict with the MOC side, the GN&C side, the per-cause attribution of missing fixes from the
@@ -85,9 +91,17 @@ def accounting(moc: MocCounters, gnc: GncStats, fault_bus: FaultyBus | None = No
             r.value: n for r, n in sorted(gnc.fix_rejected.items()) if r not in SEQ_REASONS and n
         },
     }
-    out["moc_balanced"] = moc.fixes_generated == (
-        moc.fixes_sent + moc.fixes_tx_failed + moc.fixes_unencodable + moc.fixes_overflow + moc.fixes_unaccounted
-    ) and moc.fixes_unaccounted >= 0
+    out["moc_balanced"] = (
+        moc.fixes_generated
+        == (
+            moc.fixes_sent
+            + moc.fixes_tx_failed
+            + moc.fixes_unencodable
+            + moc.fixes_overflow
+            + moc.fixes_unaccounted
+        )
+        and moc.fixes_unaccounted >= 0
+    )
     out["link_balanced"] = moc.fixes_sent == gnc.fixes_accepted + sum(rejected.values()) + gnc.missing
     if fault_bus is not None:
         cause = {
@@ -117,14 +131,19 @@ def format_accounting(acc: dict) -> str:
     if "missing_by_cause" in acc:
         c = acc["missing_by_cause"]
         lines.append(
-            f"      missing   {acc['missing']:7d} = " + " + ".join(f"{k} {v}" for k, v in c.items())
+            f"      missing   {acc['missing']:7d} = "
+            + " + ".join(f"{k} {v}" for k, v in c.items())
             + f"   [{'OK' if acc['missing_explained'] else 'MISMATCH'}]"
         )
     if acc["frame_rejects_not_seq"]:
         lines.append(
             "      fix frames rejected before the sequence check: "
             + ", ".join(f"{k} {v}" for k, v in acc["frame_rejects_not_seq"].items())
-            + (f"   [crc {'OK' if acc.get('crc_explained', True) else 'MISMATCH'}]" if "crc_explained" in acc else "")
+            + (
+                f"   [crc {'OK' if acc.get('crc_explained', True) else 'MISMATCH'}]"
+                if "crc_explained" in acc
+                else ""
+            )
         )
     return "\n".join(lines)
 
@@ -133,7 +152,7 @@ def run_link(
     processor,
     frame_source: Callable[[int], np.ndarray],
     *,
-    faults: FaultConfig = FaultConfig(),
+    faults: FaultConfig | None = None,
     gnc_faults: FaultConfig | None = None,
     seed: int = 0,
     duration_ns: int = 2_000_000_000,
@@ -142,11 +161,13 @@ def run_link(
     drain_ns: int = 400_000_000,
     hint_period_ns: int = 20_000_000,
     altitude_m: Callable[[int], float] = lambda t_ns: 2000.0,
-    bus: LinkBusConfig = LinkBusConfig(),
-    moc_config: MocConfig = MocConfig(),
-    gnc_config: GncConfig = GncConfig(),
+    bus: LinkBusConfig | None = None,
+    moc_config: MocConfig | None = None,
+    gnc_config: GncConfig | None = None,
     log_path=None,
     truth: Callable[[int], tuple[float, float]] | None = None,
+    tap: can.Listener | None = None,
+    commands: dict | None = None,
 ) -> LinkRun:
     """Run both nodes for ``duration_ns`` (+ ``drain_ns``) of simulated time; see the module docstring.
 
@@ -154,20 +175,37 @@ def run_link(
         processor: the MOC processor ``(image, t_exposure_ns) -> list[Fix]``.
         frame_source: ``frame_id -> (H, W) image``.
         faults: fault mix on the MOC's transmit side; ``gnc_faults`` on the GN&C's (None: none).
+        bus, moc_config, gnc_config: configurations (None: defaults).
         seed: seeds the fault wrappers' generators (MOC side ``seed``, GN&C side ``seed + 1``).
         log_path: record what the GN&C received to this ``.asc`` / ``.blf`` file.
         truth: ``frame_id -> (dx, dy)`` true drift, stored in the result for checks.
+        tap: a ``can.Listener`` that also gets every frame the GN&C received (tests, monitors).
+        commands: ``{t_ns: dict of GncAdapter.send_command arguments}`` sent at those times.
     """
-    for name, v in (("duration_ns", duration_ns), ("frame_period_ns", frame_period_ns), ("step_ns", step_ns),
-                    ("drain_ns", drain_ns), ("hint_period_ns", hint_period_ns)):
+    faults = faults if faults is not None else FaultConfig()
+    bus = bus if bus is not None else LinkBusConfig()
+    moc_config = moc_config if moc_config is not None else MocConfig()
+    gnc_config = gnc_config if gnc_config is not None else GncConfig()
+    commands = dict(commands or {})
+    for name, v in (
+        ("duration_ns", duration_ns),
+        ("frame_period_ns", frame_period_ns),
+        ("step_ns", step_ns),
+        ("drain_ns", drain_ns),
+        ("hint_period_ns", hint_period_ns),
+    ):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (v == 0 and name != "drain_ns"):
             raise LinkError(f"run_link {name}={v!r}: expected a positive integer number of ns")
     for name, v in (("frame_period_ns", frame_period_ns), ("hint_period_ns", hint_period_ns)):
         if v % step_ns:
-            raise LinkError(f"run_link {name}={v} is not a multiple of step_ns={step_ns}; the loop steps at step_ns")
+            raise LinkError(
+                f"run_link {name}={v} is not a multiple of step_ns={step_ns}; the loop steps at step_ns"
+            )
     clock = SimClock(0)
     channel = f"{bus.channel}-{next(_RUN_IDS)}" if bus.interface == "virtual" else bus.channel
     recorder = LinkRecorder(log_path, t0_ns=0) if log_path is not None else None
+    listeners = [x for x in (recorder, tap) if x is not None]
+    fan_out = _FanOut(listeners) if listeners else None
     frames_truth: dict[int, tuple[float, float]] = {}
     moc_raw = open_bus(bus, channel=channel)
     try:
@@ -176,10 +214,14 @@ def run_link(
         moc_raw.shutdown()
         raise
     moc_bus = FaultyBus(moc_raw, faults, np.random.default_rng(seed), clock)
-    gnc_bus = gnc_raw if gnc_faults is None else FaultyBus(gnc_raw, gnc_faults, np.random.default_rng(seed + 1), clock)
+    gnc_bus = (
+        gnc_raw
+        if gnc_faults is None
+        else FaultyBus(gnc_raw, gnc_faults, np.random.default_rng(seed + 1), clock)
+    )
     try:
         moc = MocNode(moc_bus, processor, clock, config=moc_config)
-        gnc = GncAdapter(gnc_bus, clock, config=gnc_config, recorder=recorder)
+        gnc = GncAdapter(gnc_bus, clock, config=gnc_config, recorder=fan_out)
         frame_id = 0
         for t in range(0, duration_ns + drain_ns, step_ns):
             clock.set(t)
@@ -188,6 +230,8 @@ def run_link(
                 if truth is not None:
                     frames_truth[frame_id] = truth(frame_id)
                 frame_id += 1
+            if t in commands:
+                gnc.send_command(**commands[t])
             if t % hint_period_ns == 0:
                 gnc.send_state_hint(altitude_m(t), (1.0, 0.0, 0.0, 0.0), t)
             moc.step()
@@ -199,6 +243,9 @@ def run_link(
             faults={f"{e}:{i:#x}": n for (e, i), n in sorted(moc_bus.counts.items())},
             measurements=gnc.measurements,
             truth=frames_truth,
+            moc_state={"mode": moc.mode, "bank": moc.bank, "psr_threshold": moc.psr_threshold},
+            last_status=gnc.last_status,
+            fault_counts={"moc": moc_bus.counts, "gnc": getattr(gnc_bus, "counts", None)},
         )
         run.accounting = accounting(moc.counters, gnc.stats, moc_bus)
         return run
@@ -207,6 +254,15 @@ def run_link(
             recorder.stop()
         moc_bus.shutdown()
         gnc_bus.shutdown()
+
+
+class _FanOut(can.Listener):
+    def __init__(self, listeners):
+        self.listeners = listeners
+
+    def on_message_received(self, msg: can.Message) -> None:
+        for listener in self.listeners:
+            listener.on_message_received(msg)
 
 
 # ------------------------------------------------------------------------------------ demo scene
@@ -228,7 +284,9 @@ def fourier_shift(image: np.ndarray, dx_px: float, dy_px: float) -> np.ndarray:
     return np.fft.ifft2(np.fft.fft2(image) * phase).real.astype(np.float32)
 
 
-def synthetic_scene(rng: np.random.Generator, *, size: int = 128, n_landmarks: int = 20, sigma_px: float = 10.0):
+def synthetic_scene(
+    rng: np.random.Generator, *, size: int = 128, n_landmarks: int = 20, sigma_px: float = 10.0
+):
     """Scene, landmark filters and ids for the demo.
 
     Returns:

@@ -74,7 +74,9 @@ def _windows(name: str, value) -> tuple[Window, ...]:
         raise LinkError(f"FaultConfig.{name}={value!r}: expected ((start_ns, duration_ns), ...)") from exc
     for start, dur in out:
         if start < 0 or dur <= 0:
-            raise LinkError(f"FaultConfig.{name}: window ({start}, {dur}) needs start >= 0 and duration > 0 ns")
+            raise LinkError(
+                f"FaultConfig.{name}: window ({start}, {dur}) needs start >= 0 and duration > 0 ns"
+            )
     return tuple(sorted(out))
 
 
@@ -131,12 +133,20 @@ class FaultConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise LinkError(f"FaultConfig.{name}={v!r}: expected an integer number of ns >= 0")
-        if isinstance(self.corrupt_bits_max, bool) or not isinstance(self.corrupt_bits_max, int) or self.corrupt_bits_max < 1:
-            raise LinkError(f"FaultConfig.corrupt_bits_max={self.corrupt_bits_max!r}: expected an integer >= 1")
+        if (
+            isinstance(self.corrupt_bits_max, bool)
+            or not isinstance(self.corrupt_bits_max, int)
+            or self.corrupt_bits_max < 1
+        ):
+            raise LinkError(
+                f"FaultConfig.corrupt_bits_max={self.corrupt_bits_max!r}: expected an integer >= 1"
+            )
         if not math.isfinite(self.babble_rate_hz) or self.babble_rate_hz < 0:
             raise LinkError(f"FaultConfig.babble_rate_hz={self.babble_rate_hz!r}: expected a rate >= 0 Hz")
         if not isinstance(self.babble_id, int) or not 0 <= self.babble_id <= 0x7FF:
-            raise LinkError(f"FaultConfig.babble_id={self.babble_id!r}: expected an 11-bit identifier 0..0x7FF")
+            raise LinkError(
+                f"FaultConfig.babble_id={self.babble_id!r}: expected an 11-bit identifier 0..0x7FF"
+            )
         from .busload import FD_LENGTHS
 
         if self.babble_length not in FD_LENGTHS:
@@ -190,6 +200,12 @@ class FaultyBus(can.BusABC):
     ):
         if not isinstance(inner, can.BusABC):
             raise LinkError(f"FaultyBus inner={inner!r}: expected a can.BusABC")
+        if getattr(inner, "preserve_timestamps", True) is False:
+            raise LinkError(
+                "FaultyBus inner: a virtual bus opened without preserve_timestamps=True would overwrite the "
+                "simulated delivery times with the wall clock; open it with edl.link.open_bus or pass "
+                "preserve_timestamps=True"
+            )
         if not isinstance(config, FaultConfig):
             raise LinkError(f"FaultyBus config={config!r}: expected a FaultConfig")
         if not isinstance(rng, np.random.Generator):
@@ -226,7 +242,11 @@ class FaultyBus(can.BusABC):
 
     @property
     def state(self) -> can.BusState:
-        return can.BusState.ERROR if _in_window(self.config.bus_off_windows, self.clock()) else can.BusState.ACTIVE
+        return (
+            can.BusState.ERROR
+            if _in_window(self.config.bus_off_windows, self.clock())
+            else can.BusState.ACTIVE
+        )
 
     def _check_bus_off(self, now: int) -> bool:
         off = _in_window(self.config.bus_off_windows, now) is not None

@@ -137,7 +137,9 @@ class GncConfig:
         if not 0 < self.max_abs_shift_px <= 512:
             raise LinkError(f"GncConfig.max_abs_shift_px={self.max_abs_shift_px!r}: expected (0, 512] px")
         if isinstance(self.reorder_window, bool) or not 1 <= self.reorder_window < 32768:
-            raise LinkError(f"GncConfig.reorder_window={self.reorder_window!r}: expected 1..32767 (half the seq range)")
+            raise LinkError(
+                f"GncConfig.reorder_window={self.reorder_window!r}: expected 1..32767 (half the seq range)"
+            )
         if self.first_fix_seq is not None and not 0 <= self.first_fix_seq <= 0xFFFF:
             raise LinkError(f"GncConfig.first_fix_seq={self.first_fix_seq!r}: expected None or 0..65535")
         if self.rx_time not in ("frame", "clock"):
@@ -330,7 +332,16 @@ class GncAdapter:
             st.fix_rejected[reason] += 1
             return None
         m = Measurement(
-            f.landmark_id, f.dx_px, f.dy_px, f.psr, f.t_exposure_ns, t_rx, f.frame_counter, f.seq, f.filter_slot, f.flags
+            f.landmark_id,
+            f.dx_px,
+            f.dy_px,
+            f.psr,
+            f.t_exposure_ns,
+            t_rx,
+            f.frame_counter,
+            f.seq,
+            f.filter_slot,
+            f.flags,
         )
         st.fixes_accepted += 1
         self.measurements.append(m)
@@ -414,18 +425,28 @@ class GncAdapter:
         return True
 
     def send_command(
-        self, mode: Mode, *, bank: int = 0, filter_first: int = 0, filter_count: int = 0, psr_threshold: float = 6.0
+        self,
+        mode: Mode,
+        *,
+        bank: int = 0,
+        filter_first: int = 0,
+        filter_count: int = 0,
+        psr_threshold: float = 6.0,
     ) -> bool:
         """Send MOC_CMD; False (counted in ``tx_failures``) if the bus refused it. Bad values raise LinkError."""
         self._cmd_seq = (self._cmd_seq + 1) & 0xFF
-        return self._send(CommandFrame(self._cmd_seq, Mode(mode), bank, filter_first, filter_count, psr_threshold))
+        return self._send(
+            CommandFrame(self._cmd_seq, Mode(mode), bank, filter_first, filter_count, psr_threshold)
+        )
 
     def send_state_hint(self, altitude_m: float, q_BN, t_state_ns: int) -> bool:
         """Send GNC_STATE_HINT (altitude above the site [m], q_BN scalar first, time of validity [ns])."""
         q = tuple(float(c) for c in q_BN)
         norm = sum(c * c for c in q) ** 0.5
         if len(q) != 4 or not abs(norm - 1.0) <= 1e-6:
-            raise LinkError(f"send_state_hint q_BN={q_BN!r}: expected a unit quaternion (w, x, y, z), |q| = {norm:g}")
+            raise LinkError(
+                f"send_state_hint q_BN={q_BN!r}: expected a unit quaternion (w, x, y, z), |q| = {norm:g}"
+            )
         frame = StateHintFrame(self._hint_seq, float(altitude_m), q, t_state_ns)
         self._hint_seq = (self._hint_seq + 1) & 0xFF
         return self._send(frame)

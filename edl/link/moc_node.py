@@ -106,7 +106,9 @@ class MocConfig:
         _check_int("MocConfig.max_pending_fixes", self.max_pending_fixes, 1)
         object.__setattr__(self, "initial_mode", Mode(self.initial_mode))
         if not 0.0 <= self.initial_psr_threshold <= 655.35:
-            raise LinkError(f"MocConfig.initial_psr_threshold={self.initial_psr_threshold!r}: expected [0, 655.35]")
+            raise LinkError(
+                f"MocConfig.initial_psr_threshold={self.initial_psr_threshold!r}: expected [0, 655.35]"
+            )
 
 
 @dataclass
@@ -138,7 +140,11 @@ class MocCounters:
     @property
     def fixes_unaccounted(self) -> int:
         return (
-            self.fixes_generated - self.fixes_sent - self.fixes_tx_failed - self.fixes_overflow - self.fixes_unencodable
+            self.fixes_generated
+            - self.fixes_sent
+            - self.fixes_tx_failed
+            - self.fixes_overflow
+            - self.fixes_unencodable
         )
 
 
@@ -165,7 +171,9 @@ class MocNode:
         if not isinstance(bus, can.BusABC):
             raise LinkError(f"MocNode bus={bus!r}: expected a can.BusABC")
         if not callable(processor):
-            raise LinkError(f"MocNode processor={processor!r}: expected a callable (image, t_exposure_ns) -> fixes")
+            raise LinkError(
+                f"MocNode processor={processor!r}: expected a callable (image, t_exposure_ns) -> fixes"
+            )
         self.bus = bus
         self.processor = processor
         self.clock = clock
@@ -279,7 +287,12 @@ class MocNode:
             if len(self._pending) >= self.config.max_pending_fixes:
                 self.counters.fixes_overflow += 1
                 continue
-            self._pending.append((now + (i + 1) * self.config.filter_cycle_ns, self._to_frame(fix, frame_id, t_exp, base_flags)))
+            self._pending.append(
+                (
+                    now + (i + 1) * self.config.filter_cycle_ns,
+                    self._to_frame(fix, frame_id, t_exp, base_flags),
+                )
+            )
 
     def _to_frame(self, fix: Fix, frame_id: int, t_exp: int, flags: FixFlags) -> FixFrame:
         """Quantisation-ready frame: clip to the signal ranges and flag what was clipped."""
@@ -328,7 +341,14 @@ class MocNode:
         while self._pending and self._pending[0][0] <= now:
             _, f = self._pending.popleft()
             frame = FixFrame(
-                self._fix_seq, f.frame_counter, f.landmark_id, f.dx_px, f.dy_px, f.psr, f.flags, f.filter_slot,
+                self._fix_seq,
+                f.frame_counter,
+                f.landmark_id,
+                f.dx_px,
+                f.dy_px,
+                f.psr,
+                f.flags,
+                f.filter_slot,
                 f.t_exposure_ns,
             )
             try:
@@ -400,7 +420,16 @@ class CorrelatorProcessor:
     A fix's (dx, dy) is the displacement of the filter's reference view in the frame (``Peaks.dx/dy``).
     """
 
-    def __init__(self, filters, landmark_ids, *, altitude_bands_m=None, psr_threshold: float = 6.0, chunk: int = 8, **peak_kwargs):
+    def __init__(
+        self,
+        filters,
+        landmark_ids,
+        *,
+        altitude_bands_m=None,
+        psr_threshold: float = 6.0,
+        chunk: int = 8,
+        **peak_kwargs,
+    ):
         import torch
 
         import correlator
@@ -423,7 +452,12 @@ class CorrelatorProcessor:
             prepared = correlator.prepare_filters(stack)
             k = len(prepared)
             lid = np.asarray(lid)
-            if lid.shape != (k,) or not np.issubdtype(lid.dtype, np.integer) or lid.min() < 0 or lid.max() > 0xFFFE:
+            if (
+                lid.shape != (k,)
+                or not np.issubdtype(lid.dtype, np.integer)
+                or lid.min() < 0
+                or lid.max() > 0xFFFE
+            ):
                 raise LinkError(
                     f"CorrelatorProcessor landmark_ids[{b}]: expected ({k},) integers in [0, 65534], got "
                     f"{lid.dtype} {lid.shape}"
@@ -431,7 +465,9 @@ class CorrelatorProcessor:
             if band is not None:
                 band = np.asarray(band, dtype=np.float64)
                 if band.shape != (k, 2) or not np.all(band[:, 0] <= band[:, 1]):
-                    raise LinkError(f"CorrelatorProcessor altitude_bands_m[{b}]: expected ({k}, 2) [min, max] rows")
+                    raise LinkError(
+                        f"CorrelatorProcessor altitude_bands_m[{b}]: expected ({k}, 2) [min, max] rows"
+                    )
             self.banks.append((prepared, lid.astype(np.int64), band))
         self.psr_threshold = float(psr_threshold)
         self.chunk = chunk
@@ -445,13 +481,22 @@ class CorrelatorProcessor:
     def configure(self, bank: int, filter_first: int, filter_count: int, psr_threshold: float) -> None:
         """Apply a MOC_CMD selection; raises LinkError (the node then rejects the command)."""
         if not 0 <= bank < len(self.banks):
-            raise LinkError(f"MOC_CMD.bank={bank}: this MOC holds {len(self.banks)} bank(s) (0..{len(self.banks) - 1})")
+            raise LinkError(
+                f"MOC_CMD.bank={bank}: this MOC holds {len(self.banks)} bank(s) (0..{len(self.banks) - 1})"
+            )
         k = len(self.banks[bank][0])
         if not 0 <= filter_first < k:
             raise LinkError(f"MOC_CMD.filter_first={filter_first}: bank {bank} has {k} filters (0..{k - 1})")
         if filter_count > 256:
-            raise LinkError(f"MOC_CMD.filter_count={filter_count}: at most 256 filters per window (filter_slot is 8 bit)")
-        self.bank, self.first, self.count, self.psr_threshold = bank, filter_first, filter_count, psr_threshold
+            raise LinkError(
+                f"MOC_CMD.filter_count={filter_count}: at most 256 filters per window (filter_slot is 8 bit)"
+            )
+        self.bank, self.first, self.count, self.psr_threshold = (
+            bank,
+            filter_first,
+            filter_count,
+            psr_threshold,
+        )
 
     def on_state_hint(self, hint: StateHintFrame) -> None:
         self.altitude_m = hint.altitude_m

@@ -39,9 +39,13 @@ class LinkRecorder(can.Listener):
     def __init__(self, path, t0_ns: int = 0):
         self.path = pathlib.Path(path)
         if self.path.suffix.lower() not in _SUFFIXES:
-            raise LinkError(f"LinkRecorder path={str(path)!r}: suffix must be one of {_SUFFIXES} (ASC or BLF)")
+            raise LinkError(
+                f"LinkRecorder path={str(path)!r}: suffix must be one of {_SUFFIXES} (ASC or BLF)"
+            )
         if isinstance(t0_ns, bool) or not isinstance(t0_ns, int) or t0_ns < 0 or t0_ns % 1000:
-            raise LinkError(f"LinkRecorder t0_ns={t0_ns!r}: expected a non-negative integer multiple of 1000 ns")
+            raise LinkError(
+                f"LinkRecorder t0_ns={t0_ns!r}: expected a non-negative integer multiple of 1000 ns"
+            )
         try:
             self._writer = can.Logger(str(self.path))
         except OSError as exc:
