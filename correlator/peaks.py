@@ -11,10 +11,20 @@ population standard deviation. Planes are intensities |c|² as the MOC's detecto
 [−W/2, W/2) × [−H/2, H/2): the displacement of the target in the frame relative to its place in the
 filter's reference view, +x along columns, +y along rows.
 
-**Sub-pixel.** Separable three-point fits through the peak and its neighbours on each axis, of a Gaussian
-(parabola on log-intensity) — exact for Gaussian-shaped peaks, the shape of a broadband scene's
-autocorrelation — falling back to a parabola on amplitude √I where a neighbour is not positive. The
-refinement is clipped to ±0.5 px.
+**Sub-pixel** (``subpixel=``):
+
+- ``"lanczos"`` (default): the correlation amplitude is a band-limited signal, so it is interpolated with a
+  Lanczos-8 kernel (a windowed sinc over the 17 × 17 samples around the maximum) and the interpolant's maximum
+  is searched on a 0.05-px grid over ±0.6 px, then a 0.002-px grid around the best node. The detector only
+  gives the intensity I = |c|², so the amplitude is taken as √I: exact while c keeps one sign over the kernel
+  support, which holds for the broad peaks of noise-tolerant filters (α-weighted; measured ≤ 0.03 px on
+  Fourier-shifted Mars scenes). MACE-like peaks (β-dominated, sinc-shaped, with sign-alternating lobes next
+  to the peak) lose that sign and are located to ~0.2 px.
+- ``"fit"``: separable three-point fit of a Gaussian (parabola on log-intensity) through the maximum and its
+  neighbours on each axis; exact for Gaussian peaks, cheaper, biased up to ~0.2 px on sharp peaks.
+- ``"none"``: integer positions.
+
+Refinements are clipped to ±0.6 px of the integer maximum.
 
 **Top-k** peaks are found greedily: after each maximum a ``(2·min_separation+1)²`` square around it is
 suppressed before the next search.
@@ -89,7 +99,32 @@ def _subpixel(f_m: torch.Tensor, f_0: torch.Tensor, f_p: torch.Tensor) -> torch.
     den_p = am - 2 * a0 + ap
     off_p = 0.5 * (am - ap) / torch.where(den_p.abs() > 1e-12, den_p, torch.full_like(den_p, -1e-12))
     off = torch.where(pos, off_g, off_p)
-    return off.clamp(-0.5, 0.5)
+    return off.clamp(-0.6, 0.6)
+
+
+_LANCZOS_A = 8
+_COARSE = np.linspace(-0.6, 0.6, 25)  # 0.05 px
+_FINE = np.linspace(-0.05, 0.05, 51)  # 0.002 px
+
+
+def _lanczos(d: np.ndarray, a: int) -> np.ndarray:
+    return np.sinc(d) * np.sinc(d / a) * (np.abs(d) < a)
+
+
+def _lanczos_refine(win_amp: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray]:
+    """Maximum of the Lanczos-a interpolant of (P, 2a+1, 2a+1) amplitude windows → (ox, oy) offsets (P,)."""
+    k = np.arange(-a, a + 1)
+    L = _lanczos(_COARSE[:, None] - k[None, :], a)  # (25, 2a+1)
+    U = L @ win_amp @ L.T  # (P, 25, 25)
+    P = win_amp.shape[0]
+    flat = U.reshape(P, -1).argmax(axis=1)
+    oy = _COARSE[flat // len(_COARSE)]
+    ox = _COARSE[flat % len(_COARSE)]
+    Ly = _lanczos((oy[:, None] + _FINE[None, :])[:, :, None] - k[None, None, :], a)  # (P, 51, 2a+1)
+    Lx = _lanczos((ox[:, None] + _FINE[None, :])[:, :, None] - k[None, None, :], a)
+    U2 = Ly @ win_amp @ Lx.transpose(0, 2, 1)  # (P, 51, 51)
+    flat2 = U2.reshape(P, -1).argmax(axis=1)
+    return ox + _FINE[flat2 % len(_FINE)], oy + _FINE[flat2 // len(_FINE)]
 
 
 def _peaks_at(
@@ -100,6 +135,7 @@ def _peaks_at(
     H: int,
     W: int,
     amplitude: bool = False,
+    subpixel: str = "lanczos",
 ):
     """PSR and sub-pixel for planes3 (P, H, W) at flat indices idx (P,). Returns tensors of shape (P,).
 
@@ -120,8 +156,19 @@ def _peaks_at(
     def at(dr, dc):  # neighbours for the sub-pixel fit (wrapping)
         return gather((((r + dr) % H) * W + (c + dc) % W)[:, None])[:, 0]
 
-    ox = _subpixel(at(0, -1), peak, at(0, 1))
-    oy = _subpixel(at(-1, 0), peak, at(1, 0))
+    a = min(_LANCZOS_A, (min(H, W) - 1) // 2)
+    if subpixel == "lanczos" and a >= 2:
+        o = _offsets(a, dev)
+        widx = ((r[:, None, None] + o[None, :, None]) % H) * W + (c[:, None, None] + o[None, None, :]) % W
+        w = gather(widx.reshape(len(idx), -1)).double().clamp_min(0).sqrt()
+        ox_np, oy_np = _lanczos_refine(w.reshape(len(idx), 2 * a + 1, 2 * a + 1).cpu().numpy(), a)
+        ox = torch.from_numpy(ox_np).to(device=dev, dtype=torch.float32)
+        oy = torch.from_numpy(oy_np).to(device=dev, dtype=torch.float32)
+    elif subpixel in ("fit", "lanczos"):
+        ox = _subpixel(at(0, -1), peak, at(0, 1))
+        oy = _subpixel(at(-1, 0), peak, at(1, 0))
+    else:
+        ox = oy = torch.zeros(len(idx), device=dev)
     if sidelobe is None:
         inten = flat.double() ** 2 if amplitude else flat.double()
         total = inten.sum(dim=1)
@@ -176,6 +223,11 @@ def _validate_windows(H: int, W: int, k, exclusion, sidelobe, min_separation):
     return k, exclusion, sidelobe, sep
 
 
+def _check_subpixel(subpixel) -> None:
+    if subpixel not in ("lanczos", "fit", "none"):
+        raise CorrelatorError(f"subpixel={subpixel!r}: use 'lanczos' (default), 'fit' or 'none'")
+
+
 def _valid(psr: torch.Tensor, psr_threshold) -> torch.Tensor:
     if psr_threshold is None:
         return torch.ones_like(psr, dtype=torch.bool)
@@ -185,7 +237,12 @@ def _valid(psr: torch.Tensor, psr_threshold) -> torch.Tensor:
 
 
 def peaks_of_amplitude(
-    amp: np.ndarray, *, exclusion: int = 5, sidelobe: int | None = 20, psr_threshold: float | None = None
+    amp: np.ndarray,
+    *,
+    exclusion: int = 5,
+    sidelobe: int | None = 20,
+    psr_threshold: float | None = None,
+    subpixel: str = "lanczos",
 ) -> Peaks:
     """Hot-path single peak of real *amplitude* planes ``amp`` (P, H, W) float32 (CPU numpy, not copied).
 
@@ -194,13 +251,16 @@ def peaks_of_amplitude(
     """
     P, H, W = amp.shape
     _, exclusion, sidelobe, _ = _validate_windows(H, W, 1, exclusion, sidelobe, None)
+    _check_subpixel(subpixel)
     flat = amp.reshape(P, -1)
     i_max = np.argmax(flat, axis=1)
     i_min = np.argmin(flat, axis=1)
     rows = np.arange(P)
     idx = np.where(np.abs(flat[rows, i_min]) > np.abs(flat[rows, i_max]), i_min, i_max)
     t = torch.from_numpy(amp)
-    dx, dy, psr, peak, r, c = _peaks_at(t, torch.from_numpy(idx), exclusion, sidelobe, H, W, amplitude=True)
+    dx, dy, psr, peak, r, c = _peaks_at(
+        t, torch.from_numpy(idx), exclusion, sidelobe, H, W, amplitude=True, subpixel=subpixel
+    )
     return Peaks(dx=dx, dy=dy, psr=psr, peak=peak, valid=_valid(psr, psr_threshold), row=r, col=c)
 
 
@@ -212,6 +272,7 @@ def find_peaks(
     sidelobe: int | None = 20,
     min_separation: int | None = None,
     psr_threshold: float | None = None,
+    subpixel: str = "lanczos",
 ) -> Peaks:
     """Locate the strongest peak(s) of correlation planes and score them by PSR.
 
@@ -222,6 +283,7 @@ def find_peaks(
         sidelobe: half-width of the sidelobe window (px); default 20 → 41 × 41; None = whole plane.
         min_separation: half-width of the suppression square between top-k peaks; default = exclusion.
         psr_threshold: PSR below which a peak is "no target" (``valid`` False); None = all valid.
+        subpixel: "lanczos" (default), "fit" or "none" (see module docs).
 
     Returns:
         :class:`Peaks` with fields of shape (B, K) for k = 1 or (B, K, k), batch dims as given
@@ -237,6 +299,7 @@ def find_peaks(
     t = t.to(torch.float32) if t.dtype != torch.float32 else t
     H, W = t.shape[-2:]
     k, exclusion, sidelobe, sep = _validate_windows(H, W, k, exclusion, sidelobe, min_separation)
+    _check_subpixel(subpixel)
     batch = t.shape[:-2]
     p3 = t.reshape(-1, H, W).contiguous()
     flat = p3.reshape(p3.shape[0], -1)
@@ -244,7 +307,7 @@ def find_peaks(
     work = flat
     for j in range(k):
         idx = _argmax_flat(work).to(t.device)
-        outs.append(_peaks_at(p3, idx, exclusion, sidelobe, H, W))
+        outs.append(_peaks_at(p3, idx, exclusion, sidelobe, H, W, subpixel=subpixel))
         if j + 1 < k:
             if work is flat:
                 work = flat.clone()

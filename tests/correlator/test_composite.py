@@ -1,0 +1,59 @@
+"""Issue bar: a composite OT-MACH filter over ±15° rotation and ±10 % scale finds held-out views (random angle,
+scale and shift in that range, with noise) within 2 px in ≥ 95 % of trials and beats a single-view matched
+filter; coded on the seed's 8-bit real SLM (MED + histogram stretch) within 2 px in ≥ 85 %."""
+
+import numpy as np
+import pytest
+import torch
+from scene import mars_scene
+
+import correlator as c
+from correlator.slm import SLM, encode_filter
+from correlator.tuning import tune_tradeoff
+from correlator.views import random_views, training_views
+
+N = 256
+TRIALS = 80
+
+
+@pytest.fixture(scope="module")
+def setup():
+    ref = mars_scene(N, seed=21)
+    rng = np.random.default_rng(2024)
+    # training grid: 1.5-degree and 3.3 % steps over the range (a 2.5-degree / 5 % grid reached 92.5 %)
+    train = training_views(ref, np.linspace(-15, 15, 21), np.linspace(0.9, 1.1, 7))
+    val = random_views(ref, 16, shift_range_px=(-10, 10), generator=rng)
+    tuned = tune_tradeoff(train.images, val.images, val.truth_px, generator=rng)
+    # held-out: fresh seed, independent of training and validation draws
+    test = random_views(ref, TRIALS, shift_range_px=(-30, 30), generator=np.random.default_rng(77))
+    g = torch.Generator().manual_seed(5)
+    # detector noise: 10 % of the scene's standard deviation (SNR 10 per pixel)
+    noisy = test.images + 0.1 * float(test.images.std()) * torch.randn(test.images.shape, generator=g)
+    return ref, tuned, test, noisy
+
+
+def hit_rate(peaks, truth, tol=2.0) -> float:
+    err = np.hypot(peaks.dx[:, 0].numpy() - truth[:, 0], peaks.dy[:, 0].numpy() - truth[:, 1])
+    return float(np.mean(err <= tol))
+
+
+def test_composite_finds_held_out_views_and_beats_matched_filter(setup):
+    ref, tuned, test, noisy = setup
+    composite = hit_rate(c.match(noisy, tuned.filter), test.truth_px)
+    single = hit_rate(c.match(noisy, c.otmach(ref, 1.0, 0.0, 0.0)), test.truth_px)
+    print(
+        f"composite hit rate {composite:.3f} (alpha,beta,gamma={tuned.alpha},{tuned.beta},{tuned.gamma}); "
+        f"single-view matched filter {single:.3f}"
+    )
+    assert composite >= 0.95
+    assert composite > single + 0.2
+
+
+def test_eight_bit_real_slm_med_and_stretch_keeps_85_percent(setup):
+    _, tuned, test, noisy = setup
+    coded, info = encode_filter(tuned.filter, SLM.bipolar_real(8), stretch_k=3.0)
+    codes = coded.real.numpy() * 127
+    assert np.allclose(codes, np.round(codes), atol=1e-3) and np.abs(codes).max() <= 127  # on the SLM's codes
+    rate = hit_rate(c.match(noisy, coded), test.truth_px)
+    print(f"8-bit real SLM (MED + 3-sigma stretch) hit rate {rate:.3f}, info {info}")
+    assert rate >= 0.85

@@ -1,0 +1,106 @@
+"""Ideal correlator: sub-pixel shift recovery, agreement with scikit-image, fast/slow path equality, errors."""
+
+import numpy as np
+import pytest
+import torch
+from scene import mars_scene
+from scipy.ndimage import fourier_shift
+from skimage.registration import phase_cross_correlation
+
+import correlator as c
+from correlator.correlate import _ideal, prepare_filters
+from correlator.errors import CorrelatorError
+
+SHIFTS = [(0.3, -0.7), (2.25, 5.5), (-10.4, 3.1), (17.8, -23.45), (0.0, 0.0), (-0.5, 0.5)]
+
+
+def shifted(img: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    """Exact band-limited sub-pixel shift (Fourier shift theorem), +dx along columns, +dy along rows."""
+    return np.fft.ifft2(fourier_shift(np.fft.fft2(img), (dy, dx))).real.astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return mars_scene(256, seed=3)
+
+
+@pytest.mark.parametrize("dx,dy", SHIFTS)
+def test_known_subpixel_shift_recovered_within_0p05px(scene, dx, dy):
+    # Issue bar: a Fourier-injected sub-pixel shift is recovered within 0.05 px by the ideal correlator.
+    H = c.otmach(scene, 1.0, 0.0, 0.0)
+    p = c.find_peaks(c.correlate(shifted(scene, dx, dy), H))
+    assert abs(float(p.dx) - dx) <= 0.05
+    assert abs(float(p.dy) - dy) <= 0.05
+
+
+@pytest.mark.parametrize("dx,dy", SHIFTS[:4])
+def test_agrees_with_scikit_image_within_0p1px(scene, dx, dy):
+    # Independent method: scikit-image's upsampled phase correlation (Guizar-Sicairos 2008), 1/100 px.
+    moved = shifted(scene, dx, dy)
+    ref_shift, _, _ = phase_cross_correlation(moved, scene, upsample_factor=100)  # (row, col) moved - ref
+    H = c.otmach(scene, 1.0, 0.0, 0.0)
+    p = c.match(moved, H)
+    assert abs(float(p.dy) - ref_shift[0]) <= 0.1
+    assert abs(float(p.dx) - ref_shift[1]) <= 0.1
+
+
+def test_match_equals_correlate_then_find_peaks(scene):
+    # The FFTW/amplitude hot path must give the same peaks as the reference path (float32 rounding).
+    views = np.stack([shifted(scene, d, -d / 2) for d in (0.0, 3.3, -7.6)])
+    bank = torch.stack([c.otmach(np.roll(scene, s, axis=1), 1.0, 0.01 * s, 0.0) for s in range(5)])
+    fast = c.match(views, bank, chunk=2)
+    ref = c.find_peaks(c.correlate(views, bank))
+    assert fast.dx.shape == (3, 5)
+    torch.testing.assert_close(fast.dx, ref.dx, atol=1e-3, rtol=0)
+    torch.testing.assert_close(fast.dy, ref.dy, atol=1e-3, rtol=0)
+    torch.testing.assert_close(fast.psr, ref.psr, rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(fast.peak, ref.peak, rtol=1e-4, atol=0)
+
+
+def test_hermitian_half_spectrum_path_equals_full_complex_path(scene):
+    H = c.otmach(scene, 1.0, 0.1, 0.5)
+    bank = prepare_filters(H)
+    assert bank.hermitian  # OT-MACH of real views has a real spatial response
+    x = c.DEFAULT_PREPROCESS(torch.from_numpy(shifted(scene, 1.5, 2.5))[None])
+    full = prepare_filters(H * torch.exp(torch.tensor(0.0j)))  # same values ...
+    full = type(full)(full.full, None, False)  # ... forced through the complex path
+    torch.testing.assert_close(_ideal(x, bank), _ideal(x, full), rtol=1e-4, atol=1e-6)
+
+
+def test_non_hermitian_filter_uses_complex_path_and_matches_numpy(scene):
+    rng = np.random.default_rng(0)
+    H = (rng.standard_normal((256, 256)) + 1j * rng.standard_normal((256, 256))).astype(np.complex64)
+    frame = scene
+    planes = c.correlate(frame, H[None])
+    x = c.DEFAULT_PREPROCESS(torch.from_numpy(frame)[None])[0].numpy().astype(np.float64)
+    ref = np.abs(np.fft.ifft2(np.fft.fft2(x) * H)) ** 2
+    np.testing.assert_allclose(planes[0, 0].numpy(), ref, rtol=2e-3, atol=1e-6 * ref.max())
+
+
+def test_shapes_and_batching(scene):
+    frames = np.stack([scene, scene[::-1].copy()])
+    bank = torch.stack([c.otmach(scene, 1, 0, 0)] * 3)
+    assert c.correlate(frames, bank).shape == (2, 3, 256, 256)
+    p = c.match(frames, bank, chunk=2, psr_threshold=5.0)
+    assert p.psr.shape == (2, 3) and p.valid.dtype == torch.bool
+    assert bool(p.valid[0].all())
+
+
+@pytest.mark.parametrize(
+    "frames,filters,match_msg",
+    [
+        (np.full((32, 32), np.nan, np.float32), np.ones((1, 32, 32), np.complex64), "NaN"),
+        (np.zeros((2, 3, 32, 32), np.float32), np.ones((1, 32, 32), np.complex64), "rank"),
+        (np.zeros((32, 32), np.float32), np.ones((1, 16, 16), np.complex64), "synthesize the filters"),
+        (np.zeros((32, 32), np.complex64), np.ones((1, 32, 32), np.complex64), "real-valued"),
+        (np.zeros((32, 32), np.float32), np.ones((2, 1, 32, 32), np.complex64), "filters"),
+    ],
+)
+def test_bad_input_raises_clear_error(frames, filters, match_msg):
+    with pytest.raises(CorrelatorError, match=match_msg):
+        c.correlate(frames, filters)
+
+
+def test_bad_chunk_rejected(scene):
+    with pytest.raises(CorrelatorError, match="chunk"):
+        c.match(scene, c.otmach(scene, 1, 0, 0), chunk=0)

@@ -1,0 +1,84 @@
+"""Trade-off tuning: candidate grid, metric definition, choice on a validation split, user metrics."""
+
+import numpy as np
+import pytest
+import torch
+from scene import mars_scene
+
+import correlator as c
+from correlator.errors import CorrelatorError
+from correlator.tuning import candidate_weights, psr_height_metric, split_views, tune_tradeoff
+from correlator.views import random_views, training_views
+
+
+@pytest.fixture(scope="module")
+def data():
+    ref = mars_scene(128, seed=8)
+    views = training_views(ref, np.linspace(-15, 15, 11), [0.9, 1.0, 1.1])
+    tr, va = split_views(len(views), 0.25, np.random.default_rng(0))
+    return ref, views.subset(tr), views.subset(va)
+
+
+def test_candidate_grid():
+    w = candidate_weights()
+    assert len(w) == 5**3 - 4**3  # every triple over 5 levels whose max is 1
+    assert {(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)} <= set(w)
+    with pytest.raises(CorrelatorError, match="levels"):
+        candidate_weights((0.0, 0.5))
+
+
+def test_chosen_weights_maximise_metric_and_filter_matches_otmach(data):
+    _, tr, va = data
+    r = tune_tradeoff(tr.images, va.images, va.truth_px, generator=np.random.default_rng(1))
+    assert r.metric == max(row[3] for row in r.table)
+    torch.testing.assert_close(r.filter, c.otmach(tr.images, r.alpha, r.beta, r.gamma), rtol=1e-4, atol=1e-5)
+    pure = {row[:3]: row[3] for row in r.table if sorted(row[:3]) == [0.0, 0.0, 1.0]}
+    assert all(r.metric >= v for v in pure.values())
+
+
+def test_metric_definition():
+    # J = hit_rate * median PSR * median sqrt(peak), checked on hand-made peaks.
+    P = c.Peaks(
+        dx=torch.tensor([[0.5], [3.0], [0.0]]),
+        dy=torch.tensor([[0.0], [0.0], [1.0]]),
+        psr=torch.tensor([[10.0], [20.0], [30.0]]),
+        peak=torch.tensor([[0.25], [0.64], [1.0]]),
+        valid=torch.ones(3, 1, dtype=torch.bool),
+        row=torch.zeros(3, 1, dtype=torch.long),
+        col=torch.zeros(3, 1, dtype=torch.long),
+    )
+    J, hit, psr, amp = psr_height_metric(P, np.zeros((3, 2)), tol_px=2.0)
+    assert hit == pytest.approx(2 / 3) and psr == 20.0 and amp == pytest.approx(0.8)
+    assert pytest.approx(2 / 3 * 20.0 * 0.8) == J
+
+
+def test_user_metric_callable(data):
+    _, tr, va = data
+    # prefer the largest median PSR regardless of height: must pick the MACE-like end of the grid
+    r = tune_tradeoff(
+        tr.images, va.images, va.truth_px, metric=lambda p, t: float(p.psr.median()), noise_rel=0.0
+    )
+    best = max(r.table, key=lambda row: row[3])
+    assert (r.alpha, r.beta, r.gamma) == best[:3]
+    assert r.beta == 1.0
+
+
+def test_tuned_filter_generalises_to_held_out_views(data):
+    ref, tr, va = data
+    r = tune_tradeoff(tr.images, va.images, va.truth_px, generator=np.random.default_rng(2))
+    test = random_views(ref, 30, shift_range_px=(-10, 10), generator=np.random.default_rng(9))
+    p = c.match(test.images, r.filter)
+    err = np.hypot(p.dx[:, 0].numpy() - test.truth_px[:, 0], p.dy[:, 0].numpy() - test.truth_px[:, 1])
+    assert np.mean(err <= 2) >= 0.9
+
+
+def test_errors(data):
+    _, tr, va = data
+    with pytest.raises(CorrelatorError, match="generator"):
+        tune_tradeoff(tr.images, va.images, noise_rel=0.1, generator=None)
+    with pytest.raises(CorrelatorError, match="metric"):
+        tune_tradeoff(tr.images, va.images, metric="best", noise_rel=0.0)
+    with pytest.raises(CorrelatorError, match="same size"):
+        tune_tradeoff(tr.images, va.images[:, :64, :64], noise_rel=0.0)
+    with pytest.raises(CorrelatorError, match="val_fraction"):
+        split_views(10, 1.5, np.random.default_rng(0))
