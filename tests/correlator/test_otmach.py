@@ -135,6 +135,9 @@ def test_gradcheck_through_synthesis_and_correlation():
     assert torch.autograd.gradcheck(f, (w, train.requires_grad_()), eps=1e-6, atol=1e-5)
 
 
+_RNG = np.random.default_rng(123)
+
+
 @pytest.mark.parametrize(
     "train,kw,msg",
     [
@@ -142,11 +145,11 @@ def test_gradcheck_through_synthesis_and_correlation():
         (np.full((2, 16, 16), np.nan), {}, "NaN"),
         (np.zeros((2, 2, 16, 16)), {}, "rank"),
         (np.ones((2, 16, 16)), {}, "no spectral content"),
-        (np.random.rand(2, 16, 16), {"alpha": -1.0}, "alpha"),
-        (np.random.rand(2, 16, 16), {"alpha": 0.0, "beta": 0.0, "gamma": 0.0}, "all 0"),
-        (np.random.rand(2, 16, 16), {"noise_psd": np.ones((8, 8))}, "noise_psd"),
-        (np.random.rand(2, 16, 16), {"noise_psd": -np.ones((16, 16))}, "negative"),
-        (np.random.rand(2, 4, 4), {}, "too small"),
+        (_RNG.random((2, 16, 16)), {"alpha": -1.0}, "alpha"),
+        (_RNG.random((2, 16, 16)), {"alpha": 0.0, "beta": 0.0, "gamma": 0.0}, "all 0"),
+        (_RNG.random((2, 16, 16)), {"noise_psd": np.ones((8, 8))}, "noise_psd"),
+        (_RNG.random((2, 16, 16)), {"noise_psd": -np.ones((16, 16))}, "negative"),
+        (_RNG.random((2, 4, 4)), {}, "too small"),
     ],
 )
 def test_bad_input(train, kw, msg):
