@@ -24,7 +24,9 @@ the solver, warm-started from the previous plan shifted to the current time.
 MPC (:meth:`PoweredDescentGuidance.step`): re-solve from the navigation estimate every
 ``solve_period_ns`` until the time-to-go drops below ``freeze_tgo_s`` (then the last plan is flown to
 touchdown; re-solving a vanishing horizon is ill-conditioned). Between solves the command is the plan's
-acceleration times the current mass. A failed solve (:class:`GuidanceSolveError`, Ipopt status checked and
+acceleration times the current mass, plus a plan-tracking correction: the ZEM/ZEV law applied to the
+deviation from the planned state, ``-6 dr / tau^2 - 4 dv / tau`` with ``tau = max(t_go, tracking floor)``
+(zero right after a solve, it nulls disturbances accrued since, and in the frozen terminal phase). A failed solve (:class:`GuidanceSolveError`, Ipopt status checked and
 the solution's constraint residual verified) is counted by reason and falls back to the previous plan
 shifted to the current time, or, if none, to the closed-form ZEM/ZEV law (Guo, Hawkins & Wie 2013,
 *Applications of generalized zero-effort-miss/zero-effort-velocity feedback guidance algorithm*, JGCD 36(3)):
@@ -69,6 +71,8 @@ class GuidanceConfig:
     tf_min_s / tf_max_s: bounds on the free time of flight (s).
     solve_period_ns: MPC re-solve period (ns). freeze_tgo_s: stop re-solving below this time-to-go (s).
     length_scale_m: length unit of the scaled problem (m).
+    tracking_tgo_floor_s: floor on the time-to-go in the plan-tracking feedback gains (s); 0 disables the
+    feedback (pure open-loop plan between solves).
     ipopt_max_iter / ipopt_tol: Ipopt iteration limit and tolerance. constraint_tol: accepted residual of the
     returned solution in scaled units (checked independently of Ipopt's status).
     """
@@ -87,6 +91,7 @@ class GuidanceConfig:
     solve_period_ns: int = 1_000_000_000
     freeze_tgo_s: float = 3.0
     length_scale_m: float = 1000.0
+    tracking_tgo_floor_s: float = 1.0
     ipopt_max_iter: int = 300
     ipopt_tol: float = 1e-8
     constraint_tol: float = 1e-6
@@ -193,6 +198,13 @@ class PoweredDescentPlan:
     def fuel_kg(self) -> float:
         """Planned propellant use (kg)."""
         return float(self.m_kg[0] - self.m_kg[-1])
+
+    def state_at(self, t_ns: int, gravity_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Planned position (m) and velocity (m/s) at ``t_ns`` (exact under the held acceleration)."""
+        k = self.interval_at(t_ns)
+        tau = (t_ns - self.t0_ns) * _NS - k * self.dt_s
+        a = self.u_N[k] + gravity_N
+        return self.r_N[k] + self.v_N[k] * tau + 0.5 * a * tau * tau, self.v_N[k] + a * tau
 
     def interval_at(self, t_ns: int) -> int:
         """Index of the interval containing ``t_ns`` (clamped to [0, N-1])."""
@@ -559,7 +571,12 @@ class PoweredDescentGuidance:
             if t >= plan.t_end_ns:
                 return self._command(t, -m * c.gravity_N, 0, "touchdown")
             source = "plan_fallback" if self._plan_is_fallback else "plan"
-            return self._command(t, m * plan.u_N[plan.interval_at(t)], plan.t_end_ns - t, source)
+            a = plan.u_N[plan.interval_at(t)].copy()
+            if c.tracking_tgo_floor_s > 0.0:
+                r_p, v_p = plan.state_at(t, c.gravity_N)
+                tau = max((plan.t_end_ns - t) * _NS, c.tracking_tgo_floor_s)
+                a += -6.0 * (r - r_p) / tau**2 - 4.0 * (v - v_p) / tau
+            return self._command(t, m * a, plan.t_end_ns - t, source)
         # no plan has ever been solved: closed-form ZEM/ZEV with a consistent time-to-go
         r_rel = r - self.target_N
         if self._zem_t_end_ns is None:
