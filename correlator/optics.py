@@ -92,11 +92,10 @@ def _int(value, name: str, lo: int, hi: int, hint: str = "") -> int:
     return int(value)
 
 
-def _contrast(value, name: str):
-    if value is None:
-        return
-    v = _num(value, name, lo=1.0, lo_open=True, hint="amplitude contrast ratio > 1, None or inf = ideal")
-    del v
+def _contrast(value, name: str) -> None:
+    """A contrast ratio is None/inf (ideal) or a finite amplitude ratio > 1."""
+    if value is not None:
+        _num(value, name, lo=1.0, lo_open=True, hint="amplitude contrast ratio > 1; None or inf = ideal")
 
 
 # ===================================================================== stage configs
@@ -236,19 +235,14 @@ class Detector:
 
     def __post_init__(self):
         if self.electrons_per_unit is None:
-            others = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "electrons_per_unit"}
-            set_ = [
-                k
-                for k, v in others.items()
-                if v
-                != {
-                    "full_well_e": None,
-                    "shot_noise": False,
-                    "read_noise_e": 0.0,
-                    "dark_e": 0.0,
-                    "bits": None,
-                }[k]
-            ]
+            defaults = {
+                "full_well_e": None,
+                "shot_noise": False,
+                "read_noise_e": 0.0,
+                "dark_e": 0.0,
+                "bits": None,
+            }
+            set_ = [k for k, v in defaults.items() if getattr(self, k) != v]
             if set_:
                 raise CorrelatorError(
                     f"detector: {', '.join(set_)} set but detector.electrons_per_unit is None; give the "
@@ -464,7 +458,7 @@ class OpticalModel:
             raise CorrelatorError(
                 f"x_pre: expected real (B, H, W) preprocessed frames, got {tuple(x.shape)} {x.dtype}"
             )
-        check_finite(x, "x_pre")
+        _check_finite_fast(x, "x_pre")
         f = as_tensor(filters, "filters", device=x.device)
         if f.ndim != 3:
             raise CorrelatorError(
@@ -475,7 +469,7 @@ class OpticalModel:
                 f"filters are {tuple(f.shape[-2:])} but frames are {tuple(x.shape[-2:])}; synthesize the filters "
                 "at the frame size"
             )
-        check_finite(f, "filters")
+        _check_finite_fast(f, "filters")
         x = x.to(torch.float32)
         f = f.to(torch.complex64)
         B, K = x.shape[0], f.shape[0]
@@ -493,6 +487,15 @@ class OpticalModel:
             inten = c.real * c.real + c.imag * c.imag
             out[:, s : s + self.chunk] = self.detect(inten, generator)
         return out
+
+
+def _check_finite_fast(t: torch.Tensor, name: str) -> None:
+    """Exact NaN/inf check at the cost of one sum: a sum of finite values is finite unless it overflows,
+    and only then (or for a real NaN/inf) the element-wise check runs. ``isfinite`` on complex tensors is
+    ~20-60x slower than this on a CPU (8 x 512² complex64: ~50 ms vs ~3 ms)."""
+    r = torch.view_as_real(t.resolve_conj()) if t.is_complex() else t
+    if t.numel() == 0 or not bool(torch.isfinite(r.sum())):
+        check_finite(r, name)
 
 
 def _stage_from_dict(cls, d, name: str):

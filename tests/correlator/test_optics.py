@@ -373,6 +373,12 @@ def test_bad_inputs_to_correlate(scene):
         om.correlate(x, H[:, :32, :32])
     with pytest.raises(CorrelatorError, match="NaN"):
         om.correlate(x * math.nan, H)
+    bad = H.clone()
+    bad[0, 3, 4] = complex(math.inf, 0.0)
+    with pytest.raises(CorrelatorError, match=r"filters: contains 1 NaN/inf"):
+        om.correlate(x, bad)
+    with pytest.raises(CorrelatorError, match=r"filters: contains 1 NaN/inf"):
+        om.correlate(x, torch.conj(bad))  # lazily conjugated tensors are checked too
     with pytest.raises(SLMError, match="unknown"):
         FilterSLM(slm={"type": "hologram"})
 

@@ -349,3 +349,15 @@ def test_encode_filter_other_slms_localise(otmach_case, spec):
     p = correlator.find_peaks(correlator.correlate(frame[None], Hc[None]))
     assert abs(float(p.dx[0, 0]) + 5) < 0.5 and abs(float(p.dy[0, 0]) - 7) < 0.5
     assert 0 < info["metric"] <= 1
+
+
+def test_encode_filter_batched_equals_one_by_one(otmach_case):
+    H, _, _ = otmach_case
+    Hs = torch.stack([H, torch.roll(H, 1, -1)])
+    slm = SLM.bipolar_real(8)
+    Hc, info = encode_filter(Hs, slm)
+    assert Hc.shape == Hs.shape and info["sigma"].shape == (2,)
+    for k in range(2):
+        Hk, ik = encode_filter(Hs[k], slm)
+        assert float((Hk != Hc[k]).float().mean()) < 1e-3  # float32 ties at code boundaries only
+        assert ik["metric"] == pytest.approx(float(info["metric"][k]), rel=1e-4)
