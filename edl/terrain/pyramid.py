@@ -1,0 +1,616 @@
+"""The multi-resolution terrain pyramid: nested levels built coarse to fine, cached by content hash.
+
+Construction (seed §3.1, made consistent). Every level is computed at texel resolution (grid spacing
+/ ``texture_factor``) as
+
+    h = B + M · T,        albedo = A0 + M · A,
+
+with B the base DEM, M the valley-floor mask (artificial terrain only where M > 0, exactly nothing where
+M = 0) and T, A the artificial relief and albedo. Level 0 samples B (bicubic) and M (bilinear) from the
+base DEM and draws T, A in full: fBm plus every crater and rock resolvable on it. A finer level k takes
+its parent's fields over its footprint, upsamples them (cubic spline, bilinear for M) and adds
+
+* fBm detail whose spectrum continues the parent's: the same PSD, high-passed above the parent's texel
+  Nyquist frequency (:mod:`edl.terrain.fbm`);
+* craters and rocks in the diameter band that becomes resolvable at this level
+  ([min_px · t_k, min_px · t_(k-1)), t the texel spacing), and the inherited craters re-rendered sharp
+  (their fine rendering minus the upsampled parent rendering);
+* a mean-preserving correction: B and T are iterated as f += U(f_parent - D(f)), with D the r×r block
+  mean and U the cubic upsampling, until every parent texel equals the mean of the r×r child texels it
+  covers (to 1e-4 m), so a finer level block-averaged onto its parent reproduces it (no seams, no pops).
+
+The grid heights ``height_m`` are the cell means of the texel heights (texture_factor² texels per cell),
+so the block-average consistency carries over to the grids. Consistency is exact where M is constant
+over a parent cell; across the smooth mask edge the residual is the covariance of M and the sub-cell
+detail of T (bounded in the tests).
+
+The cache key is a SHA-256 of the validated parameters, the code of this package and the content of any
+DEM/mask file. Arrays are stored as raw ``.npy`` with SHA-256 sums checked on load (a corrupt entry is
+rebuilt), so a cached load is bit-identical to a fresh build.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import sparse
+
+from edl.errors import TerrainError
+from edl.terrain import backdrop as _backdrop
+from edl.terrain.base import BaseDEM, load_base
+from edl.terrain.craters import (
+    CRATER_DTYPE,
+    ROCK_DTYPE,
+    CraterLaw,
+    CraterMorphology,
+    RockLaw,
+    RockMorphology,
+    TexelGrid,
+    sample_diameters,
+)
+from edl.terrain.fbm import fbm_surface, psd_constant
+from edl.terrain.level import TerrainLevel
+from edl.terrain.params import TerrainParams
+from edl.terrain.shading import ShadowContext, cast_shadows, shade
+
+log = logging.getLogger(__name__)
+
+_CODE_FILES = (
+    "level.py",
+    "params.py",
+    "fbm.py",
+    "craters.py",
+    "base.py",
+    "shading.py",
+    "backdrop.py",
+    "pyramid.py",
+)
+_COMPONENTS = {"base": 0, "fbm": 1, "albedo": 2, "craters": 3, "rocks": 4, "backdrop": 5}
+_MARGIN = 3  # parent texels of margin for the cubic upsampling
+
+
+def code_version() -> str:
+    """SHA-256 of the source files that determine the terrain (part of the cache key)."""
+    h = hashlib.sha256()
+    here = Path(__file__).parent
+    for name in _CODE_FILES:
+        h.update(name.encode())
+        h.update((here / name).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _rng(seed: int, level: int, component: str) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(level, _COMPONENTS[component])))
+
+
+def default_cache_dir() -> Path:
+    """``$MOC_SIM_CACHE`` or ``~/.cache/moc-sim``."""
+    env = os.environ.get("MOC_SIM_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "moc-sim"
+
+
+def block_mean(a: np.ndarray, r: int) -> np.ndarray:
+    """Mean over r×r blocks of a square array whose side is a multiple of r."""
+    n = a.shape[0] // r
+    return a.reshape(n, r, n, r).mean(axis=(1, 3))
+
+
+@dataclass(frozen=True)
+class LevelGeometry:
+    index: int
+    spacing_m: float
+    n: int
+    texture_factor: int
+
+    @property
+    def texel_m(self) -> float:
+        return self.spacing_m / self.texture_factor
+
+    @property
+    def m(self) -> int:
+        return self.n * self.texture_factor
+
+    @property
+    def x0_m(self) -> float:
+        return -(self.n - 1) / 2 * self.spacing_m
+
+    @property
+    def grid(self) -> TexelGrid:
+        edge = -self.n * self.spacing_m / 2
+        return TexelGrid(self.m, self.texel_m, edge, edge)
+
+
+def level_geometries(params: TerrainParams) -> list[LevelGeometry]:
+    return [
+        LevelGeometry(k, s, params.grid_size, params.texture_factor) for k, s in enumerate(params.spacings_m)
+    ]
+
+
+@functools.lru_cache(maxsize=32)
+def _interp_matrix(mc: int, r: int, margin: int, kind: str) -> sparse.csr_matrix:
+    """1-D upsampling by r as a sparse (mc r) x (mc + 2 margin) matrix, pixel-area aligned.
+
+    Child texel l sits at parent coordinate u = (l + ½)/r - ½ (parent texel centres at integers, the
+    footprint starting at parent texel 0). ``kind`` "cubic" is Catmull-Rom cubic convolution (Keys 1981,
+    a = -½; interpolating, C¹, 4 taps), "linear" is bilinear. Taps beyond the available parent texels
+    are clamped to the edge.
+    """
+    m = mc * r
+    rows = np.arange(m)
+    u = (rows + 0.5) / r - 0.5 + margin
+    i0 = np.floor(u).astype(np.int64)
+    t = u - i0
+    if kind == "cubic":
+        weights = [
+            (-(t**3) + 2 * t**2 - t) / 2,
+            (3 * t**3 - 5 * t**2 + 2) / 2,
+            (-3 * t**3 + 4 * t**2 + t) / 2,
+            (t**3 - t**2) / 2,
+        ]
+        offsets = [-1, 0, 1, 2]
+    else:
+        weights, offsets = [1 - t, t], [0, 1]
+    n_in = mc + 2 * margin
+    data = np.concatenate(weights)
+    cols = np.concatenate([np.clip(i0 + o, 0, n_in - 1) for o in offsets])
+    mat = sparse.coo_matrix((data, (np.tile(rows, len(offsets)), cols)), shape=(m, n_in))
+    return mat.tocsr()
+
+
+@functools.lru_cache(maxsize=8)
+def _correction_inverse(mc: int, r: int) -> np.ndarray:
+    """Inverse of P = D₁ U₁ (block mean after cubic upsampling on the footprint), mc x mc, dense."""
+    u = _interp_matrix(mc, r, 0, "cubic").toarray()
+    p = u.reshape(mc, r, mc).mean(axis=1)
+    return np.linalg.inv(p)
+
+
+def _apply_sep(mat: sparse.csr_matrix, a: np.ndarray) -> np.ndarray:
+    """mat @ a @ mat.T for a sparse 1-D operator applied along both axes."""
+    tmp = mat @ a  # (m, n_in)
+    return np.ascontiguousarray((mat @ tmp.T).T)
+
+
+def _up(coarse: np.ndarray, k0: int, mc: int, r: int, order: int = 3) -> np.ndarray:
+    """Upsample parent texels [k0, k0 + mc)² by r, reading ``_MARGIN`` parent texels around them."""
+    g = _MARGIN
+    lo, hi = k0 - g, k0 + mc + g
+    if lo < 0 or hi > coarse.shape[0]:
+        sub = np.pad(coarse, g, mode="edge")[lo + g : hi + g, lo + g : hi + g]
+    else:
+        sub = coarse[lo:hi, lo:hi]
+    mat = _interp_matrix(mc, r, g, "cubic" if order == 3 else "linear")
+    return _apply_sep(mat, np.asarray(sub, dtype=np.float64))
+
+
+def _refine(
+    coarse: np.ndarray, k0: int, mc: int, r: int, detail: np.ndarray | float = 0.0
+) -> tuple[np.ndarray, float]:
+    """Child field = U(parent) + detail + a smooth correction with D(child) == parent exactly.
+
+    The correction is U_fp(X) with X = P⁻¹ E P⁻ᵀ, E the block-mean mismatch on the footprint and
+    P = D₁ U_fp (separable, cond ≈ 1.6 for Catmull-Rom and r = 4), so D(U_fp(X)) = P X Pᵀ = E. Returns the
+    field and the max residual |parent - D(child)| (float64 round-off).
+    """
+    target = coarse[k0 : k0 + mc, k0 : k0 + mc].astype(np.float64)
+    fine = _up(coarse, k0, mc, r) + detail
+    e = target - block_mean(fine, r)
+    pinv = _correction_inverse(mc, r)
+    x = pinv @ e @ pinv.T
+    fine += _apply_sep(_interp_matrix(mc, r, 0, "cubic"), x)
+    err = float(np.max(np.abs(target - block_mean(fine, r))))
+    return fine, err
+
+
+@dataclass(eq=False)
+class _State:
+    geom: LevelGeometry
+    B: np.ndarray
+    M: np.ndarray
+    T: np.ndarray
+    A: np.ndarray
+    Ch: np.ndarray
+    Ca: np.ndarray
+    horizon: np.ndarray
+    craters: np.ndarray
+    rocks: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class TerrainPyramid:
+    """Nested terrain levels (coarsest first), the planetary backdrop and the feature catalogues.
+
+    Attributes:
+        levels: the :class:`TerrainLevel` s, coarsest (index 0) first.
+        params: the validated parameters it was built from.
+        content_hash: cache key (parameters + code + input files).
+        backdrop: the coarse Mars texture on a sphere of Mars radius (:class:`~edl.terrain.backdrop.Backdrop`).
+        craters: every crater drawn (CRATER_DTYPE: x_m, y_m, diameter_m, degradation, level born).
+        rocks: every rock drawn (ROCK_DTYPE). Features are stamped into T and multiplied by the mask.
+        from_cache: True when loaded from disk (not part of the content).
+    """
+
+    levels: list[TerrainLevel]
+    params: TerrainParams
+    content_hash: str
+    backdrop: _backdrop.Backdrop
+    craters: np.ndarray
+    rocks: np.ndarray
+    from_cache: bool = False
+    stats: dict = field(default_factory=dict)
+
+    def level_covering(self, x: float, y: float) -> TerrainLevel:
+        """The finest level whose grid contains (x, y); the coarsest when none does."""
+        for level in reversed(self.levels):
+            if level.contains(x, y):
+                return level
+        return self.levels[0]
+
+    def height_at(self, x, y) -> np.ndarray:
+        """Elevation at site-frame points (metres), each from the finest level covering it (bilinear).
+
+        Points outside every level get the coarsest level's edge-clamped value (the backdrop carries the
+        terrain beyond it).
+        """
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        xb, yb = np.broadcast_arrays(x, y)
+        out = self.levels[0].height_at(xb, yb)
+        for level in self.levels[1:]:
+            x_min, x_max, y_min, y_max = level.bounds_m
+            inside = (xb >= x_min) & (xb <= x_max) & (yb >= y_min) & (yb <= y_max)
+            if np.any(inside):
+                out = np.where(inside, level.height_at(xb, yb), out)
+        return out
+
+    def level_for_footprint(self, p_m: float) -> TerrainLevel:
+        """The coarsest level whose texel spacing is <= ``p_m`` (the finest level if none is)."""
+        if not p_m > 0:
+            raise TerrainError(
+                f"level_for_footprint: p_m={p_m!r} must be a positive pixel footprint in metres"
+            )
+        for level in self.levels:
+            if level.spacing_m / level.texture_factor <= p_m:
+                return level
+        return self.levels[-1]
+
+
+# ------------------------------------------------------------------------------------------------ build
+def content_hash(params: TerrainParams) -> str:
+    from edl.terrain.base import _file_sha256
+
+    files = {}
+    for key in ("dem_path", "mask_path"):
+        path = getattr(params, key)
+        if path is not None:
+            files[key] = _file_sha256(path) if Path(path).is_file() else "missing"
+    blob = json.dumps(
+        {"params": params.model_dump(mode="json"), "code": code_version(), "files": files}, sort_keys=True
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+
+def _new_craters(params: TerrainParams, geom: LevelGeometry, d_lo: float, d_hi: float) -> np.ndarray:
+    law = CraterLaw(params.crater_age_gyr, params.crater_density_scale, params.crater_equilibrium_fraction)
+    rng = _rng(params.seed, geom.index, "craters")
+    if params.crater_density_scale <= 0 or params.crater_age_gyr <= 0:
+        return np.zeros(0, CRATER_DTYPE)
+    margin = params.crater_ejecta_extent * d_hi / 2
+    side = geom.grid.size_m + 2 * margin
+    d = sample_diameters(rng, law.cumulative_per_m2, side * side, d_lo, d_hi)
+    out = np.zeros(len(d), CRATER_DTYPE)
+    out["diameter_m"] = d
+    out["x_m"] = geom.grid.x_edge_m - margin + rng.random(len(d)) * side
+    out["y_m"] = geom.grid.y_edge_m - margin + rng.random(len(d)) * side
+    out["degradation"] = rng.random(len(d)) * params.crater_degradation_max
+    out["level"] = geom.index
+    return out
+
+
+def _new_rocks(params: TerrainParams, geom: LevelGeometry, d_lo: float, d_hi: float) -> np.ndarray:
+    if params.rock_abundance_k <= 0 or not d_hi > d_lo:
+        return np.zeros(0, ROCK_DTYPE)
+    rng = _rng(params.seed, geom.index, "rocks")
+    law = RockLaw(params.rock_abundance_k)
+    margin = d_hi
+    side = geom.grid.size_m + 2 * margin
+    d = sample_diameters(rng, law.cumulative_per_m2, side * side, d_lo, d_hi)
+    out = np.zeros(len(d), ROCK_DTYPE)
+    out["diameter_m"] = d
+    out["x_m"] = geom.grid.x_edge_m - margin + rng.random(len(d)) * side
+    out["y_m"] = geom.grid.y_edge_m - margin + rng.random(len(d)) * side
+    out["level"] = geom.index
+    return out
+
+
+def _build_level(params: TerrainParams, geom: LevelGeometry, base: BaseDEM, prev: _State | None, stats: dict):
+    grid = geom.grid
+    m, t, r = geom.m, geom.texel_m, params.refinement
+    k = geom.index
+    tick = time.perf_counter()
+    # --- features: the band resolvable here, plus everything inherited from the parent -----------------
+    crater_hi = params.crater_min_px * prev.geom.texel_m if prev else params.crater_max_diameter_m
+    crater_lo = params.crater_min_px * t
+    new_craters = (
+        _new_craters(params, geom, crater_lo, min(crater_hi, params.crater_max_diameter_m))
+        if crater_lo < min(crater_hi, params.crater_max_diameter_m)
+        else np.zeros(0, CRATER_DTYPE)
+    )
+    rock_hi = min(params.rock_min_px * prev.geom.texel_m if prev else np.inf, params.rock_max_diameter_m)
+    new_rocks = _new_rocks(params, geom, params.rock_min_px * t, rock_hi)
+    if prev is not None:
+        inh = prev.craters[
+            grid.overlaps(
+                prev.craters["x_m"],
+                prev.craters["y_m"],
+                params.crater_ejecta_extent * prev.craters["diameter_m"] / 2,
+            )
+        ]
+        craters = np.concatenate([inh, new_craters])
+        inh_r = prev.rocks[grid.overlaps(prev.rocks["x_m"], prev.rocks["y_m"], prev.rocks["diameter_m"] / 2)]
+        rocks = np.concatenate([inh_r, new_rocks])
+    else:
+        craters, rocks = new_craters, new_rocks
+    morph = CraterMorphology(
+        params.crater_transition_m,
+        params.crater_ejecta_extent,
+        params.crater_ejecta_albedo,
+        params.crater_fill_albedo,
+    )
+    ch, ca = morph.render(grid, craters)
+    if len(rocks):
+        rh, ra = RockMorphology(params.rock_height_ratio, params.rock_albedo).render(grid, rocks)
+        ch += rh
+        ca += ra
+    stats[f"level{k}_features_s"] = time.perf_counter() - tick
+    tick = time.perf_counter()
+    # --- fBm detail ------------------------------------------------------------------------------------
+    c_h = psd_constant(params.fbm_hurst, params.fbm_rms_dh_m, params.fbm_baseline_m, params.fbm_outer_scale_m)
+    c_a = psd_constant(
+        params.albedo_hurst, params.albedo_rms_da, params.fbm_baseline_m, params.fbm_outer_scale_m
+    )
+    hp = None if prev is None else 0.5 / prev.geom.texel_m
+    fbm_h = fbm_surface(
+        m, t, c_h, params.fbm_hurst, params.fbm_outer_scale_m, _rng(params.seed, k, "fbm"), hp
+    )
+    fbm_a = fbm_surface(
+        m, t, c_a, params.albedo_hurst, params.fbm_outer_scale_m, _rng(params.seed, k, "albedo"), hp
+    )
+    stats[f"level{k}_fbm_s"] = time.perf_counter() - tick
+    tick = time.perf_counter()
+    # --- fields ----------------------------------------------------------------------------------------
+    if prev is None:
+        xs = grid.centres()
+        X, Y = np.meshgrid(xs, xs)
+        B = base.sample(X, Y, order=3)
+        M = np.clip(base.sample(X, Y, order=1, which="mask"), 0.0, 1.0)
+        del X, Y
+        T = fbm_h + ch
+        A = fbm_a + ca
+        errs = (0.0, 0.0, 0.0)
+    else:
+        mc = m // r
+        k0 = m * (r - 1) // (2 * r)
+        B, e_b = _refine(prev.B, k0, mc, r)
+        M = np.clip(_up(prev.M, k0, mc, r, order=1), 0.0, 1.0)
+        T, e_t = _refine(prev.T, k0, mc, r, fbm_h + ch - _up(prev.Ch, k0, mc, r))
+        A, e_a = _refine(prev.A, k0, mc, r, fbm_a + ca - _up(prev.Ca, k0, mc, r))
+        errs = (e_b, e_t, e_a)
+    del fbm_h, fbm_a
+    stats[f"level{k}_refine_s"] = time.perf_counter() - tick
+    stats[f"level{k}_refine_residual_m"] = max(errs[:2])
+    tick = time.perf_counter()
+    h = B + M * T
+    albedo = np.clip(params.albedo_mean + M * A, 0.01, 0.95)
+    parent = None if prev is None else ShadowContext(prev.geom.grid, prev.horizon)
+    lit, horizon = cast_shadows(grid, h, params.sun_azimuth_deg, params.sun_elevation_deg, parent)
+    shaded = shade(
+        h,
+        t,
+        albedo,
+        lit,
+        params.sun_azimuth_deg,
+        params.sun_elevation_deg,
+        params.lunar_lambert_L,
+        params.ambient,
+    )
+    stats[f"level{k}_shading_s"] = time.perf_counter() - tick
+    tf = geom.texture_factor
+    level = TerrainLevel(
+        index=k,
+        spacing_m=geom.spacing_m,
+        x0_m=geom.x0_m,
+        y0_m=geom.x0_m,
+        height_m=block_mean(h, tf).astype(np.float32),
+        albedo=albedo.astype(np.float32),
+        shaded=shaded,
+        mask=block_mean(M, tf).astype(np.float32),
+        texture_factor=tf,
+        meta={
+            "frame": "site ENU (x east, y north, z up), origin at the landing site, metres",
+            "height_is": "cell mean of the texel heights",
+            "texel_m": t,
+            "n_craters_rendered": len(craters),
+            "n_craters_new": len(new_craters),
+            "n_rocks_rendered": len(rocks),
+            "crater_band_m": [crater_lo, float(min(crater_hi, params.crater_max_diameter_m))],
+            "lit_fraction": float(lit.mean()),
+        },
+    )
+    f32 = np.float32
+    state = _State(
+        geom, B, M.astype(f32), T, A.astype(f32), ch.astype(f32), ca.astype(f32), horizon, craters, rocks
+    )
+    return level, state, new_craters, new_rocks
+
+
+def _build(params: TerrainParams, chash: str) -> TerrainPyramid:
+    t_start = time.perf_counter()
+    geoms = level_geometries(params)
+    stats: dict = {}
+    half0 = geoms[0].grid.size_m / 2
+    base = load_base(params, half0, _rng(params.seed, 0, "base"))
+    stats["base_s"] = time.perf_counter() - t_start
+    levels, all_craters, all_rocks = [], [], []
+    prev = None
+    for geom in geoms:
+        level, prev, nc, nr = _build_level(params, geom, base, prev, stats)
+        levels.append(level)
+        all_craters.append(nc)
+        all_rocks.append(nr)
+    del prev
+    tick = time.perf_counter()
+    bd = _backdrop.build_backdrop(params, base, levels[0], _rng(params.seed, 0, "backdrop"))
+    stats["backdrop_s"] = time.perf_counter() - tick
+    stats["build_s"] = time.perf_counter() - t_start
+    return TerrainPyramid(
+        levels=levels,
+        params=params,
+        content_hash=chash,
+        backdrop=bd,
+        craters=np.concatenate(all_craters) if all_craters else np.zeros(0, CRATER_DTYPE),
+        rocks=np.concatenate(all_rocks) if all_rocks else np.zeros(0, ROCK_DTYPE),
+        stats=stats,
+    )
+
+
+# ------------------------------------------------------------------------------------------------ cache
+_LEVEL_ARRAYS = ("height_m", "albedo", "shaded", "mask")
+
+
+def _sha(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
+def _save(pyr: TerrainPyramid, root: Path) -> None:
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = root.parent / f".{root.name}.tmp-{os.getpid()}-{time.monotonic_ns()}"
+    tmp.mkdir()
+    arrays: dict[str, np.ndarray] = {"craters": pyr.craters, "rocks": pyr.rocks}
+    levels = []
+    for lv in pyr.levels:
+        for name in _LEVEL_ARRAYS:
+            arrays[f"level{lv.index}_{name}"] = getattr(lv, name)
+        levels.append(
+            {
+                "index": lv.index,
+                "spacing_m": lv.spacing_m,
+                "x0_m": lv.x0_m,
+                "y0_m": lv.y0_m,
+                "texture_factor": lv.texture_factor,
+                "meta": lv.meta,
+            }
+        )
+    bd_meta, bd_arrays = pyr.backdrop.to_dict()
+    for name, arr in bd_arrays.items():
+        arrays[f"backdrop_{name}"] = arr
+    sums = {}
+    for name, arr in arrays.items():
+        np.save(tmp / f"{name}.npy", arr, allow_pickle=False)
+        sums[name] = _sha(arr)
+    manifest = {
+        "content_hash": pyr.content_hash,
+        "code_version": code_version(),
+        "params": pyr.params.model_dump(mode="json"),
+        "levels": levels,
+        "backdrop": bd_meta,
+        "sha256": sums,
+        "stats": pyr.stats,
+    }
+    (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    if root.exists():
+        shutil.rmtree(root, ignore_errors=True)
+    try:
+        os.replace(tmp, root)
+    except OSError:  # another process won the race; its entry is identical
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _load(root: Path, chash: str) -> TerrainPyramid | None:
+    manifest_path = root / "manifest.json"
+    if not manifest_path.is_file():
+        return None
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        if manifest.get("content_hash") != chash:
+            return None
+        arrays = {}
+        for name, digest in manifest["sha256"].items():
+            arr = np.load(root / f"{name}.npy", allow_pickle=False)
+            if _sha(arr) != digest:
+                log.warning("terrain cache %s: %s fails its checksum; rebuilding", root, name)
+                return None
+            arrays[name] = arr
+    except (OSError, ValueError, KeyError) as exc:
+        log.warning("terrain cache %s unreadable (%s); rebuilding", root, exc)
+        return None
+    levels = [
+        TerrainLevel(
+            index=d["index"],
+            spacing_m=d["spacing_m"],
+            x0_m=d["x0_m"],
+            y0_m=d["y0_m"],
+            height_m=arrays[f"level{d['index']}_height_m"],
+            albedo=arrays[f"level{d['index']}_albedo"],
+            shaded=arrays[f"level{d['index']}_shaded"],
+            mask=arrays[f"level{d['index']}_mask"],
+            texture_factor=d["texture_factor"],
+            meta=d["meta"],
+        )
+        for d in manifest["levels"]
+    ]
+    bd = _backdrop.Backdrop.from_dict(
+        manifest["backdrop"],
+        {k[len("backdrop_") :]: v for k, v in arrays.items() if k.startswith("backdrop_")},
+    )
+    return TerrainPyramid(
+        levels=levels,
+        params=TerrainParams.model_validate(manifest["params"]),
+        content_hash=chash,
+        backdrop=bd,
+        craters=arrays["craters"],
+        rocks=arrays["rocks"],
+        from_cache=True,
+        stats=manifest.get("stats", {}),
+    )
+
+
+def build_pyramid(
+    params: TerrainParams | dict, cache_dir: str | Path | None = None, use_cache: bool = True
+) -> TerrainPyramid:
+    """Build (or load from the cache) the terrain pyramid for ``params``.
+
+    Args:
+        params: validated :class:`TerrainParams` (or a ``[terrain]`` dict, validated here).
+        cache_dir: cache root; default ``$MOC_SIM_CACHE`` or ``~/.cache/moc-sim``. Entries live in
+            ``<cache_dir>/terrain/<content_hash>/``.
+        use_cache: False builds fresh and writes nothing.
+
+    Raises:
+        TerrainError: bad parameters or input rasters (names the field and the fix).
+    """
+    if not isinstance(params, TerrainParams):
+        params = TerrainParams.from_dict(params)
+    chash = content_hash(params)
+    if not use_cache:
+        return _build(params, chash)
+    root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    root = root / "terrain" / chash
+    cached = _load(root, chash)
+    if cached is not None:
+        return cached
+    pyr = _build(params, chash)
+    try:
+        _save(pyr, root)
+    except OSError as exc:
+        log.warning("terrain cache %s not written (%s)", root, exc)
+    return pyr
