@@ -378,15 +378,27 @@ class CameraRenderer:
         R = np.array(data.cam_xmat[self.camera_id], dtype=np.float64).reshape(3, 3)
         return r, R
 
-    def show_level(self, level: int) -> None:
-        """Make level set ``level`` the drawn terrain (rewrites ``model.geom_group``)."""
+    def show_level(self, level: int, geoms: Sequence[str] | None = None) -> None:
+        """Make level set ``level`` (or exactly the terrain ``geoms``) the drawn terrain (``model.geom_group``)."""
         self.model.geom_group[self._all_ids] = HIDDEN_GROUP
-        ids = self._sets[level]
+        if geoms is None:
+            ids = self._sets[level]
+        else:
+            unknown = [g for g in geoms if g not in self._geom_ids]
+            if unknown:
+                raise RenderError(
+                    f"CameraRenderer: unknown terrain geoms {unknown}; known: {list(self._geom_ids)}"
+                )
+            ids = np.array([self._geom_ids[g] for g in geoms], dtype=int)
         if ids.size:
             self.model.geom_group[ids] = SHOWN_GROUP
 
-    def render(self, data, *, level: int | None = None) -> CameraFrame:
-        """Render the camera's current view. ``level`` forces the level set (default: :func:`select_level`)."""
+    def render(self, data, *, level: int | None = None, geoms: Sequence[str] | None = None) -> CameraFrame:
+        """Render the camera's current view.
+
+        ``level`` forces the level set (default: :func:`select_level`); ``geoms`` (diagnostics) draws exactly
+        these terrain geoms instead of the level set (clip planes still follow ``level``).
+        """
         if self._closed:
             raise RenderError("CameraRenderer.render: renderer is closed")
         mj = self._mj
@@ -399,7 +411,7 @@ class CameraRenderer:
                 f"CameraRenderer.render: level must be in [0, {len(levels) - 1}], got {level!r}"
             )
         znear, zfar, h = clip_planes(levels, self.intrinsics, r, R, level)
-        self.show_level(level)
+        self.show_level(level, geoms)
         rd = self._renderer
         rd.update_scene(data, camera=self.camera_id, scene_option=self._opt)
         scn = rd.scene

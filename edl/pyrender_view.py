@@ -36,6 +36,20 @@ from .terrain_scene import TerrainScene
 _PYRENDER = None
 
 
+def check_gl_platform(env) -> str:
+    """Make ``PYOPENGL_PLATFORM`` agree with ``MUJOCO_GL`` in the mapping ``env`` (default it; refuse a clash)."""
+    mj_gl = env.get("MUJOCO_GL", "").lower()
+    pl = env.get("PYOPENGL_PLATFORM", "").lower()
+    if not pl and mj_gl in ("egl", "osmesa"):
+        env["PYOPENGL_PLATFORM"] = pl = mj_gl
+    if mj_gl in ("egl", "osmesa") and pl != mj_gl:
+        raise RenderError(
+            f"pyrender: PYOPENGL_PLATFORM={pl!r} differs from MUJOCO_GL={mj_gl!r}; both renderers must use one "
+            f"GL platform in a process: set PYOPENGL_PLATFORM={mj_gl}"
+        )
+    return pl
+
+
 def import_pyrender():
     """Import pyrender once, working around its two known traps (the only place that does this).
 
@@ -50,15 +64,7 @@ def import_pyrender():
     global _PYRENDER
     if _PYRENDER is not None:
         return _PYRENDER
-    mj_gl = os.environ.get("MUJOCO_GL", "").lower()
-    pl = os.environ.get("PYOPENGL_PLATFORM", "").lower()
-    if not pl and mj_gl in ("egl", "osmesa"):
-        os.environ["PYOPENGL_PLATFORM"] = pl = mj_gl
-    if mj_gl in ("egl", "osmesa") and pl != mj_gl:
-        raise RenderError(
-            f"pyrender: PYOPENGL_PLATFORM={pl!r} differs from MUJOCO_GL={mj_gl!r}; both renderers must use one "
-            f"GL platform in a process: set PYOPENGL_PLATFORM={mj_gl}"
-        )
+    check_gl_platform(os.environ)
     try:
         import OpenGL
     except ImportError as exc:
@@ -69,8 +75,10 @@ def import_pyrender():
             f"pyrender: PyOpenGL {OpenGL.__version__} breaks MuJoCo's EGL backend and OSMesa: install "
             "'PyOpenGL>=3.1.5' then 'pip install --no-deps pyrender==0.1.45'"
         )
-    if not hasattr(np, "infty"):  # numpy >= 2 removed the alias; pyrender.Mesh.bounds uses it
-        np.inf = np.inf
+    if not hasattr(np, "infty"):
+        # numpy >= 2 removed the alias; pyrender.Mesh.bounds uses it. setattr with a string on purpose:
+        # ruff's NPY201 autofix rewrites a literal `np.infty = ...` into `np.inf = np.inf` (a no-op).
+        setattr(np, "infty", np.inf)  # noqa: B010
     try:
         import pyrender
     except ImportError as exc:

@@ -156,12 +156,12 @@ def rig(levels):
     cam.close()
 
 
-def _frame(rig, alt, *, level=None, xy=(0.0, 0.0)):
+def _frame(rig, alt, *, level=None, xy=(0.0, 0.0), geoms=None):
     model, data, cam, levels = rig
     data.mocap_pos[0] = [xy[0], xy[1], terrain_height(levels, *xy) + alt]
     data.mocap_quat[0] = [1, 0, 0, 0]
     mujoco.mj_forward(model, data)
-    return cam.render(data, level=level)
+    return cam.render(data, level=level, geoms=geoms)
 
 
 def _measured_sampling(gray: np.ndarray, p_expected: float) -> list[tuple[float, float]]:
@@ -266,7 +266,9 @@ def test_level_switches_leave_no_step_in_image_statistics(rig):
         motion = float(np.sqrt(np.mean((inc - moved) ** 2)))
         assert step <= 0.7 * motion, f"switch {k}: rms step {step:.4f} vs one-frame motion {motion:.4f}"
         x0, x1, y0, y1 = levels[k].bounds_m
-        edge = [(x, y, float(levels[k].height_at(x, y))) for x, y in ((x0, 0.0), (x1, 0.0), (0.0, y0), (0.0, y1))]
+        edge = [
+            (x, y, float(levels[k].height_at(x, y))) for x, y in ((x0, 0.0), (x1, 0.0), (0.0, y0), (0.0, y1))
+        ]
         uv = new.truth.project(edge)
         # the four edge midpoints of the incoming level, on its surface, are off-frame
         assert all(u < 0 or u > 512 or v < 0 or v > 512 for u, v in uv), f"switch {k}: level edge in view"
@@ -281,3 +283,24 @@ def test_offscreen_buffer_too_small_names_the_fix(levels):
         CameraRenderer(model, scene, "nav_cam")
     with pytest.raises(RenderError, match="not in the model"):
         CameraRenderer(model, scene, "no_such_camera")
+
+
+@pytest.mark.gl
+def test_sunk_parent_variant_removes_z_fighting(rig):
+    # Level 3 (1.48 km) seen from 5.5 km fills the middle of the frame, level 2 around it. Inside level 3
+    # (one level-2 cell in from its edge) the frame drawn with {L3, L2 sunk} must equal the frame with L3
+    # alone (<= 1 DN: rasteriser rounding), while {L3, L2 full} shows the coarse level poking through
+    # (stack.md's z-fighting) - which proves the comparison can fail.
+    levels = rig[3]
+    k = 3
+    fr_sunk = _frame(rig, 5500.0, level=k, geoms=("terrain_L3", "terrain_L2_sunk"))
+    fr_child = _frame(rig, 5500.0, level=k, geoms=("terrain_L3",))
+    fr_full = _frame(rig, 5500.0, level=k, geoms=("terrain_L3", "terrain_L2"))
+    x0, x1, y0, y1 = levels[k].bounds_m
+    m = levels[k - 1].spacing_m
+    (u0, v0), (u1, v1) = fr_sunk.truth.project([(x0 + m, y1 - m, 0.0), (x1 - m, y0 + m, 0.0)])
+    box = (slice(math.ceil(v0) + 2, math.floor(v1) - 2), slice(math.ceil(u0) + 2, math.floor(u1) - 2))
+    assert 100 < box[0].stop - box[0].start < 400  # the child really is a part of the frame
+    a, b, c = (f.rgb[box].astype(int) for f in (fr_sunk, fr_child, fr_full))
+    assert np.abs(a - b).max() <= 1
+    assert np.mean(np.abs(c - b).max(axis=2) > 2) > 0.01
