@@ -257,6 +257,19 @@ class LinkCodec:
                 s.name: SignalSpec(s.name, s.scale, *_raw_range(s), s.unit or "") for s in msg.signals
             }
         self.by_id = {m.frame_id: name for name, m in self.messages.items()}
+        self._plan = {
+            name: [
+                (
+                    f,
+                    sig,
+                    self.signals[name][sig].scale,
+                    self.signals[name][sig].raw_min,
+                    self.signals[name][sig].raw_max,
+                )
+                for f, sig in _FIELDS[name].items()
+            ]
+            for name in self.messages
+        }
         self.lengths = {m.frame_id: m.length for m in self.messages.values()}
 
     # ----------------------------------------------------------------------------------- encoding
@@ -309,7 +322,17 @@ class LinkCodec:
             raise LinkError(
                 f"frame: expected one of FixFrame, CommandFrame, StatusFrame, StateHintFrame, got {frame!r}"
             )
-        raw = {sig: self._raw(name, sig, getattr(frame, field)) for field, sig in _FIELDS[name].items()}
+        raw = {}
+        for field, sig, scale, lo, hi in self._plan[name]:
+            v = getattr(frame, field)
+            t = type(v)
+            # fast path for plain int / float; anything else (or any problem) goes through _raw's checks
+            if scale == 1 and t is int and lo <= v <= hi:
+                raw[sig] = v
+            elif scale != 1 and (t is float or t is int) and v == v and lo <= (r := round(v / scale)) <= hi:
+                raw[sig] = r
+            else:
+                raw[sig] = self._raw(name, sig, v)
         if name == "MOC_FIX" and raw["flags"] & FIX_FLAGS_RESERVED:
             raise LinkError(f"MOC_FIX.flags={frame.flags:#04x}: bits 4..7 are reserved and must be zero")
         if name == "GNC_STATE_HINT":
