@@ -281,10 +281,7 @@ def test_combined_fault_mix_balances_exactly():
     """The issue's bar: 10 % drop + bursts + 200 ms bus-off + 1 % corruption; plus latency, jitter (which
     reorders), mailbox reordering and a babbling node, all at once."""
     base = combined_faults()
-    faults = FaultConfig(
-        **{f: getattr(base, f) for f in base.__dataclass_fields__},
-    )
-    r1 = run(faults, seconds=2.0, seed=21)
+    r1 = run(base, seconds=2.0, seed=21)
     check_books(r1)
     c = r1.accounting["missing_by_cause"]
     assert r1.moc.fixes_tx_failed == 200  # 200 ms bus-off at one fix per ms
