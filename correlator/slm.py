@@ -91,6 +91,11 @@ class SLM:
     codes: np.ndarray = field(repr=False)
     params: tuple = ()
 
+    def __post_init__(self):
+        # the operating curve is a device constant: freeze the arrays like the dataclass
+        for arr in (self.values, self.codes):
+            arr.setflags(write=False)
+
     # ----------------------------------------------------------------- constructors
     @classmethod
     def bipolar_real(cls, bits: int = 8) -> SLM:
@@ -437,6 +442,10 @@ def med_project(
         raise SLMError(f"slm: expected an SLM (correlator.slm.make_slm), got {type(slm).__name__}")
     Hb, single = _filters(H)
     fn, mname = _resolve_metric(metric)
+    if isinstance(refine, bool) or not isinstance(refine, int) or not 0 <= refine <= 20:
+        raise SLMError(
+            f"refine={refine!r}: expected an integer number of refinement rounds in [0, 20], e.g. 5"
+        )
     K = Hb.shape[0]
     dev = Hb.device
     rms = (Hb.abs() ** 2).mean(dim=(-2, -1)).sqrt()
