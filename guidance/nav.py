@@ -451,9 +451,24 @@ class NavFilter:
         """Read-only counts: IMU samples, accepted/rejected measurements by reason, late fixes, replays."""
         return MappingProxyType(self._counters)
 
-    def estimate(self) -> NavEstimate:
-        """The current estimate (copies)."""
-        x = self._x
+    def estimate(self, t_ns: int | None = None) -> NavEstimate:
+        """The current estimate (copies), or its prediction to ``t_ns >= t`` with the held IMU sample.
+
+        The prediction does not change the filter (use it to give guidance the state at its own tick).
+        """
+        if t_ns is None or t_ns == self._x.t_ns:
+            x = self._x
+        else:
+            t = as_time_ns("t_ns", t_ns)
+            if t < self._x.t_ns:
+                raise GuidanceInputError(f"estimate(t_ns={t}) precedes the filter time {self._x.t_ns}")
+            saved = self._x
+            self._x = saved.copy()
+            try:
+                self._propagate_to(t)
+                x = self._x
+            finally:
+                self._x = saved
         return NavEstimate(x.t_ns, x.r.copy(), x.v.copy(), x.q.copy(), x.ba.copy(), x.bg.copy(), x.P.copy())
 
     def imu(self, t_ns: int, f_B: Sequence[float], omega_B: Sequence[float]) -> None:

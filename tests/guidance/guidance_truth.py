@@ -161,3 +161,135 @@ def fly_point_mass(law, r0, v0, m0, *, dt_ns=20_000_000, t_max_s=200.0, disturba
                                  disturbance=d)  # fmt: skip
         t += h_ns
     return t, r, v, m, cmds
+
+
+# ---------------------------------------------------------------------------------------------- closed loop
+@dataclass(frozen=True)
+class LandingCase:
+    """One closed-loop landing: parachute descent (navigation only), then powered descent to the site origin.
+
+    Truth: point mass (3-DOF translation) with a slowly swaying attitude that carries the IMU and a nadir
+    camera; under the parachute the non-gravitational acceleration relaxes the velocity to ``v_chute``
+    (1/``tau_chute_s``) plus gusts; after ``t_ignite_s`` it is thrust/mass plus ``disturbance_mps2``.
+    Navigation starts with the error ``nav_error_m`` (truth minus estimate) and covariance ``nav_sigma``.
+    """
+
+    name: str
+    seed: int
+    r0: tuple[float, float, float] = (-200.0, 400.0, 6000.0)
+    v_chute: tuple[float, float, float] = (20.0, -8.0, -65.0)
+    tau_chute_s: float = 5.0
+    gust_mps2: float = 0.05
+    t_ignite_s: float = 60.0
+    nav_error_m: tuple[float, float, float] = (2400.0, -1800.0, 0.0)  # 3 km
+    nav_sigma_pos_m: tuple[float, float, float] = (2000.0, 2000.0, 300.0)
+    disturbance_mps2: tuple[float, float, float] = (0.03, -0.02, 0.0)
+    fix_sigma_px: float = 0.5
+    fix_rate_hz: float = 2.0
+    fix_latency_ns: int = 150_000_000
+    fix_outage_s: tuple[float, float] | None = None
+    altimeter_rate_hz: float = 10.0
+
+
+@dataclass
+class LandingResult:
+    horizontal_error_m: float
+    vertical_error_m: float
+    touchdown_speed_mps: float
+    fuel_kg: float
+    fixes_used: int
+    fixes_rejected: int
+    nav_error_at_ignition_m: float
+    fallbacks: int
+
+
+def fly_closed_loop(case: LandingCase, sensors: str, law, *, imu=None, cam=None) -> LandingResult:
+    """Fly ``case`` with navigation fed by ``sensors``: "imu", "imu+alt" or "imu+alt+moc".
+
+    The guidance ``law`` (:class:`guidance.law.PoweredDescentGuidance`) is driven from the navigation
+    estimate predicted to each 50 Hz tick, and its thrust acts on the truth. The flight software's mass
+    estimate equals the truth (perfect actuator; the mass follows the commanded thrust).
+    """
+    from guidance.nav import NavConfig, NavFilter, RadarAltimeter
+
+    rng = np.random.default_rng(case.seed)
+    imu = imu or ImuNoise(2e-3, 1e-4, 1e-4, 1e-6)
+    cam = cam or nadir_camera(30.0)
+    alt = RadarAltimeter([0.0, 0.0, -1.0], 1.0)
+    use_alt, use_moc = "alt" in sensors, "moc" in sensors
+    cfg = NavConfig(imu=imu, camera=cam if use_moc else None, altimeter=alt if use_alt else None)
+    lm = landmark_grid(9000.0, 400.0)
+    dt_ns = 20_000_000
+    dt = dt_ns * 1e-9
+    r, v = np.array(case.r0, float), np.array(case.v_chute, float)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    m = m_est = law.config.m_wet_kg
+    ba, bg = rng.standard_normal(3) * 5e-3, rng.standard_normal(3) * 1e-5
+    sig0 = np.array(
+        [*case.nav_sigma_pos_m, 5.0, 5.0, 5.0, 2e-3, 2e-3, 2e-3, 5e-3, 5e-3, 5e-3, 1e-5, 1e-5, 1e-5]
+    )
+    e_v = rng.standard_normal(3) * 1.0
+    nav = NavFilter(cfg, 0, r - np.array(case.nav_error_m), v - e_v, q, np.diag(sig0**2))
+    k_fix = round(1.0 / case.fix_rate_hz / dt)
+    k_alt = round(1.0 / case.altimeter_rate_hz / dt)
+    pending: list[tuple[int, int, list]] = []
+    nav_err_ign = float("nan")
+    t_ns, k = 0, 0
+    while True:
+        t = t_ns * 1e-9
+        w_B = np.array([0.05 * np.sin(0.8 * t), 0.04 * np.cos(0.7 * t), 0.02])
+        if t < case.t_ignite_s:
+            a_ng = np.array([0.0, 0.0, 3.711]) + (np.array(case.v_chute) - v) / case.tau_chute_s
+            a_ng = a_ng + rng.standard_normal(3) * case.gust_mps2
+            thrust = np.zeros(3)
+        else:
+            est = nav.estimate(t_ns)
+            if np.isnan(nav_err_ign):
+                nav_err_ign = float(np.linalg.norm(r - est.r_BN_N))
+            cmd = law.step(t_ns, est.r_BN_N, est.v_BN_N, m_est)
+            if cmd.source == "touchdown":
+                break
+            thrust = cmd.thrust_N
+            a_ng = thrust / m + np.array(case.disturbance_mps2)
+        # IMU sample at t_ns (held over the coming step), then truth over the step
+        R = dcm_NB(q)
+        f_B = R.T @ a_ng
+        nav.imu(t_ns, f_B + ba + rng.standard_normal(3) * imu.accel_noise_density / np.sqrt(dt),
+                w_B + bg + rng.standard_normal(3) * imu.gyro_noise_density / np.sqrt(dt))  # fmt: skip
+        if use_alt and k % k_alt == 0 and k and r[2] > 5.0:  # altimeter dead band below 5 m
+            d = R @ alt.beam_B
+            nav.altimeter(t_ns, -r[2] / d[2] + rng.standard_normal() * alt.sigma_m)
+        outage = case.fix_outage_s is not None and case.fix_outage_s[0] <= t < case.fix_outage_s[1]
+        if use_moc and k % k_fix == 0 and k and not outage and r[2] > 50.0:
+            sig = case.fix_sigma_px * (1.0 + rng.random())  # per-fix covariance varies (PSR-like)
+            fixes = landmark_fixes(rng, cam, r, q, lm, sig, max_fixes=6)
+            pending.append((t_ns, t_ns + case.fix_latency_ns, fixes))
+        for item in [p for p in pending if p[1] <= t_ns]:
+            nav.landmarks(item[0], item[2])
+            pending.remove(item)
+        # truth step: the specific force is held in the body frame over the step (the engine holds the
+        # commanded acceleration: thrust ∝ m over 20 ms), mass falls as m' = -m |T/m| / ve
+        h = dt / 4
+        dq_half, dq = quat_exp(0.5 * h * w_B), quat_exp(h * w_B)
+        for _ in range(4):
+            a = dcm_NB(quat_mul(q, dq_half)) @ f_B + G_N
+            r = r + v * h + 0.5 * a * h * h
+            v = v + a * h
+            q = quat_mul(q, dq)
+        m *= np.exp(-np.linalg.norm(thrust) / m * dt / (law.config.isp_s * 9.80665))
+        m_est = m  # flight-software mass from the commanded thrust (perfect actuator)
+        t_ns += dt_ns
+        k += 1
+        if t > case.t_ignite_s + law.config.tf_max_s:
+            raise RuntimeError(f"{case.name}: no touchdown within tf_max after ignition")
+    c = nav.counters
+    return LandingResult(
+        horizontal_error_m=float(np.hypot(r[0], r[1])),
+        vertical_error_m=float(r[2]),
+        touchdown_speed_mps=float(np.linalg.norm(v)),
+        fuel_kg=float(law.config.m_wet_kg - m),
+        fixes_used=c["landmark_accepted"],
+        fixes_rejected=sum(c[key] for key in c if key.startswith("landmark_rejected")),
+        nav_error_at_ignition_m=nav_err_ign,
+        fallbacks=law.fallback_count,
+    )
