@@ -125,7 +125,7 @@ def test_nearest_matches_brute_force_argmin(slm):
     # Values spread well beyond the SLM's range (saturation) and well inside it (quantisation).
     z = _cgauss((5000,), seed=1) * torch.logspace(-3, 1, 5000)
     got, idx = slm.nearest(z, return_index=True)
-    v = torch.from_numpy(slm.values)
+    v = slm.values_tensor()
     # float64 brute force over all L values is the reference
     d = (z.to(torch.complex128)[:, None] - v.to(torch.complex128)[None, :]).abs()
     brute = torch.argmin(d, dim=1)
@@ -344,7 +344,7 @@ def test_encode_filter_other_slms_localise(otmach_case, spec):
     H, _, frame = otmach_case
     slm = make_slm(spec)
     Hc, info = encode_filter(H, slm)
-    vals = torch.from_numpy(slm.values)
+    vals = slm.values_tensor()
     assert bool(((Hc.reshape(-1, 1) - vals[None]).abs().min(dim=1).values < 1e-6).all())
     p = correlator.find_peaks(correlator.correlate(frame[None], Hc[None]))
     assert abs(float(p.dx[0, 0]) + 5) < 0.5 and abs(float(p.dy[0, 0]) - 7) < 0.5
