@@ -524,8 +524,11 @@ class PoweredDescentGuidance:
         d = thrust / n
         tilt = math.radians(c.tilt_max_deg)
         if math.acos(max(-1.0, min(1.0, float(d[2])))) > tilt:
-            h = np.hypot(d[0], d[1])
-            d = np.array([d[0] / h * math.sin(tilt), d[1] / h * math.sin(tilt), math.cos(tilt)])
+            h = float(np.hypot(d[0], d[1]))
+            if h < 1e-12:  # straight down: no azimuth to keep, the closest admissible direction is up
+                d = np.array([0.0, 0.0, 1.0])
+            else:  # onto the cone's edge, keeping the azimuth
+                d = np.array([d[0] / h * math.sin(tilt), d[1] / h * math.sin(tilt), math.cos(tilt)])
         return d * min(max(n, c.thrust_min_N), c.thrust_max_N)
 
     def _command(self, t: int, thrust: np.ndarray, t_go_ns: int, source: str) -> GuidanceCommand:

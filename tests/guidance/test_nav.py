@@ -376,3 +376,20 @@ def test_bad_inputs_raise_with_clear_messages():
                       [0, 0, 0], [1, 0, 0, 0], P0)  # fmt: skip
     with pytest.raises(GuidanceError, match="no IMU sample yet"):
         fresh.altimeter(5, 100.0)
+
+
+def test_look_ahead_estimate_equals_processing_the_next_sample():
+    # estimate(t) propagates a copy with the held IMU sample: the same arithmetic the filter performs when
+    # the next sample, stamped t, arrives (bit-identical), and the filter itself is left unchanged.
+    nav, truth = _hover_filter(NavConfig(imu=IMU), np.random.default_rng(9))
+    t_next = nav.t_ns + DT_NS
+    before = nav.estimate()
+    ahead = nav.estimate(t_next)
+    np.testing.assert_array_equal(nav.estimate().P, before.P)
+    assert nav.t_ns == before.t_ns and ahead.t_ns == t_next
+    nav.imu(t_next, truth.f_meas[-1], truth.w_meas[-1])
+    after = nav.estimate()
+    np.testing.assert_array_equal(ahead.r_BN_N, after.r_BN_N)
+    np.testing.assert_array_equal(ahead.P, after.P)
+    with pytest.raises(GuidanceInputError, match="precedes the filter time"):
+        nav.estimate(t_next - 1)
