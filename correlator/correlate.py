@@ -15,7 +15,7 @@ cache) and reduces each chunk to its peaks, so a K = 1024 bank never holds K pla
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -41,6 +41,18 @@ class PreparedFilters:
     full: torch.Tensor
     half: torch.Tensor | None
     hermitian: bool
+    _effective: dict = field(default_factory=dict, repr=False)
+
+    def effective(self, optics) -> torch.Tensor:
+        """The filters as the device's filter SLM shows them (``optics.effective_filters``), computed once
+        per optical model and kept: the SLM pattern and its misalignment are fixed while a bank is loaded."""
+        key = id(optics)
+        hit = self._effective.get(key)
+        if hit is None or hit[0] is not optics:
+            with torch.no_grad():
+                hit = (optics, optics.effective_filters(self.full.to(torch.complex64)))
+            self._effective[key] = hit
+        return hit[1]
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -51,7 +63,19 @@ class PreparedFilters:
 
     def chunk(self, start: int, stop: int) -> PreparedFilters:
         half = None if self.half is None else self.half[start:stop]
-        return PreparedFilters(self.full[start:stop], half, self.hermitian)
+        sub = PreparedFilters(self.full[start:stop], half, self.hermitian)
+        for key, (optics, eff) in self._effective.items():
+            sub._effective[key] = (optics, eff[start:stop])
+        return sub
+
+    def select(self, indices) -> PreparedFilters:
+        """The filters at ``indices`` (a sequence or tensor of ints), in that order (cached device views kept)."""
+        t = torch.as_tensor(indices, dtype=torch.long)
+        half = None if self.half is None else self.half[t]
+        sub = PreparedFilters(self.full[t], half, self.hermitian)
+        for key, (optics, eff) in self._effective.items():
+            sub._effective[key] = (optics, eff[t])
+        return sub
 
     def to(self, device) -> PreparedFilters:
         half = None if self.half is None else self.half.to(device)
@@ -141,7 +165,8 @@ def match(
     Args:
         frames: (B, H, W) real raw frames.
         filters: (K, H, W) complex filters or :class:`PreparedFilters` (prepare once for repeated calls).
-        optics: device model as in :func:`correlate`, or None (ideal).
+        optics: device model as in :func:`correlate`, or None (ideal). Its effective filter-SLM pattern is
+            computed once per (bank, model) and reused across calls.
         chunk: filters per chunk (4–16 keeps one chunk's planes in cache on a CPU; larger on a GPU).
         peak_kwargs: passed to :func:`correlator.find_peaks` (k, exclusion, sidelobe, psr_threshold, ...).
 

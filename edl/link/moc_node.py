@@ -529,6 +529,4 @@ class CorrelatorProcessor:
         ]
 
     def _select(self, prepared, idx: np.ndarray):
-        t = self._torch.as_tensor(idx)
-        half = None if prepared.half is None else prepared.half[t]
-        return type(prepared)(prepared.full[t], half, prepared.hermitian)
+        return prepared.select(idx)

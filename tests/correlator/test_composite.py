@@ -5,10 +5,10 @@ filter; coded on the seed's 8-bit real SLM (MED + histogram stretch) within 2 px
 import numpy as np
 import pytest
 import torch
-from scene import mars_scene
 
 import correlator as c
 from correlator.slm import SLM, encode_filter
+from correlator.synthetic import mars_scene
 from correlator.tuning import tune_tradeoff
 from correlator.views import random_views, training_views
 

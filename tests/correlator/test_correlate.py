@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 import torch
-from scene import mars_scene
 from scipy.ndimage import fourier_shift
 from skimage.registration import phase_cross_correlation
 
 import correlator as c
 from correlator.correlate import _ideal, prepare_filters
 from correlator.errors import CorrelatorError
+from correlator.synthetic import mars_scene
 
 SHIFTS = [(0.3, -0.7), (2.25, 5.5), (-10.4, 3.1), (17.8, -23.45), (0.0, 0.0), (-0.5, 0.5)]
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 import torch
-from scene import mars_scene
 
 import correlator as c
 from correlator.errors import CorrelatorError
 from correlator.otmach import spectra_statistics
+from correlator.synthetic import mars_scene
 from correlator.views import training_views
 
 

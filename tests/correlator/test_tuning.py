@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 import torch
-from scene import mars_scene
 
 import correlator as c
 from correlator.errors import CorrelatorError
+from correlator.synthetic import mars_scene
 from correlator.tuning import candidate_weights, psr_height_metric, split_views, tune_tradeoff
 from correlator.views import random_views, training_views
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 import torch
-from scene import mars_scene
 from scipy.ndimage import rotate as nd_rotate
 
 import correlator as c
 from correlator.errors import CorrelatorError
+from correlator.synthetic import mars_scene
 from correlator.views import make_views, random_views, training_views
 
 

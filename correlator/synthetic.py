@@ -1,4 +1,4 @@
-"""Synthetic Mars-like test scenes for the correlator tests (independent of ``edl.terrain``).
+"""Synthetic Mars-like scenes for demonstrations and self-tests of the correlator (independent of ``edl.terrain``).
 
 A fractional-Brownian surface (power spectrum ∝ f^-beta, beta = 3.2, typical of planetary terrain
 (Turcotte 1997)) with bowl-shaped craters, Lambert-shaded under a low sun — a textured, red-spectrum scene
