@@ -213,6 +213,33 @@ class FlightLog:
     phase: list[str] = field(default_factory=list)
 
 
+def advance(
+    world: World,
+    sequencer: EdlSequencer,
+    controller: TruthDescentController | None,
+    n_steps: int,
+) -> int:
+    """Take up to ``n_steps`` physics steps (fewer if the sequencer finishes); returns the steps taken.
+
+    The controller, if given, commands the engines on every guidance tick (``[sim] guidance_rate_hz``,
+    aligned to the integer-ns clock) during POWERED_DESCENT.
+    """
+    sim = world.scenario.sim
+    every = sim.steps_per_tick("guidance_rate_hz")
+    for i in range(n_steps):
+        if sequencer.done:
+            return i
+        if (
+            controller is not None
+            and sequencer.phase is Phase.POWERED_DESCENT
+            and (world.time_ns // sim.physics_step_ns) % every == 0
+        ):
+            world.set_thrust(controller.command())
+        world.step()
+        sequencer.update()
+    return n_steps
+
+
 def fly(
     world: World,
     sequencer: EdlSequencer,
@@ -221,28 +248,19 @@ def fly(
     max_time_s: float | None = None,
     log_every_s: float = 0.5,
 ) -> FlightLog:
-    """Run the world until the sequencer is done (touchdown / end of profile) or ``max_time_s``.
-
-    The controller, if given, commands the engines every guidance tick (``[sim] guidance_rate_hz``) during
-    POWERED_DESCENT. Returns a decimated log.
-    """
+    """Run the world until the sequencer is done (touchdown / end of profile) or ``max_time_s`` (default
+    ``[sim] duration_s``), with :func:`advance`. Returns a log decimated to ``log_every_s``."""
     sim = world.scenario.sim
     limit_ns = round((max_time_s if max_time_s is not None else sim.duration_s) * 1e9)
-    guidance_every = sim.steps_per_tick("guidance_rate_hz")
-    log_every = max(1, round(log_every_s * 1e9 / sim.physics_step_ns))
+    chunk = max(1, round(log_every_s * 1e9 / sim.physics_step_ns))
     log = FlightLog()
-    k = 0
     while world.time_ns < limit_ns and not sequencer.done:
-        if controller is not None and sequencer.phase is Phase.POWERED_DESCENT and k % guidance_every == 0:
-            world.set_thrust(controller.command())
-        world.step()
-        sequencer.update()
-        k += 1
-        if k % log_every == 0 or sequencer.done:
-            log.t_s.append(world.time_s)
-            log.altitude_m.append(world.altitude)
-            log.r_N.append(world.r_BN_N)
-            log.v_N.append(world.v_BN_N)
-            log.mach.append(world.mach if world.prescribed is None else math.nan)
-            log.phase.append(sequencer.phase.value)
+        n = min(chunk, -(-(limit_ns - world.time_ns) // sim.physics_step_ns))
+        advance(world, sequencer, controller, n)
+        log.t_s.append(world.time_s)
+        log.altitude_m.append(world.altitude)
+        log.r_N.append(world.r_BN_N)
+        log.v_N.append(world.v_BN_N)
+        log.mach.append(world.mach if world.prescribed is None else math.nan)
+        log.phase.append(sequencer.phase.value)
     return log

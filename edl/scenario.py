@@ -332,7 +332,10 @@ def _format_error(exc: ValidationError, source: str) -> str:
         section = f"[{loc[0]}]" if loc else "[]"
         key = ".".join(loc[1:])
         value = err.get("input")
-        if err["type"] == "extra_forbidden":
+        if err["type"] == "extra_forbidden" and len(loc) == 1:
+            known = ", ".join(f"[{k}]" for k in Scenario.model_fields if k != "source")
+            lines.append(f"unknown section {section} (known sections: {known})")
+        elif err["type"] == "extra_forbidden":
             lines.append(
                 f"{section}: unknown key {key!r} (value {value!r}); check the spelling, see edl/scenario.py"
             )

@@ -58,7 +58,6 @@ CAMERA_NAME = "nav_camera"
 N_ENGINES = 8
 FOOTPAD_DEPTH_M = 1.35
 """Distance from the lander's centre of mass to the bottom of its footpads along -z_B (1.2 + 0.15), m."""
-TERRAIN_CONTYPE = 1
 AERO_BODIES = ("vehicle", "heatshield", "backshell", "parachute")
 
 
@@ -157,49 +156,14 @@ class PrescribedDescent:
 
 
 # ----------------------------------------------------------------------------------------------- terrain
-def _levels_fragment(spec: mujoco.MjSpec, levels) -> None:
-    """Add terrain levels (edl.terrain.level.TerrainLevel) as hfields, one geom group per level (mod 6).
-
-    MuJoCo stores hfield elevations normalised to [0, 1] and scales them by size[2], so each level gets
-    size[2] = max - min and its geom sits at z = min (see /work/shared/notes/stack.md). MuJoCo's hfield
-    rows run along +y from -size[1], matching TerrainLevel's south-west origin (row index grows north).
-    """
-    for lvl in levels:
-        h = np.asarray(lvl.height_m, dtype=np.float64)
-        if h.ndim != 2 or h.shape[0] != h.shape[1] or h.shape[0] < 2:
-            raise WorldError(
-                f"terrain level {lvl.index}: height_m shape {h.shape} must be square (n, n), n >= 2"
-            )
-        lo, hi = float(h.min()), float(h.max())
-        span = max(hi - lo, 1e-3)
-        half = lvl.extent_m / 2.0
-        name = f"terrain_level_{lvl.index}"
-        spec.add_hfield(
-            name=name,
-            size=[half, half, span, max(1.0, 0.01 * span)],
-            nrow=h.shape[0],
-            ncol=h.shape[1],
-            userdata=((h - lo) / span).astype(np.float32).ravel().tolist(),
-        )
-        spec.worldbody.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_HFIELD,
-            hfieldname=name,
-            pos=[lvl.x0_m + half, lvl.y0_m + half, lo],
-            contype=TERRAIN_CONTYPE,
-            conaffinity=TERRAIN_CONTYPE,
-            group=int(lvl.index) % 6,
-            rgba=[0.62, 0.45, 0.33, 1.0],
-        )
-
-
-def _attach_fragment(spec: mujoco.MjSpec, asset_xml: str, worldbody_xml: str) -> None:
-    """Attach an MJCF fragment (``<asset>`` and ``<worldbody>`` contents) to the world, names unchanged."""
-    child = mujoco.MjSpec.from_string(
-        f"<mujoco><asset>{asset_xml}</asset><worldbody>{worldbody_xml}</worldbody></mujoco>"
-    )
-    frame = spec.worldbody.add_frame()
-    spec.attach(child, frame=frame, prefix="")
+def _splice_terrain(xml: str, scene) -> str:
+    """Insert a TerrainScene's ``<asset>`` and ``<worldbody>`` fragments into a full MJCF document."""
+    i = xml.index("<worldbody>") + len("<worldbody>")
+    xml = xml[:i] + "\n" + scene.worldbody_xml + "\n" + xml[i:]
+    if "<asset>" in xml:
+        j = xml.index("<asset>") + len("<asset>")
+        return xml[:j] + "\n" + scene.asset_xml + "\n" + xml[j:]
+    return xml.replace("<worldbody>", "<asset>\n" + scene.asset_xml + "\n</asset>\n<worldbody>", 1)
 
 
 # ------------------------------------------------------------------------------------------------- world
@@ -208,21 +172,29 @@ class World:
 
     Args:
         scenario: validated scenario (edl.scenario.load_scenario).
-        terrain_levels: optional TerrainLevel list; None = a flat ground plane at the datum (z = 0).
-        terrain_fragment: optional ``(asset_xml, worldbody_xml)`` MJCF fragment for the terrain (from
-            ``edl.terrain_scene.terrain_mjcf``); it replaces the ground; ``terrain_levels`` then only serve
-            :meth:`ground_height`.
+        terrain: None for a flat ground plane at the datum (z = 0); a nested TerrainLevel list (coarsest
+            first), turned into hfields by ``edl.terrain_scene.terrain_mjcf`` (with a backdrop); or a ready
+            ``edl.terrain_scene.TerrainScene``. The scene is kept as ``world.terrain_scene`` for
+            ``edl.camera.CameraRenderer(world.model, world.terrain_scene, world.CAMERA)``.
     """
 
-    def __init__(
-        self,
-        scenario: Scenario,
-        terrain_levels=None,
-        *,
-        terrain_fragment: tuple[str, str] | None = None,
-    ) -> None:
+    CAMERA = CAMERA_NAME
+
+    def __init__(self, scenario: Scenario, terrain=None) -> None:
         self.scenario = scenario
-        self.levels = sorted(terrain_levels, key=lambda lv: lv.spacing_m) if terrain_levels else []
+        self.terrain_scene = None
+        if terrain is not None:
+            from edl.terrain_scene import Backdrop, TerrainScene, terrain_mjcf
+
+            self.terrain_scene = (
+                terrain
+                if isinstance(terrain, TerrainScene)
+                else terrain_mjcf(list(terrain), backdrop=Backdrop())
+            )
+        # finest first, for ground_height
+        self.levels = (
+            sorted(self.terrain_scene.levels, key=lambda lv: lv.spacing_m) if self.terrain_scene else []
+        )
         self.prescribed = (
             PrescribedDescent(scenario.trajectory) if scenario.trajectory.mode == "prescribed" else None
         )
@@ -251,17 +223,23 @@ class World:
             else None
         )
         self.wind = WindField(MeanWindProfile(w.altitudes_m, w.east_mps, w.north_mps), turb)
-        self.spec = self._build_spec(terrain_fragment)
         try:
-            self.model = self.spec.compile()
+            spec = self._build_spec()
+            if self.terrain_scene is not None:
+                spec = mujoco.MjSpec.from_string(
+                    _splice_terrain(spec.to_xml(), self.terrain_scene), assets=self.terrain_scene.assets
+                )
+            self.spec = spec
+            self.model = spec.compile()
         except Exception as exc:  # MuJoCo raises ValueError with the compiler's message
             raise WorldError(f"MJCF of scenario {scenario.name!r} does not compile: {exc}") from exc
         self.data = mujoco.MjData(self.model)
         self._index()
+        self._terrain_physics()
         self.reset()
 
     # ----------------------------------------------------------------------------------------- building
-    def _build_spec(self, terrain_fragment) -> mujoco.MjSpec:
+    def _build_spec(self) -> mujoco.MjSpec:
         sc = self.scenario
         spec = mujoco.MjSpec.from_file(str(SCENE_TEMPLATE))
         spec.modelname = f"edl_world_{sc.name}"
@@ -296,6 +274,9 @@ class World:
         bw, bh = cam.buffer_size
         spec.visual.global_.offwidth = bw
         spec.visual.global_.offheight = bh
+        # No MSAA on the offscreen buffer (as edl.terrain_scene.camera_rig_xml): the terrain is anti-aliased
+        # by its mipmapped textures, and 4x MSAA costs ~2x on a software rasteriser.
+        spec.visual.quality.offsamples = 0
         for key in list(spec.keys):
             spec.delete(key)  # the template's keyframe does not fit the edited model; reset() sets the state
         if self.prescribed is not None:
@@ -307,21 +288,13 @@ class World:
             vb = spec.body("vehicle")
             spec.delete(spec.joint("vehicle_root"))
             vb.mocap = True
-        if terrain_fragment is not None or self.levels:
+        if self.terrain_scene is not None:
             spec.delete(spec.geom("ground"))
-            if terrain_fragment is not None:
-                _attach_fragment(spec, *terrain_fragment)
-            else:
-                _levels_fragment(spec, self.levels)
         else:
             spec.geom("ground").pos = [0.0, 0.0, 0.0]
         # Scale the visual statistics to the flight (viewer camera distance, light, clipping fractions).
-        alt = (
-            sc.trajectory.start_altitude_m if sc.trajectory.mode == "prescribed" else sc.trajectory.altitude_m
-        )
         spec.stat.extent = 50.0
         spec.stat.center = [0.0, 0.0, 0.0]
-        self._initial_altitude = alt
         return spec
 
     def _index(self) -> None:
@@ -330,7 +303,7 @@ class World:
         self.camera_id = m.camera(CAMERA_NAME).id
         self.engine_ids = np.array([m.actuator(f"engine_{k}").id for k in range(N_ENGINES)])
         self.engine_pos_B = np.array([m.site(f"engine_{k}").pos for k in range(N_ENGINES)])
-        self._sensor = {
+        self._sensor_adr = {
             name: (m.sensor(name).adr[0], m.sensor(name).dim[0])
             for name in ("imu_accel", "imu_gyro", "radar_altimeter")
         }
@@ -351,6 +324,34 @@ class World:
         self.canopy_geoms = [i for i in range(m.ngeom) if m.body(m.geom_bodyid[i]).name == "parachute"]
         self.mass_kg = {name: float(m.body_mass[m.body(name).id]) for name in self.aero}
         self.lander_inertia_B = np.array(m.body_inertia[self.vehicle_id])
+
+    def _terrain_physics(self) -> None:
+        """Make the LOD terrain one non-overlapping surface for contacts and the radar altimeter.
+
+        Every terrain level samples the same ground, but nested full levels overlap and a coarse level's
+        triangles lie above the fine level in places (the same z-fight the camera avoids). The physical
+        surface is the finest level (full) plus every coarser level's *sunk* variant (lowered under the next
+        finer level's footprint, equal to the full level outside it): only those collide, and
+        :meth:`radar_altitude` intersects only those. The camera keeps choosing its own level sets.
+        """
+        self._terrain_ray_ids: list[int] = []
+        ts = self.terrain_scene
+        if ts is None:
+            return
+        m = self.model
+        finest = max(v.level for v in ts.variants)
+        for v in ts.variants:
+            gid = m.geom(v.geom).id
+            physical = v.sunk or v.level == finest
+            m.geom_contype[gid] = 1 if physical else 0
+            m.geom_conaffinity[gid] = 1 if physical else 0
+            if physical:
+                self._terrain_ray_ids.append(gid)
+        from edl.terrain_scene import HIDDEN_GROUP, SHOWN_GROUP
+
+        mask = np.ones(6, dtype=np.uint8)
+        mask[[SHOWN_GROUP, HIDDEN_GROUP]] = 0  # every non-terrain geom (vehicle parts, heat shield, ...)
+        self._nonterrain_groups = mask
 
     def reset(self) -> None:
         """Put the world in the scenario's initial state (t = 0, stack attached, parachute packed)."""
@@ -454,7 +455,10 @@ class World:
             # few rad/s at most, far below that rate).
             _, qa, da = self.aero["vehicle"]
             v_rel = qvel[da : da + 3] - self.wind(float(qpos[qa + 2]))
-            self.wind.step(dt_s * self._wind_every, math.sqrt(float(v_rel @ v_rel)))
+            airspeed = math.sqrt(float(v_rel @ v_rel))
+            if not math.isfinite(airspeed):
+                raise WorldError(f"non-finite lander velocity {qvel[da : da + 3]} at t = {self.time_ns} ns")
+            self.wind.step(dt_s * self._wind_every, airspeed)
         self._step_count += 1
         if self.deploy_time_ns is not None and "parachute" in self.aero:
             tin = self.scenario.parachute.inflation_time_s
@@ -619,7 +623,7 @@ class World:
         return 0.5 * self.atmosphere.density_scalar(float(self.r_BN_N[2])) * self.airspeed**2
 
     def _sensor(self, name: str) -> np.ndarray:
-        adr, dim = self._sensor[name]
+        adr, dim = self._sensor_adr[name]
         return self.data.sensordata[adr : adr + dim].copy()
 
     def accelerometer(self) -> np.ndarray:
@@ -636,10 +640,25 @@ class World:
         return self._sensor("imu_gyro")
 
     def radar_altitude(self) -> float:
-        """Radar altimeter (rangefinder along -z_B): slant range to the first surface hit, m; NaN if none.
-        Before heat-shield separation it sees the heat shield (about 1 m)."""
-        val = float(self._sensor("radar_altimeter")[0])
-        return math.nan if val < 0 else val
+        """Radar altimeter (ray from the "radar" site along -z_B): slant range to the first surface, m; NaN
+        if none. Before heat-shield separation it sees the heat shield (about 1 m).
+
+        Without LOD terrain this is MuJoCo's rangefinder sensor ``radar_altimeter``. Over LOD terrain the
+        rangefinder would see whichever overlapping level is highest, so the range is computed on the
+        physical terrain surface instead (see :meth:`_terrain_physics`): ``mj_rayHfield`` on those geoms
+        and ``mj_ray`` over every non-terrain geom (lander excluded)."""
+        if not self._terrain_ray_ids:
+            val = float(self._sensor("radar_altimeter")[0])
+            return math.nan if val < 0 else val
+        m, d = self.model, self.data
+        sid = m.site("radar").id
+        pnt = d.site_xpos[sid].copy()
+        vec = d.site_xmat[sid].reshape(3, 3)[:, 2].copy()
+        hits = [mujoco.mj_rayHfield(m, d, gid, pnt, vec) for gid in self._terrain_ray_ids]
+        gid = np.zeros(1, dtype=np.int32)
+        hits.append(mujoco.mj_ray(m, d, pnt, vec, self._nonterrain_groups, 1, self.vehicle_id, gid))
+        valid = [x for x in hits if x >= 0]
+        return min(valid) if valid else math.nan
 
     def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(r_CN_N, R_NC): camera position in N (m) and [NC] (camera frame C: MuJoCo's, looking along -z_C,
