@@ -436,13 +436,16 @@ def camera_rig_xml(
     camera: str = "nav_cam",
     rig: str = "camera_rig",
     offscreen: tuple[int, int] | None = None,
+    offsamples: int = 0,
 ) -> str:
     """A stand-alone scene: the terrain plus a mocap body ``rig`` carrying a camera ``camera``.
 
     The camera frame is MuJoCo's (x right, y up, looking along -z); with the rig's identity orientation
     it looks straight down with image-up = north. Used by the tests, the benchmark and pre-launch view
     rendering; ``edl.world`` assembles the flight scene with the vehicle's own camera instead.
-    ``offscreen`` = (width, height) of the offscreen buffer (default: the image size).
+    ``offscreen`` = (width, height) of the offscreen buffer (default: the image size). ``offsamples``:
+    MSAA samples of the offscreen buffer; 0 by default, since the terrain is anti-aliased by its mipmapped
+    textures and level edges stay out of view, and 4x MSAA costs ~2x on a software rasteriser.
     """
     ow, oh = offscreen or (width, height)
     return f"""<mujoco model="terrain_camera_rig">
@@ -450,7 +453,7 @@ def camera_rig_xml(
   <visual>
     <global offwidth="{int(ow)}" offheight="{int(oh)}"/>
     <headlight active="0" ambient="0 0 0" diffuse="0 0 0" specular="0 0 0"/>
-    <quality shadowsize="0"/>
+    <quality shadowsize="0" offsamples="{int(offsamples)}"/>
   </visual>
   <asset>
 {scene.asset_xml}
