@@ -393,3 +393,21 @@ def test_look_ahead_estimate_equals_processing_the_next_sample():
     np.testing.assert_array_equal(ahead.P, after.P)
     with pytest.raises(GuidanceInputError, match="precedes the filter time"):
         nav.estimate(t_next - 1)
+
+
+def test_measurement_stamped_ahead_of_the_imu_stream_is_replayed_in_order():
+    # An altimeter range stamped 5 ms after the latest IMU sample is applied first (propagated with the
+    # held sample); the IMU sample that precedes it in time arrives afterwards. Replaying must give the
+    # in-order result (bit-identical: the same operations in the same order).
+    cfg = NavConfig(imu=IMU, altimeter=RadarAltimeter([0, 0, -1.0], 1.0))
+    a, truth = _hover_filter(cfg, np.random.default_rng(21))
+    b, _ = _hover_filter(cfg, np.random.default_rng(21))
+    t1 = a.t_ns + DT_NS
+    f, w = truth.f_meas[-1], truth.w_meas[-1]
+    a.imu(t1, f, w)
+    a.altimeter(t1 + 5_000_000, 2000.4)
+    b.altimeter(t1 + 5_000_000, 2000.4)
+    b.imu(t1, f, w)  # late relative to the filter time: inserted before the altimeter range
+    assert b.counters["late_events"] == 1 and b.counters["replayed_events"] == 1
+    np.testing.assert_array_equal(a.estimate().r_BN_N, b.estimate().r_BN_N)
+    np.testing.assert_array_equal(a.estimate().P, b.estimate().P)
