@@ -139,11 +139,14 @@ def correlate(
         generator: torch.Generator for the device model's noise (ignored by the ideal correlator).
 
     Returns:
-        (B, K, H, W) float32 intensity planes (float64 for float64 frames, for gradcheck).
+        (B, K, H, W) float32 intensity planes (float64 only when float64 frames or complex128 filters take
+        part in autograd, for gradient checks).
     """
     bank = prepare_filters(filters)
     x = real_images(frames, "frames", layout="(B, H, W)", device=bank.full.device)
     _check_pair(x, bank)
+    if x.dtype == torch.float64 and not (x.requires_grad or bank.full.requires_grad or bank.full.dtype == torch.complex128):
+        x = x.to(torch.float32)  # float32/complex64 hot path; float64 only for gradient checks
     x_pre = preprocess(x)
     if optics is not None:
         return optics.correlate(x_pre, bank.full, generator=generator)

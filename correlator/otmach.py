@@ -89,6 +89,7 @@ def otmach(
     *,
     preprocess: Preprocess = DEFAULT_PREPROCESS,
     eps: float = 1e-6,
+    dtype: torch.dtype = torch.complex64,
 ) -> torch.Tensor:
     """Synthesize an OT-MACH filter from raw training views.
 
@@ -99,11 +100,15 @@ def otmach(
         noise_psd: optional (H, W) non-negative input-noise PSD, unshifted frequency grid; white if None.
         preprocess: the preprocessing applied to the views (must be the one used when correlating).
         eps: denominator floor relative to the unit-mean terms.
+        dtype: output dtype, complex64 (default) or complex128 (e.g. for ``torch.autograd.gradcheck``;
+            the statistics are computed in float64 whenever the views are float64).
 
     Returns:
-        (H, W) complex frequency-domain filter, DC at [0, 0], normalised to a unit correlation peak
-        amplitude on the mean training view. complex64 for float32 input, complex128 for float64.
+        (H, W) frequency-domain filter of ``dtype``, DC at [0, 0], normalised to a unit correlation peak
+        amplitude on the mean training view.
     """
+    if dtype not in (torch.complex64, torch.complex128):
+        raise CorrelatorError(f"dtype={dtype!r}: use torch.complex64 (default) or torch.complex128")
     x = real_images(train, "train", layout="(N, H, W)")
     a = _weight(alpha, "alpha", x)
     b = _weight(beta, "beta", x)
@@ -122,8 +127,7 @@ def otmach(
         raise CorrelatorError(
             "train: the preprocessed views have no spectral content (constant images?); pass textured views"
         )
-    H = H / c0
-    return H.to(torch.complex64) if x.dtype == torch.float32 else H
+    return (H / c0).to(dtype)
 
 
 def is_hermitian(filters: torch.Tensor, rtol: float = 1e-5) -> bool:

@@ -45,7 +45,8 @@ def test_formula_matches_independent_numpy(views):
     den = a * 1.0 + b * D / D.mean() + g * S / S.mean() + 1e-6 * (a + b + g)
     ref = np.conj(m) / den
     ref /= (m * ref).mean().real
-    H = c.otmach(views, a, b, g).numpy()
+    H = c.otmach(views.double(), a, b, g).numpy()
+    assert c.otmach(views.double().numpy(), a, b, g).dtype == torch.complex64  # the interface's dtype
     np.testing.assert_allclose(H, ref, rtol=2e-3, atol=2e-4 * np.abs(ref).max())
     # unit correlation peak on the mean training view
     assert float(
@@ -129,7 +130,7 @@ def test_gradcheck_through_synthesis_and_correlation():
     w = torch.tensor([0.5, 0.2, 0.8], dtype=torch.float64, requires_grad=True)
 
     def f(w, train):
-        H = c.otmach(train, w[0], w[1], w[2])
+        H = c.otmach(train, w[0], w[1], w[2], dtype=torch.complex128)
         return c.correlate(frame, H[None])[0, 0, :3, :3]
 
     assert torch.autograd.gradcheck(f, (w, train.requires_grad_()), eps=1e-6, atol=1e-5)
