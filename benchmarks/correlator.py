@@ -5,7 +5,14 @@
 Same as ``moc-sim bench correlator``. See :mod:`correlator.bench` for what each column measures.
 """
 
-from edl.commands.bench import main
+import os
+import sys
 
 if __name__ == "__main__":
+    # Run as a path, Python puts benchmarks/ first on sys.path, where this file (correlator.py) would
+    # shadow the correlator package: drop that entry before importing the project.
+    _here = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
+    from edl.commands.bench import main
+
     raise SystemExit(main(["correlator"]))
