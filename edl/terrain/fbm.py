@@ -32,7 +32,7 @@ from scipy import special
 def structure_per_unit_c(hurst: float, baseline_m: float, outer_scale_m: float) -> float:
     """D(L) / C for the rolled-off PSD (see module docstring), by quadrature on a log-frequency grid."""
     f0 = 1.0 / outer_scale_m
-    s = np.linspace(np.log(1e-5 / baseline_m), np.log(1e4 / baseline_m), 200_001)
+    s = np.linspace(np.log(1e-9 / baseline_m), np.log(1e4 / baseline_m), 400_001)
     f = np.exp(s)
     integrand = (
         f * f * (f * f + f0 * f0) ** (-(hurst + 1.0)) * (1.0 - special.j0(2.0 * np.pi * f * baseline_m))
@@ -71,6 +71,7 @@ def fbm_surface(
     outer_scale_m: float,
     rng: np.random.Generator,
     highpass_f: float | None = None,
+    cell_mean: bool = False,
 ) -> np.ndarray:
     """An (m, m) float64 fBm surface (zero mean), metres if C is in m⁴.
 
@@ -80,6 +81,9 @@ def fbm_surface(
         c, hurst, outer_scale_m: the PSD (see :func:`psd`).
         rng: the seeded generator the white noise is drawn from.
         highpass_f: keep only frequencies above this (cycles/m, see :func:`highpass_weight`); None keeps all.
+        cell_mean: the samples are means over their Δ×Δ cell instead of point values (the PSD is
+            multiplied by the box-filter transfer sinc²(fx Δ) sinc²(fy Δ)). The pyramid uses cell means so
+            that a parent texel is the exact block mean of the same continuous surface as its children.
     """
     noise = rng.standard_normal((m, m))
     spec = sfft.rfft2(noise)
@@ -89,17 +93,22 @@ def fbm_surface(
     power = psd(f, c, hurst, outer_scale_m)
     if highpass_f is not None:
         power = power * highpass_weight(f, highpass_f)
+    if cell_mean:
+        power = power * (np.sinc(fx * spacing_m) * np.sinc(fy * spacing_m)) ** 2
     power[0, 0] = 0.0
     spec *= np.sqrt(power) / spacing_m
     return sfft.irfft2(spec, s=(m, m))
 
 
-def radial_psd(h: np.ndarray, spacing_m: float, nbins: int = 40) -> tuple[np.ndarray, np.ndarray]:
+def radial_psd(
+    h: np.ndarray, spacing_m: float, nbins: int = 40, cell_mean: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Radially averaged 2-D PSD estimate of a square field, normalised like :func:`psd`.
 
     Periodogram P_k = |FFT(h - mean)|² Δ² / m² (Hann-windowed to limit leakage when ``h`` is not
-    periodic, with the window's power loss restored). Returns (bin-centre frequencies in cycles/m,
-    mean PSD per logarithmic bin); empty bins are dropped.
+    periodic, with the window's power loss restored). ``cell_mean`` divides out the box-filter transfer
+    of cell-mean samples (see :func:`fbm_surface`). Returns (bin-centre frequencies in cycles/m, mean
+    PSD per logarithmic bin); empty bins are dropped.
     """
     m = h.shape[0]
     win1 = np.hanning(m)
@@ -109,6 +118,8 @@ def radial_psd(h: np.ndarray, spacing_m: float, nbins: int = 40) -> tuple[np.nda
     fy = np.fft.fftfreq(m, spacing_m)[:, None]
     fx = np.fft.fftfreq(m, spacing_m)[None, :]
     f = np.sqrt(fx * fx + fy * fy)
+    if cell_mean:
+        spec = spec / (np.sinc(fx * spacing_m) * np.sinc(fy * spacing_m)) ** 2
     fmin, fmax = 1.0 / (m * spacing_m), 0.5 / spacing_m
     edges = np.geomspace(fmin, fmax, nbins + 1)
     idx = np.digitize(f.ravel(), edges) - 1

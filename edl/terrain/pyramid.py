@@ -218,9 +218,6 @@ class _State:
     M: np.ndarray
     T: np.ndarray
     A: np.ndarray
-    Ch: np.ndarray
-    Ca: np.ndarray
-    horizon: np.ndarray
     craters: np.ndarray
     rocks: np.ndarray
 
@@ -333,28 +330,26 @@ def _new_rocks(params: TerrainParams, geom: LevelGeometry, d_lo: float, d_hi: fl
 
 
 def _build_level(params: TerrainParams, geom: LevelGeometry, base: BaseDEM, prev: _State | None, stats: dict):
+    """Texel fields of one level: (state for the child, h, albedo, M, meta, new craters, new rocks)."""
     grid = geom.grid
     m, t, r = geom.m, geom.texel_m, params.refinement
     k = geom.index
     tick = time.perf_counter()
     # --- features: the band resolvable here, plus everything inherited from the parent -----------------
-    crater_hi = params.crater_min_px * prev.geom.texel_m if prev else params.crater_max_diameter_m
+    crater_top = min(
+        params.crater_min_px * prev.geom.texel_m if prev else np.inf, params.crater_max_diameter_m
+    )
     crater_lo = params.crater_min_px * t
     new_craters = (
-        _new_craters(params, geom, crater_lo, min(crater_hi, params.crater_max_diameter_m))
-        if crater_lo < min(crater_hi, params.crater_max_diameter_m)
+        _new_craters(params, geom, crater_lo, crater_top)
+        if crater_lo < crater_top
         else np.zeros(0, CRATER_DTYPE)
     )
     rock_hi = min(params.rock_min_px * prev.geom.texel_m if prev else np.inf, params.rock_max_diameter_m)
     new_rocks = _new_rocks(params, geom, params.rock_min_px * t, rock_hi)
     if prev is not None:
-        inh = prev.craters[
-            grid.overlaps(
-                prev.craters["x_m"],
-                prev.craters["y_m"],
-                params.crater_ejecta_extent * prev.craters["diameter_m"] / 2,
-            )
-        ]
+        reach = params.crater_ejecta_extent * prev.craters["diameter_m"] / 2
+        inh = prev.craters[grid.overlaps(prev.craters["x_m"], prev.craters["y_m"], reach)]
         craters = np.concatenate([inh, new_craters])
         inh_r = prev.rocks[grid.overlaps(prev.rocks["x_m"], prev.rocks["y_m"], prev.rocks["diameter_m"] / 2)]
         rocks = np.concatenate([inh_r, new_rocks])
@@ -373,101 +368,120 @@ def _build_level(params: TerrainParams, geom: LevelGeometry, base: BaseDEM, prev
         ca += ra
     stats[f"level{k}_features_s"] = time.perf_counter() - tick
     tick = time.perf_counter()
-    # --- fBm detail ------------------------------------------------------------------------------------
+    # --- fBm detail (cell means, spectrum continuing the parent's) --------------------------------------
     c_h = psd_constant(params.fbm_hurst, params.fbm_rms_dh_m, params.fbm_baseline_m, params.fbm_outer_scale_m)
     c_a = psd_constant(
         params.albedo_hurst, params.albedo_rms_da, params.fbm_baseline_m, params.fbm_outer_scale_m
     )
     hp = None if prev is None else 0.5 / prev.geom.texel_m
     fbm_h = fbm_surface(
-        m, t, c_h, params.fbm_hurst, params.fbm_outer_scale_m, _rng(params.seed, k, "fbm"), hp
+        m, t, c_h, params.fbm_hurst, params.fbm_outer_scale_m, _rng(params.seed, k, "fbm"), hp, cell_mean=True
     )
     fbm_a = fbm_surface(
-        m, t, c_a, params.albedo_hurst, params.fbm_outer_scale_m, _rng(params.seed, k, "albedo"), hp
+        m,
+        t,
+        c_a,
+        params.albedo_hurst,
+        params.fbm_outer_scale_m,
+        _rng(params.seed, k, "albedo"),
+        hp,
+        cell_mean=True,
     )
     stats[f"level{k}_fbm_s"] = time.perf_counter() - tick
     tick = time.perf_counter()
-    # --- fields ----------------------------------------------------------------------------------------
+    # --- consistent fields: base B, mask M, fBm relief T and albedo A ----------------------------------
     if prev is None:
         xs = grid.centres()
         X, Y = np.meshgrid(xs, xs)
         B = base.sample(X, Y, order=3)
         M = np.clip(base.sample(X, Y, order=1, which="mask"), 0.0, 1.0)
         del X, Y
-        T = fbm_h + ch
-        A = fbm_a + ca
-        errs = (0.0, 0.0, 0.0)
+        T, A = fbm_h, fbm_a
+        errs = (0.0, 0.0)
     else:
         mc = m // r
         k0 = m * (r - 1) // (2 * r)
         B, e_b = _refine(prev.B, k0, mc, r)
         M = np.clip(_up(prev.M, k0, mc, r, order=1), 0.0, 1.0)
-        T, e_t = _refine(prev.T, k0, mc, r, fbm_h + ch - _up(prev.Ch, k0, mc, r))
-        A, e_a = _refine(prev.A, k0, mc, r, fbm_a + ca - _up(prev.Ca, k0, mc, r))
-        errs = (e_b, e_t, e_a)
+        T, e_t = _refine(prev.T, k0, mc, r, fbm_h)
+        A, _ = _refine(prev.A, k0, mc, r, fbm_a)
+        errs = (e_b, e_t)
     del fbm_h, fbm_a
     stats[f"level{k}_refine_s"] = time.perf_counter() - tick
-    stats[f"level{k}_refine_residual_m"] = max(errs[:2])
-    tick = time.perf_counter()
-    h = B + M * T
-    albedo = np.clip(params.albedo_mean + M * A, 0.01, 0.95)
-    parent = None if prev is None else ShadowContext(prev.geom.grid, prev.horizon)
-    lit, horizon = cast_shadows(grid, h, params.sun_azimuth_deg, params.sun_elevation_deg, parent)
-    shaded = shade(
-        h,
-        t,
-        albedo,
-        lit,
-        params.sun_azimuth_deg,
-        params.sun_elevation_deg,
-        params.lunar_lambert_L,
-        params.ambient,
-    )
-    stats[f"level{k}_shading_s"] = time.perf_counter() - tick
-    tf = geom.texture_factor
-    level = TerrainLevel(
-        index=k,
-        spacing_m=geom.spacing_m,
-        x0_m=geom.x0_m,
-        y0_m=geom.x0_m,
-        height_m=block_mean(h, tf).astype(np.float32),
-        albedo=albedo.astype(np.float32),
-        shaded=shaded,
-        mask=block_mean(M, tf).astype(np.float32),
-        texture_factor=tf,
-        meta={
-            "frame": "site ENU (x east, y north, z up), origin at the landing site, metres",
-            "height_is": "cell mean of the texel heights",
-            "texel_m": t,
-            "n_craters_rendered": len(craters),
-            "n_craters_new": len(new_craters),
-            "n_rocks_rendered": len(rocks),
-            "crater_band_m": [crater_lo, float(min(crater_hi, params.crater_max_diameter_m))],
-            "lit_fraction": float(lit.mean()),
-        },
-    )
+    stats[f"level{k}_refine_residual_m"] = max(errs)
+    h = B + M * (T + ch)
+    albedo = np.clip(params.albedo_mean + M * (A + ca), 0.01, 0.95).astype(np.float32)
+    meta = {
+        "frame": "site ENU (x east, y north, z up), origin at the landing site, metres",
+        "height_is": "cell mean of the texel heights",
+        "texel_m": t,
+        "n_craters_rendered": len(craters),
+        "n_craters_new": len(new_craters),
+        "n_rocks_rendered": len(rocks),
+        "crater_band_m": [crater_lo, float(crater_top)],
+    }
     f32 = np.float32
-    state = _State(
-        geom, B, M.astype(f32), T, A.astype(f32), ch.astype(f32), ca.astype(f32), horizon, craters, rocks
-    )
-    return level, state, new_craters, new_rocks
+    state = _State(geom, B, M.astype(f32), T, A.astype(f32), craters, rocks)
+    return state, h, albedo, M.astype(f32), meta, new_craters, new_rocks
 
 
 def _build(params: TerrainParams, chash: str) -> TerrainPyramid:
     t_start = time.perf_counter()
     geoms = level_geometries(params)
     stats: dict = {}
-    half0 = geoms[0].grid.size_m / 2
-    base = load_base(params, half0, _rng(params.seed, 0, "base"))
+    base = load_base(params, geoms[0].grid.size_m / 2, _rng(params.seed, 0, "base"))
     stats["base_s"] = time.perf_counter() - t_start
-    levels, all_craters, all_rocks = [], [], []
+    fields, all_craters, all_rocks = [], [], []
     prev = None
     for geom in geoms:
-        level, prev, nc, nr = _build_level(params, geom, base, prev, stats)
-        levels.append(level)
+        prev, h, albedo, mask, meta, nc, nr = _build_level(params, geom, base, prev, stats)
+        fields.append([h, albedo, mask, meta])
         all_craters.append(nc)
         all_rocks.append(nr)
     del prev
+    # pull-up: inside a child's footprint the parent becomes the child's block mean, so the features born
+    # at the child (1-4 parent texels) count in the parent too and D(child) == parent holds exactly
+    r = params.refinement
+    for k in range(len(geoms) - 2, -1, -1):
+        mc = geoms[k].m // r
+        k0 = geoms[k].m * (r - 1) // (2 * r)
+        fp = (slice(k0, k0 + mc), slice(k0, k0 + mc))
+        for i in range(3):
+            fields[k][i][fp] = block_mean(fields[k + 1][i], r)
+    # shading, top-down (each level's shadow scan is seeded by its parent's horizon)
+    tick = time.perf_counter()
+    levels = []
+    parent = None
+    for geom, (h, albedo, mask, meta) in zip(geoms, fields, strict=True):
+        lit, horizon = cast_shadows(geom.grid, h, params.sun_azimuth_deg, params.sun_elevation_deg, parent)
+        shaded = shade(
+            h,
+            geom.texel_m,
+            albedo,
+            lit,
+            params.sun_azimuth_deg,
+            params.sun_elevation_deg,
+            params.lunar_lambert_L,
+            params.ambient,
+        )
+        tf = geom.texture_factor
+        levels.append(
+            TerrainLevel(
+                index=geom.index,
+                spacing_m=geom.spacing_m,
+                x0_m=geom.x0_m,
+                y0_m=geom.x0_m,
+                height_m=block_mean(h, tf).astype(np.float32),
+                albedo=albedo,
+                shaded=shaded,
+                mask=block_mean(mask, tf).astype(np.float32),
+                texture_factor=tf,
+                meta={**meta, "lit_fraction": float(lit.mean())},
+            )
+        )
+        parent = ShadowContext(geom.grid, horizon)
+    stats["shading_s"] = time.perf_counter() - tick
+    del fields
     tick = time.perf_counter()
     bd = _backdrop.build_backdrop(params, base, levels[0], _rng(params.seed, 0, "backdrop"))
     stats["backdrop_s"] = time.perf_counter() - tick
@@ -477,8 +491,8 @@ def _build(params: TerrainParams, chash: str) -> TerrainPyramid:
         params=params,
         content_hash=chash,
         backdrop=bd,
-        craters=np.concatenate(all_craters) if all_craters else np.zeros(0, CRATER_DTYPE),
-        rocks=np.concatenate(all_rocks) if all_rocks else np.zeros(0, ROCK_DTYPE),
+        craters=np.concatenate(all_craters),
+        rocks=np.concatenate(all_rocks),
         stats=stats,
     )
 
