@@ -576,3 +576,83 @@ def calibration_levels(
             )
         )
     return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# procedural refinement below the finest stored level
+
+
+def refine_level(
+    parent: TerrainLevel,
+    *,
+    ratio: float = 3.0,
+    detail_rms: float = 0.08,
+    slope: float = 1.0,
+    seed: int = 0,
+) -> TerrainLevel:
+    """A synthetic child level, ``ratio`` times finer, centred on the parent: honest detail below the data.
+
+    No stored data is finer than the finest level, yet at 20 m the camera's footprint is ~2 cm/px. This
+    builds the next level from the parent: heights are the parent's (bilinear; relief below the parent's
+    grid is unknown and not invented); the texture is the parent's radiance, bilinearly resampled, times
+    ``1 + d`` where ``d`` is seeded fractal noise (amplitude spectrum ~ f^-slope) confined to the new band
+    between the parent's texel Nyquist frequency and the child's, with rms ``detail_rms``. The child thus
+    low-passes to its parent (a level switch adds only fine detail) and carries texture down to its own
+    texel size. ``meta["synthetic"] = True`` marks it: correlation results against such ground measure
+    the pipeline, not the real terrain.
+    """
+    if not ratio > 1:
+        raise TerrainError(f"refine_level.ratio: must be > 1, got {ratio!r}")
+    if not 0 <= detail_rms < 0.5:
+        raise TerrainError(f"refine_level.detail_rms: must be in [0, 0.5), got {detail_rms!r}")
+    from scipy.ndimage import map_coordinates
+
+    n, tf = parent.n, int(parent.texture_factor)
+    extent = parent.extent_m / ratio
+    s = extent / (n - 1)
+    cx = parent.x0_m + parent.extent_m / 2
+    cy = parent.y0_m + parent.extent_m / 2
+    x0, y0 = cx - extent / 2, cy - extent / 2
+    g = np.arange(n) * s
+    X, Y = np.meshgrid(x0 + g, y0 + g)
+    height = parent.height_at(X, Y).astype(np.float32)
+    # child texel centres in the parent's raster index space (texel l centre at x0 - s/2 + (l + 0.5) s/tf)
+    m = n * tf
+    t = (np.arange(m) + 0.5) * (s / tf) - s / 2
+    p_tex = parent.spacing_m / tf
+    col = (x0 + t - (parent.x0_m - parent.spacing_m / 2)) / p_tex - 0.5
+    row = (y0 + t - (parent.y0_m - parent.spacing_m / 2)) / p_tex - 0.5
+    R, C = np.meshgrid(row, col, indexing="ij")
+    base = map_coordinates(np.asarray(parent.shaded, np.float64), [R, C], order=1, mode="nearest")
+    rng = np.random.default_rng(seed)
+    f = np.fft.fftfreq(m)  # cycles per child texel
+    fr = np.hypot(f[:, None], f[None, :])
+    f_lo = 0.5 / ratio  # the parent's Nyquist in child-texel units
+    band = (fr > f_lo) & (fr <= 0.5)
+    amp = np.zeros_like(fr)
+    amp[band] = fr[band] ** (-slope)
+    noise = np.real(np.fft.ifft2(np.fft.fft2(rng.standard_normal((m, m))) * amp))
+    sd = noise.std()
+    detail = noise * (detail_rms / sd) if sd > 0 else noise
+    shaded = np.clip(base * (1.0 + detail), 0.0, 1.0).astype(np.float32)
+    meta = {
+        "synthetic": True,
+        "source": "edl.terrain_scene.refine_level",
+        "parent_index": parent.index,
+        "ratio": ratio,
+        "detail_rms": detail_rms,
+        "slope": slope,
+        "seed": seed,
+    }
+    return TerrainLevel(
+        index=parent.index + 1,
+        spacing_m=s,
+        x0_m=x0,
+        y0_m=y0,
+        height_m=height,
+        albedo=shaded,
+        shaded=shaded,
+        mask=np.zeros((n, n), np.float32),
+        texture_factor=tf,
+        meta=meta,
+    )

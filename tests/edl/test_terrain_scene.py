@@ -198,3 +198,50 @@ def test_flat_level_renders_at_its_height():
     )
     assert 100.0 - dist == pytest.approx(12.5, abs=1e-6)
     assert math.isfinite(model.hfield_size[0][2]) and model.hfield_size[0][2] > 0
+
+
+def test_refined_levels_reach_the_20_m_footprint_and_low_pass_to_their_parent():
+    # Stored data end at a 667 m level with 0.33 m texels; three synthetic refinements (ratio 3) reach a
+    # 25 m level whose texels (1.2 cm) are finer than p(20 m) = 2.1 cm; each child, box-averaged back to the
+    # parent's texels, matches the parent there (the detail lives only above the parent's Nyquist band;
+    # tolerance 0.25 x the detail rms: the resampling and the band edge leak a little).
+    from edl.camera import CameraIntrinsics, sampling_margin
+    from edl.terrain_scene import check_levels, refine_level
+
+    stored = calibration_levels(n_levels=3, extent0_m=6000.0, ratio=3.0, n=33, texture_factor=64)
+    levels = list(stored)
+    for i in range(3):
+        levels.append(refine_level(levels[-1], ratio=3.0, detail_rms=0.08, seed=i))
+    check_levels(levels)
+    assert all(lv.meta.get("synthetic") for lv in levels[3:])
+    rows = sampling_margin(levels, CameraIntrinsics(), [20.0])
+    assert rows[0][1] == len(levels) - 1 and rows[0][2] <= rows[0][3]
+    parent, child = levels[3], levels[4]
+    from scipy.ndimage import gaussian_filter, map_coordinates
+
+    ct, pt = grid_texture(child).astype(np.float64), grid_texture(parent).astype(np.float64)
+    r = 3  # child texels per parent texel
+    # low-pass both at sigma = 3 parent texels, sample the parent at the child's texel centres
+    c_lo = gaussian_filter(ct, 3 * r)
+    p_lo = gaussian_filter(pt, 3)
+    p_tex, c_tex = parent.spacing_m / parent.texture_factor, child.spacing_m / child.texture_factor
+    idx = (child.x0_m + (np.arange(ct.shape[0]) + 0.5) * c_tex - parent.x0_m) / p_tex - 0.5
+    I, J = np.meshgrid(idx, idx, indexing="ij")
+    p_on_c = map_coordinates(p_lo, [I, J], order=1)
+    inner = (slice(60, -60), slice(60, -60))  # away from the filters' borders
+    residual = float(np.sqrt(np.mean((c_lo - p_on_c)[inner] ** 2)))
+    assert residual < 0.1 * 0.08 * float(pt.mean()), residual
+
+    # the detail: rms as requested (clipping at [0, 1] untouched here), and no power below the parent's
+    # Nyquist frequency (0.5 / 3 cycles per child texel): it adds only what the parent cannot carry
+    base = refine_level(parent, ratio=3.0, detail_rms=0.0, seed=3).shaded.astype(np.float64)
+    d = child.shaded / base - 1.0
+    assert float(d.std()) == pytest.approx(0.08, rel=0.02)
+    P = np.abs(np.fft.fft2(d)) ** 2
+    f = np.fft.fftfreq(d.shape[0])
+    low = np.hypot(f[:, None], f[None, :]) < 0.5 / 3 * 0.999
+    assert P[low].sum() < 1e-4 * P.sum()  # measured 2e-6: float32 rounding and the few clipped texels
+    a = refine_level(parent, seed=5).shaded
+    assert np.array_equal(a, refine_level(parent, seed=5).shaded) and not np.array_equal(
+        a, refine_level(parent, seed=6).shaded
+    )
