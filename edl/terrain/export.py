@@ -46,7 +46,7 @@ def level_to_geotiff(
 ) -> tuple[Path, Path]:
     """Write ``level`` as two GeoTIFFs (grid and texture, see module docstring); returns their paths."""
     import rasterio
-    from rasterio.transform import from_origin
+    from rasterio.transform import Affine
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -73,7 +73,7 @@ def level_to_geotiff(
         count=2,
         dtype="float32",
         crs=crs,
-        transform=from_origin(west, north, s, s),
+        transform=Affine(s, 0.0, west, 0.0, -s, north),
         compress="deflate",
     ) as dst:
         dst.write(grid)
@@ -93,7 +93,7 @@ def level_to_geotiff(
         count=2,
         dtype="float32",
         crs=crs,
-        transform=from_origin(west, north, ts, ts),
+        transform=Affine(ts, 0.0, west, 0.0, -ts, north),
         compress="deflate",
     ) as dst:
         dst.write(tex)
