@@ -127,6 +127,29 @@ def _lanczos_refine(win_amp: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray
     return ox + _FINE[flat2 % len(_FINE)], oy + _FINE[flat2 // len(_FINE)]
 
 
+def _lanczos_refine_torch(win_amp: torch.Tensor, a: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_lanczos_refine` on the tensors' device (CUDA: no host round trip per chunk)."""
+    dev, dt = win_amp.device, win_amp.dtype
+    k = torch.arange(-a, a + 1, device=dev, dtype=dt)
+    coarse = torch.as_tensor(_COARSE, device=dev, dtype=dt)
+    fine = torch.as_tensor(_FINE, device=dev, dtype=dt)
+
+    def lz(d):
+        return torch.sinc(d) * torch.sinc(d / a) * (d.abs() < a)
+
+    L = lz(coarse[:, None] - k[None, :])
+    U = L @ win_amp @ L.T
+    P = win_amp.shape[0]
+    flat = U.reshape(P, -1).argmax(dim=1)
+    oy = coarse[flat // len(_COARSE)]
+    ox = coarse[flat % len(_COARSE)]
+    Ly = lz((oy[:, None] + fine[None, :])[:, :, None] - k[None, None, :])
+    Lx = lz((ox[:, None] + fine[None, :])[:, :, None] - k[None, None, :])
+    U2 = Ly @ win_amp @ Lx.transpose(1, 2)
+    flat2 = U2.reshape(P, -1).argmax(dim=1)
+    return ox + fine[flat2 % len(_FINE)], oy + fine[flat2 // len(_FINE)]
+
+
 def _peaks_at(
     planes3: torch.Tensor,
     idx: torch.Tensor,
@@ -161,9 +184,13 @@ def _peaks_at(
         o = _offsets(a, dev)
         widx = ((r[:, None, None] + o[None, :, None]) % H) * W + (c[:, None, None] + o[None, None, :]) % W
         w = gather(widx.reshape(len(idx), -1)).double().clamp_min(0).sqrt()
-        ox_np, oy_np = _lanczos_refine(w.reshape(len(idx), 2 * a + 1, 2 * a + 1).cpu().numpy(), a)
-        ox = torch.from_numpy(ox_np).to(device=dev, dtype=torch.float32)
-        oy = torch.from_numpy(oy_np).to(device=dev, dtype=torch.float32)
+        w = w.reshape(len(idx), 2 * a + 1, 2 * a + 1)
+        if dev.type == "cpu":
+            ox_np, oy_np = _lanczos_refine(w.numpy(), a)
+            ox = torch.from_numpy(ox_np).to(torch.float32)
+            oy = torch.from_numpy(oy_np).to(torch.float32)
+        else:
+            ox, oy = (t.to(torch.float32) for t in _lanczos_refine_torch(w, a))
     elif subpixel in ("fit", "lanczos"):
         ox = _subpixel(at(0, -1), peak, at(0, 1))
         oy = _subpixel(at(-1, 0), peak, at(1, 0))

@@ -124,3 +124,33 @@ def test_bad_parameters(kwargs, msg):
 def test_nan_plane_rejected():
     with pytest.raises(CorrelatorError, match="NaN"):
         find_peaks(np.full((32, 32), np.nan, np.float32))
+
+
+def test_lanczos_torch_variant_equals_numpy():
+    # The device-side (CUDA) refinement is the same computation as the host one; checked here on CPU tensors.
+    from correlator.peaks import _lanczos_refine, _lanczos_refine_torch
+
+    rng = np.random.default_rng(5)
+    yy, xx = np.mgrid[-8:9, -8:9]
+    w = np.stack(
+        [np.exp(-((xx - ox) ** 2 + (yy - oy) ** 2) / 8.0) for ox, oy in rng.uniform(-0.5, 0.5, (6, 2))]
+    )
+    w = w + rng.uniform(0, 1e-3, w.shape)
+    ox_n, oy_n = _lanczos_refine(w, 8)
+    ox_t, oy_t = _lanczos_refine_torch(torch.from_numpy(w), 8)
+    np.testing.assert_allclose(ox_t.numpy(), ox_n, atol=1e-12)
+    np.testing.assert_allclose(oy_t.numpy(), oy_n, atol=1e-12)
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_match_equals_cpu():
+    import correlator as c
+    from correlator.synthetic import mars_scene
+
+    ref = mars_scene(256, seed=2)
+    bank = torch.stack([c.otmach(np.roll(ref, s, 1), 1.0, 0.1, 0.0) for s in range(4)])
+    cpu = c.match(ref, bank)
+    gpu = c.match(torch.from_numpy(ref).cuda(), bank.cuda())
+    for f in ("dx", "dy", "psr"):
+        torch.testing.assert_close(getattr(gpu, f).cpu(), getattr(cpu, f), rtol=1e-3, atol=2e-3)
