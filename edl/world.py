@@ -229,13 +229,14 @@ class World:
                 spec = mujoco.MjSpec.from_string(
                     _splice_terrain(spec.to_xml(), self.terrain_scene), assets=self.terrain_scene.assets
                 )
+                self._terrain_physics(spec)
             self.spec = spec
             self.model = spec.compile()
         except Exception as exc:  # MuJoCo raises ValueError with the compiler's message
             raise WorldError(f"MJCF of scenario {scenario.name!r} does not compile: {exc}") from exc
         self.data = mujoco.MjData(self.model)
         self._index()
-        self._terrain_physics()
+        self._terrain_physics(None)
         self.reset()
 
     # ----------------------------------------------------------------------------------------- building
@@ -325,7 +326,7 @@ class World:
         self.mass_kg = {name: float(m.body_mass[m.body(name).id]) for name in self.aero}
         self.lander_inertia_B = np.array(m.body_inertia[self.vehicle_id])
 
-    def _terrain_physics(self) -> None:
+    def _terrain_physics(self, spec: mujoco.MjSpec | None) -> None:
         """Make the LOD terrain one non-overlapping surface for contacts and the radar altimeter.
 
         Every terrain level samples the same ground, but nested full levels overlap and a coarse level's
@@ -333,20 +334,23 @@ class World:
         surface is the finest level (full) plus every coarser level's *sunk* variant (lowered under the next
         finer level's footprint, equal to the full level outside it): only those collide, and
         :meth:`radar_altitude` intersects only those. The camera keeps choosing its own level sets.
+
+        Called twice: with the spec before compiling (contype/conaffinity must be set at compile time:
+        rewriting ``model.geom_contype`` afterwards does not enable hfield contacts in MuJoCo 4), and with
+        ``None`` after compiling to record the geom ids.
         """
         self._terrain_ray_ids: list[int] = []
         ts = self.terrain_scene
         if ts is None:
             return
-        m = self.model
         finest = max(v.level for v in ts.variants)
-        for v in ts.variants:
-            gid = m.geom(v.geom).id
-            physical = v.sunk or v.level == finest
-            m.geom_contype[gid] = 1 if physical else 0
-            m.geom_conaffinity[gid] = 1 if physical else 0
-            if physical:
-                self._terrain_ray_ids.append(gid)
+        physical = [v.geom for v in ts.variants if v.sunk or v.level == finest]
+        if spec is not None:
+            for v in ts.variants:
+                g = spec.geom(v.geom)
+                g.contype = g.conaffinity = 1 if v.geom in physical else 0
+            return
+        self._terrain_ray_ids = [self.model.geom(name).id for name in physical]
         from edl.terrain_scene import HIDDEN_GROUP, SHOWN_GROUP
 
         mask = np.ones(6, dtype=np.uint8)

@@ -286,3 +286,30 @@ def test_vehicle_camera_renders_the_terrain():
     h = r_c[2] - world.ground_height(r_c[0], r_c[1])
     assert float(np.median(frame.depth[250:262, 250:262])) == pytest.approx(h, rel=0.005)
     assert frame.rgb.std() > 5.0  # textured ground, not an empty frame
+
+
+@pytest.mark.parametrize("xy", [(0.0, 0.0), (300.0, 5000.0)], ids=["finest-level", "coarse-level"])
+def test_lander_rests_on_the_physical_terrain_surface(xy):
+    # Only the finest level and the coarser levels' sunk variants collide (World._terrain_physics): the
+    # lander dropped anywhere comes to rest with its footpads on the ground that ground_height reports.
+    sc = load_scenario("mars-edl").with_overrides(wind={"turbulence": False})
+    world = World(sc, small_terrain())
+    world.deploy_parachute()
+    world.separate_heatshield()
+    world.separate_backshell()
+    gh = world.ground_height(*xy)
+    world.set_stack_state([*xy, gh + 3.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    # Move the released parts out of the way (they were placed with the stack).
+    for part in ("heatshield", "backshell", "parachute"):
+        _, qa, _ = world.aero[part]
+        world.data.qpos[qa : qa + 3] += [200.0, 200.0, 50.0]
+    world.step(2500)  # 5 s: fall 1.65 m, settle
+    assert world.ground_contact()
+    physical = set(world._terrain_ray_ids)
+    for c in world.data.contact[: world.data.ncon]:
+        terrain_geom = c.geom2 if c.geom1 in world.lander_geoms else c.geom1
+        assert terrain_geom in physical
+    # Footpad bottoms (1.35 m below the centre of mass) on the ground: within 0.1 m (slope of the analytic
+    # relief under a 2.4 m leg span, ~1e-2, plus contact penetration of a few mm).
+    assert world.altitude - 1.35 == pytest.approx(0.0, abs=0.1)
+    np.testing.assert_allclose(world.v_BN_N, 0.0, atol=0.05)
