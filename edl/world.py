@@ -394,8 +394,9 @@ class World:
         mujoco.mj_forward(m, d)
 
     def set_stack_state(self, r_BN_N, v_BN_N, q_BN, omega_BN_B) -> None:
-        """Place the attached stack rigidly: lander at (r, q), every attached part at its model-relative pose,
-        all moving as one rigid body with velocity v (at the lander's origin) and body rate omega_B."""
+        """Place the stack rigidly: lander at (r, q), every other free body (heat shield, backshell, canopy;
+        separated or not) at its model-relative pose, all moving as one rigid body with velocity v (at the
+        lander's origin) and body rate omega_B. Used by reset() and by tests that start mid-descent."""
         m, d = self.model, self.data
         r = np.asarray(r_BN_N, dtype=np.float64)
         q = np.asarray(q_BN, dtype=np.float64) / np.linalg.norm(q_BN)
