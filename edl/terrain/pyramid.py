@@ -3,26 +3,25 @@
 Construction (seed §3.1, made consistent). Every level is computed at texel resolution (grid spacing
 / ``texture_factor``) as
 
-    h = B + M · T,        albedo = A0 + M · A,
+    h = B + M · (T + C),        albedo = A0 + M · (A + Ca),
 
 with B the base DEM, M the valley-floor mask (artificial terrain only where M > 0, exactly nothing where
-M = 0) and T, A the artificial relief and albedo. Level 0 samples B (bicubic) and M (bilinear) from the
-base DEM and draws T, A in full: fBm plus every crater and rock resolvable on it. A finer level k takes
-its parent's fields over its footprint, upsamples them (cubic spline, bilinear for M) and adds
+M = 0), T, A the fBm relief and albedo, C, Ca the craters and rocks. Level 0 samples B (bicubic) and M
+(bilinear) from the base DEM and draws T, A in full. A finer level k upsamples its parent's B, M, T, A
+over its footprint (separable Catmull-Rom, bilinear for M) and adds
 
-* fBm detail whose spectrum continues the parent's: the same PSD, high-passed above the parent's texel
-  Nyquist frequency (:mod:`edl.terrain.fbm`);
-* craters and rocks in the diameter band that becomes resolvable at this level
-  ([min_px · t_k, min_px · t_(k-1)), t the texel spacing), and the inherited craters re-rendered sharp
-  (their fine rendering minus the upsampled parent rendering);
-* a mean-preserving correction: B and T are iterated as f += U(f_parent - D(f)), with D the r×r block
-  mean and U the cubic upsampling, until every parent texel equals the mean of the r×r child texels it
-  covers (to 1e-4 m), so a finer level block-averaged onto its parent reproduces it (no seams, no pops).
+* fBm detail whose spectrum continues the parent's: the same PSD of cell means, high-passed above the
+  parent's texel Nyquist frequency (:mod:`edl.terrain.fbm`);
+* an exact mean correction for B, T, A: f += U(X) with X = P⁻¹ E P⁻ᵀ (E the mismatch between the parent
+  texels and the r×r block means of the child, P the 1-D block mean of U), so D(child) = parent;
+* the craters and rocks of the band that becomes resolvable here ([min_px · t_k, min_px · t_(k-1)),
+  t the texel spacing) plus every inherited one, all rendered sharp at this level's resolution.
 
-The grid heights ``height_m`` are the cell means of the texel heights (texture_factor² texels per cell),
-so the block-average consistency carries over to the grids. Consistency is exact where M is constant
-over a parent cell; across the smooth mask edge the residual is the covariance of M and the sub-cell
-detail of T (bounded in the tests).
+After all levels are built, a bottom-up pull-up sets each parent's h, albedo and M inside the child's
+footprint to the child's block means, so the features born at the child (1-4 parent texels) count in
+the parent as well and a finer level block-averaged onto its parent reproduces it exactly (up to the
+float32 storage). Shading and cast shadows are then computed top-down. The grid heights ``height_m`` are
+the cell means of the texel heights (texture_factor² texels per cell).
 
 The cache key is a SHA-256 of the validated parameters, the code of this package and the content of any
 DEM/mask file. Arrays are stored as raw ``.npy`` with SHA-256 sums checked on load (a corrupt entry is
