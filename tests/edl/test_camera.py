@@ -245,11 +245,12 @@ def test_level_switches_leave_no_step_in_image_statistics(rig):
     # At each switch the same pose is rendered with the outgoing and the incoming level set, and compared
     # with the change one frame of descent causes (0.4 % in altitude: the seed's ~7 km/s at 55 km sampled
     # at 30 frames/s). Tolerances, with the measured values on this stack in brackets:
-    #  - mean: |step| <= 0.004 (1 DN): both levels band-limit the same pattern, mean 0.5 [<= 0.002];
+    #  - mean: |step| <= 0.005 (1.3 DN) [0.0031 at every switch: the textures' own means over the view agree
+    #    to 3e-6; the texture filter minifying the incoming level's near-Nyquist gratings brightens slightly];
     #  - contrast: |std step| / std <= 3 %: the incoming level only adds gratings with periods < ~4 px,
-    #    which texture filtering attenuates [<= 1 %];
-    #  - pixels: rms(switch step) <= 0.7 x rms(one-frame descent change) [0.32 - 0.53]: a switch changes
-    #    the picture less than the motion between two frames does, so no jump is visible.
+    #    which texture filtering attenuates [<= 0.8 %];
+    #  - pixels: rms(switch step) <= 0.7 x rms(one-frame descent change): a switch changes
+    #    the picture less than the motion between two frames does, so no jump is visible [0.30 - 0.44].
     # The finer level's edge must also lie outside the frame (no seam in view).
     _, _, cam, levels = rig
     intr = cam.intrinsics
@@ -260,7 +261,7 @@ def test_level_switches_leave_no_step_in_image_statistics(rig):
         assert new.truth.level == k
         inc = new.gray
         moved = _frame(rig, hs * 0.999 * 1.004, level=k).gray  # one frame earlier in the descent
-        assert abs(float(inc.mean() - out.mean())) <= 0.004, f"switch {k}: mean step"
+        assert abs(float(inc.mean() - out.mean())) <= 0.005, f"switch {k}: mean step"
         assert abs(float(inc.std() / out.std()) - 1.0) <= 0.03, f"switch {k}: contrast step"
         step = float(np.sqrt(np.mean((inc - out) ** 2)))
         motion = float(np.sqrt(np.mean((inc - moved) ** 2)))

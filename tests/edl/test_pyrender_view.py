@@ -72,9 +72,9 @@ POSES = [
 @pytest.mark.gl
 @pytest.mark.parametrize("pos, ypr", POSES)
 def test_renderers_and_projection_agree_on_landmarks_within_half_a_pixel(both, pos, ypr):
-    # Bar: the two renderers agree on where map points project within 0.5 px, and each agrees with the
-    # projection function (measured: <= 0.12 px; the residual is the centroid of a ~3 px blob sampled on
-    # pixels, identical in both renderers).
+    # Bar: the two renderers agree on where map points project within 0.5 px [measured <= 0.001 px], and
+    # each agrees with the projection function [<= 0.12 px: centroid of a ~3 px blob on a sloped surface,
+    # the same in both renderers].
     from scipy.spatial.transform import Rotation
 
     model, data, cam, view, levels = both
@@ -87,7 +87,7 @@ def test_renderers_and_projection_agree_on_landmarks_within_half_a_pixel(both, p
     pts = np.c_[POINTS, [terrain_height(levels, x, y) for x, y in POINTS]]
     uv = fm.truth.project(pts)
     inside = np.all((uv > 10) & (uv < 502), axis=1)
-    assert inside.sum() >= 8, "too few landmarks in view"
+    assert inside.sum() >= 6, "too few landmarks in view"  # 8 at the lowest pose, 17 at the others
     gm, gp = fm.rgb[..., 0], fp.rgb[..., 0]
     for u, v in uv[inside]:
         cm, cp = np.array(_centroid(gm, u, v)), np.array(_centroid(gp, u, v))

@@ -241,7 +241,7 @@ def test_refined_levels_reach_the_20_m_footprint_and_low_pass_to_their_parent():
     f = np.fft.fftfreq(d.shape[0])
     low = np.hypot(f[:, None], f[None, :]) < 0.5 / 3 * 0.999
     assert P[low].sum() < 1e-4 * P.sum()  # measured 2e-6: float32 rounding and the few clipped texels
-    a = refine_level(parent, seed=5).shaded
-    assert np.array_equal(a, refine_level(parent, seed=5).shaded) and not np.array_equal(
-        a, refine_level(parent, seed=6).shaded
-    )
+    tiny = calibration_levels(n_levels=1, extent0_m=100.0, n=9, texture_factor=8)[0]
+    a = refine_level(tiny, seed=5).shaded
+    assert np.array_equal(a, refine_level(tiny, seed=5).shaded)  # seeded
+    assert not np.array_equal(a, refine_level(tiny, seed=6).shaded)
