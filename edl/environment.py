@@ -21,20 +21,21 @@ Wind
     constant outside the table. Turbulence: Dryden spectra (MIL-HDBK-1797 / MIL-F-8785C form) with Taylor's
     frozen-turbulence hypothesis, driven by white noise from a seeded generator:
 
-    - horizontal gusts (east, north; each the Dryden *longitudinal* form, one pole):
-      ``Phi_u(w) = sigma_u^2 (2 L_u / (pi V)) / (1 + (L_u w / V)^2)``
-    - vertical gust (the Dryden *vertical* form, double pole and a zero):
-      ``Phi_w(w) = sigma_w^2 (L_w / (pi V)) (1 + 3 (L_w w / V)^2) / (1 + (L_w w / V)^2)^2``
+    - vertical gust, along the (near-vertical) flight path: the Dryden *longitudinal* form, one pole,
+      ``Phi_u(w) = sigma_u^2 (2 L_u / (pi V)) / (1 + (L_u w / V)^2)``, correlation ``exp(-xi / L_u)``;
+    - horizontal gusts (east, north), transverse to the path: the Dryden *lateral/vertical* form, a double
+      pole and a zero, ``Phi_v(w) = sigma_v^2 (L_v / (pi V)) (1 + 3 (L_v w / V)^2) / (1 + (L_v w / V)^2)^2``,
+      correlation ``(1 - xi / (2 L_v)) exp(-xi / L_v)``.
 
     ``V`` is the vehicle's airspeed (floored at 1 m/s), so a fast vehicle crosses the gusts quickly. The
     filters are discretised exactly for piecewise-constant inputs (matrix exponential, Van Loan's method for
     the process noise) and the output is scaled so that its stationary standard deviation is exactly
     ``sigma``; the discrete matrices are cached on a 1 % grid of ``V dt / L``. The gust is evaluated at the
     vehicle and applied to every body of the stack (the ~50 m stack is much smaller than the length scales,
-    hundreds of metres). The components are expressed in N (east, north, up), not in a flight-path frame: the
-    descent is near vertical, so "longitudinal" and "vertical" are both taken in N. Using the longitudinal
-    (one-pole) form for both horizontal axes is a simplification of Dryden's lateral spectrum; say so where
-    the distinction matters.
+    hundreds of metres). The components are expressed in N (east, north, up), not in a flight-path frame:
+    under the parachute and in powered descent the path is near vertical, so the longitudinal axis is taken
+    as up and the two transverse axes as east and north. (Before parachute deploy the path is ~20 deg off the
+    horizontal, where this assignment is only approximate.)
 """
 
 from __future__ import annotations
@@ -182,7 +183,7 @@ class _GustFilter:
 
     Continuous model in time constant tau = L / V (s is the Laplace variable):
     order 1: G(s) = 1 / (1 + tau s);  order 2: G(s) = (1 + sqrt(3) tau s) / (1 + tau s)^2.
-    These are the Dryden longitudinal and vertical shaping filters up to gain; the gain is set from the
+    These are the Dryden longitudinal and lateral/vertical shaping filters up to gain; the gain is set from the
     discrete stationary variance (so the spectral normalisation convention cannot be got wrong).
     """
 
@@ -245,9 +246,9 @@ class DrydenTurbulence:
     """Seeded Dryden gusts in N (east, north, up), m/s. See the module docstring for the model.
 
     Args:
-        sigma_horizontal_mps: standard deviation of each horizontal component, m/s.
-        sigma_vertical_mps: standard deviation of the vertical component, m/s.
-        length_horizontal_m, length_vertical_m: Dryden length scales L_u, L_w, m.
+        sigma_horizontal_mps: standard deviation of each horizontal (transverse) component, m/s.
+        sigma_vertical_mps: standard deviation of the vertical (longitudinal) component, m/s.
+        length_horizontal_m, length_vertical_m: Dryden length scales L_v (transverse), L_u (along path), m.
         rng: the component's generator (``scenario.rng("wind")``).
     """
 
@@ -273,9 +274,9 @@ class DrydenTurbulence:
                 raise ValueError(f"DrydenTurbulence.{name} = {value!r}: must be >= 0")
         self.lengths = (float(length_horizontal_m), float(length_horizontal_m), float(length_vertical_m))
         self.filters = (
-            _GustFilter(1, sigma_horizontal_mps),
-            _GustFilter(1, sigma_horizontal_mps),
-            _GustFilter(2, sigma_vertical_mps),
+            _GustFilter(2, sigma_horizontal_mps),
+            _GustFilter(2, sigma_horizontal_mps),
+            _GustFilter(1, sigma_vertical_mps),
         )
         self.rng = rng
         for f in self.filters:
@@ -285,14 +286,14 @@ class DrydenTurbulence:
     def step(self, dt_s: float, airspeed_mps: float) -> np.ndarray:
         """Advance by ``dt_s`` (s) at airspeed ``airspeed_mps`` (m/s); returns the gust (3,), m/s."""
         v = max(float(airspeed_mps), 1.0)
-        noise = self.rng.standard_normal(4)
+        noise = self.rng.standard_normal(5)
         fe, fn, fu = self.filters
         le, ln, lu = self.lengths
         self.value = np.array(
             [
-                fe.step(v * dt_s / le, noise[0:1]),
-                fn.step(v * dt_s / ln, noise[1:2]),
-                fu.step(v * dt_s / lu, noise[2:4]),
+                fe.step(v * dt_s / le, noise[0:2]),
+                fn.step(v * dt_s / ln, noise[2:4]),
+                fu.step(v * dt_s / lu, noise[4:5]),
             ]
         )
         return self.value

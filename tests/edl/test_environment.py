@@ -73,9 +73,9 @@ def _series(seed: int, n: int, dt: float, v: float) -> np.ndarray:
 
 
 def test_dryden_statistics():
-    # V = 100 m/s, dt = 0.25 s: V dt / L = 0.05 (horizontal), 0.1 (vertical). 40000 samples span
-    # 10000 s = 2000 horizontal correlation times L/V, so the sample std has a relative standard error
-    # ~ sqrt(L/V / T) ~ 2.2 %; the tolerance 8 % is ~3.5 sigma.
+    # V = 100 m/s, dt = 0.25 s: V dt / L = 0.05 (horizontal, L_v = 500 m), 0.1 (vertical, L_u = 250 m).
+    # 40000 samples span 10000 s = 2000 horizontal correlation times L/V, so the sample std has a relative
+    # standard error ~ sqrt(L/V / T) ~ 2.2 %; the tolerance 8 % is ~3.5 sigma.
     v, dt, n = 100.0, 0.25, 40_000
     x = _series(7, n, dt, v)
     std = x.std(axis=0)
@@ -86,15 +86,16 @@ def test_dryden_statistics():
         s = s - s.mean()
         return float((s[:-lag] * s[lag:]).mean() / s.var())
 
-    # Dryden longitudinal correlation: exp(-xi / L); at xi = V t = L: e^-1 = 0.368.
-    lag_u = round(500.0 / v / dt)
+    # Horizontal (transverse) Dryden correlation (1 - xi / (2 L)) exp(-xi / L): 0.184 at xi = L and a zero
+    # crossing at xi = 2 L (the two-pole filter's signature; a one-pole filter would give e^-2 = 0.135).
+    lag_v = round(500.0 / v / dt)
     for k in (0, 1):
-        assert acf(x[:, k], lag_u) == pytest.approx(math.exp(-1.0), abs=0.06)
-    # Dryden vertical (transverse) correlation: (1 - xi / (2 L)) exp(-xi / L); at xi = L: 0.184;
-    # at xi = 2 L it crosses zero (the second-order filter's signature, not a first-order one's e^-2 = 0.135).
-    lag_w = round(250.0 / v / dt)
-    assert acf(x[:, 2], lag_w) == pytest.approx(0.5 * math.exp(-1.0), abs=0.06)
-    assert acf(x[:, 2], 2 * lag_w) == pytest.approx(0.0, abs=0.06)
+        assert acf(x[:, k], lag_v) == pytest.approx(0.5 * math.exp(-1.0), abs=0.06)
+        assert acf(x[:, k], 2 * lag_v) == pytest.approx(0.0, abs=0.06)
+    # Vertical (along the near-vertical path) Dryden longitudinal correlation exp(-xi / L): e^-1 at xi = L.
+    lag_u = round(250.0 / v / dt)
+    assert acf(x[:, 2], lag_u) == pytest.approx(math.exp(-1.0), abs=0.06)
+    assert acf(x[:, 2], 2 * lag_u) == pytest.approx(math.exp(-2.0), abs=0.06)
 
 
 def test_dryden_is_seeded_and_scales_with_airspeed():

@@ -52,8 +52,8 @@ def test_event_sequence_and_msl_anchors(mars_edl_flight):
     # Deploy to touchdown: MSL took ~170 s from a lower-drag entry; this stack needs 100-250 s.
     assert 100.0 <= td.time_s - deploy.time_s <= 250.0
     assert np.all(np.diff(log.altitude_m) <= 0.5)  # the lander never climbs (0.5 m: touchdown bounce)
-    # Scenario design, not physics: the start offset (-10.15 km E, -0.44 km N) was chosen so that this
-    # seed's descent (winds included) ends over the terrain's finest levels, near the site (~6 m here).
+    # Scenario design, not physics: the start offset (-10.06 km E, -0.39 km N) was chosen so that this
+    # seed's descent (winds included) ends over the terrain's finest levels, near the site (~1 m here).
     assert np.hypot(*world.r_BN_N[:2]) < 100.0
 
 
