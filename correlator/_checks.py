@@ -45,9 +45,8 @@ def check_finite(t: torch.Tensor, name: str) -> None:
         raise CorrelatorError(f"{name}: is empty (shape {tuple(t.shape)}); pass at least one image")
     # one reduction first: a finite sum proves every element finite (any NaN/inf makes it non-finite);
     # only a non-finite sum (bad data, or float overflow of huge values) pays the element-wise test
-    if t.is_floating_point() or t.is_complex():
-        if bool(torch.isfinite(t.sum())):
-            return
+    if (t.is_floating_point() or t.is_complex()) and bool(torch.isfinite(t.sum())):
+        return
     if not bool(torch.isfinite(t).all()):
         bad = int((~torch.isfinite(t)).sum())
         raise CorrelatorError(

@@ -37,7 +37,14 @@ def full_optical_model() -> OpticalModel:
         fourier=FourierLens(pupil_cutoff=0.45),
         filter_slm=FilterSLM(slm=SLM.bipolar_real(8), contrast_ratio=100.0),
         misalignment=Misalignment(shift_px=(0.3, 0.2), rotation_deg=0.5, scale=1.002, defocus_waves=0.1),
-        detector=Detector(electrons_per_unit=2.0e4, full_well_e=2.0e4, shot_noise=True, read_noise_e=10.0, dark_e=5.0, bits=12),
+        detector=Detector(
+            electrons_per_unit=2.0e4,
+            full_well_e=2.0e4,
+            shot_noise=True,
+            read_noise_e=10.0,
+            dark_e=5.0,
+            bits=12,
+        ),
         seed=1,
     )
 
@@ -96,7 +103,7 @@ def run(
             row["optics_per_s"] = _timed(
                 lambda b=cb: match(x, b, model, chunk=chunk, generator=gen), min_time, K, sync
             )
-        if K <= baseline_max_k:
+        if baseline_max_k >= K:
             Hn = H0.numpy()
 
             def base(K=K, Hn=Hn):
@@ -133,7 +140,8 @@ def format_table(result: dict) -> str:
         f"{'K':>6} {'ideal/s':>10} {'optics/s':>10} {'scipy loop/s':>13} {'ideal x':>8} {'optics x':>9}",
     ]
     for r in result["rows"]:
-        def f(key, fmt="{:10.0f}"):
+
+        def f(key, fmt="{:10.0f}", r=r):
             return fmt.format(r[key]) if key in r else " " * (len(fmt.format(0.0)))
 
         lines.append(

@@ -145,7 +145,9 @@ def correlate(
     bank = prepare_filters(filters)
     x = real_images(frames, "frames", layout="(B, H, W)", device=bank.full.device)
     _check_pair(x, bank)
-    if x.dtype == torch.float64 and not (x.requires_grad or bank.full.requires_grad or bank.full.dtype == torch.complex128):
+    if x.dtype == torch.float64 and not (
+        x.requires_grad or bank.full.requires_grad or bank.full.dtype == torch.complex128
+    ):
         x = x.to(torch.float32)  # float32/complex64 hot path; float64 only for gradient checks
     x_pre = preprocess(x)
     if optics is not None:
