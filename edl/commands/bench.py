@@ -10,7 +10,11 @@ def _correlator(args) -> int:
     from correlator import bench
 
     result = bench.run(
-        tuple(args.ks), size=args.size, device=args.device, chunk=args.chunk, min_time=args.min_time,
+        tuple(args.ks),
+        size=args.size,
+        device=args.device,
+        chunk=args.chunk,
+        min_time=args.min_time,
         optics=not args.no_optics,
     )
     print(json.dumps(result, indent=2) if args.json else bench.format_table(result))
@@ -20,7 +24,9 @@ def _correlator(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("bench", help="speed benchmarks")
     bsub = p.add_subparsers(dest="bench", metavar="WHAT", required=True)
-    c = bsub.add_parser("correlator", help="filter correlations per second at 512² (ideal, optics, scipy loop)")
+    c = bsub.add_parser(
+        "correlator", help="filter correlations per second at 512² (ideal, optics, scipy loop)"
+    )
     c.add_argument("--json", action="store_true", help="print the result as JSON")
     c.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     c.add_argument("--ks", type=int, nargs="+", default=[1, 8, 64, 1024], help="bank sizes K")

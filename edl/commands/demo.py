@@ -55,14 +55,19 @@ def run_correlator_demo(out_dir: Path, *, size: int = 512, seed: int = 0) -> dic
         p = p[torch.argsort(p.psr, descending=True)]  # PSR-ranked
         err = float(np.hypot(float(p.dx[0]) - truth[0], float(p.dy[0]) - truth[1]))
         res[name] = {
-            "dx": float(p.dx[0]), "dy": float(p.dy[0]), "psr": [float(v) for v in p.psr],
-            "error_px": err, "peaks": p,
+            "dx": float(p.dx[0]),
+            "dy": float(p.dy[0]),
+            "psr": [float(v) for v in p.psr],
+            "error_px": err,
+            "peaks": p,
         }
 
     out_dir.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(2, 3, figsize=(14, 9.5))
     ax[0, 0].imshow(frame[0].numpy(), cmap="gray")
-    ax[0, 0].set_title(f"input frame: rot {a:+.1f}°, scale {s:.3f}, shift ({truth[0]:+.1f}, {truth[1]:+.1f}) px")
+    ax[0, 0].set_title(
+        f"input frame: rot {a:+.1f}°, scale {s:.3f}, shift ({truth[0]:+.1f}, {truth[1]:+.1f}) px"
+    )
     cx, cy = (size - 1) / 2 + truth[0], (size - 1) / 2 + truth[1]
     ax[0, 0].plot(cx, cy, "r+", ms=18, mew=2, label="true landmark")
     ax[0, 0].legend(loc="lower right")
@@ -72,23 +77,35 @@ def run_correlator_demo(out_dir: Path, *, size: int = 512, seed: int = 0) -> dic
     crop = h[q - 48 : q + 48, q - 48 : q + 48]
     lim = float(np.abs(crop).max())
     ax[0, 1].imshow(crop, cmap="RdBu_r", vmin=-lim, vmax=lim, extent=(-48, 48, 48, -48))
-    ax[0, 1].set_title(f"OT-MACH filter, spatial (central 96 px)\nα={tuned.alpha:g} β={tuned.beta:g} γ={tuned.gamma:g}")
+    ax[0, 1].set_title(
+        f"OT-MACH filter, spatial (central 96 px)\nα={tuned.alpha:g} β={tuned.beta:g} γ={tuned.gamma:g}"
+    )
     ax[0, 2].imshow(np.fft.fftshift(coded.real.numpy() * 127), cmap="RdBu_r", vmin=-127, vmax=127)
     ax[0, 2].set_title("filter SLM pattern: 8-bit real codes (MED + 3σ stretch)\nFourier plane, DC at centre")
     codes = np.round(coded.real.numpy() * 127).ravel()
     ax[1, 0].hist(codes, bins=255, range=(-127.5, 127.5), color="k")
     ax[1, 0].set_yscale("log")
     ax[1, 0].set_title(f"filter SLM codes ({100 * info['clipped_fraction']:.1f} % saturated at ±127)")
-    for axis, (name, plane) in zip(ax[1, 1:], (("ideal", ideal_plane), ("optical_8bit", opt_plane)), strict=True):
+    for axis, (name, plane) in zip(
+        ax[1, 1:], (("ideal", ideal_plane), ("optical_8bit", opt_plane)), strict=True
+    ):
         shown = np.fft.fftshift(plane.numpy())
         axis.imshow(np.log10(np.maximum(shown / shown.max(), 1e-6)), cmap="inferno", vmin=-4, vmax=0)
         p = res[name]["peaks"]
         for i in range(3):
             px = (float(p.dx[i]) + size // 2, float(p.dy[i]) + size // 2)
             axis.plot(*px, "o", mfc="none", mec="cyan" if i == 0 else "w", ms=14 if i == 0 else 9)
-            axis.annotate(f"#{i + 1} PSR {float(p.psr[i]):.1f}", px, color="cyan" if i == 0 else "w",
-                          xytext=(10, -10 - 12 * i), textcoords="offset points", fontsize=9)
-        axis.set_title(f"{name} correlation plane, log10 intensity\npeak error {res[name]['error_px']:.2f} px vs truth")
+            axis.annotate(
+                f"#{i + 1} PSR {float(p.psr[i]):.1f}",
+                px,
+                color="cyan" if i == 0 else "w",
+                xytext=(10, -10 - 12 * i),
+                textcoords="offset points",
+                fontsize=9,
+            )
+        axis.set_title(
+            f"{name} correlation plane, log10 intensity\npeak error {res[name]['error_px']:.2f} px vs truth"
+        )
     for axis in ax.ravel():
         if axis is not ax[1, 0]:
             axis.set_xticks([])
@@ -112,11 +129,15 @@ def run_correlator_demo(out_dir: Path, *, size: int = 512, seed: int = 0) -> dic
 def _demo(args) -> int:
     s = run_correlator_demo(Path(args.out), size=args.size, seed=args.seed)
     print(f"truth (dx, dy) = ({s['truth_px'][0]:+.2f}, {s['truth_px'][1]:+.2f}) px")
-    print(f"tuned trade-off: alpha={s['tradeoff']['alpha']:g} beta={s['tradeoff']['beta']:g} gamma={s['tradeoff']['gamma']:g}")
+    print(
+        f"tuned trade-off: alpha={s['tradeoff']['alpha']:g} beta={s['tradeoff']['beta']:g} gamma={s['tradeoff']['gamma']:g}"
+    )
     for k in ("ideal", "optical_8bit"):
         r = s[k]
-        print(f"{k:>13}: found ({r['dx']:+.2f}, {r['dy']:+.2f}) px, error {r['error_px']:.2f} px, PSR top-3 "
-              + ", ".join(f"{v:.1f}" for v in r["psr"]))
+        print(
+            f"{k:>13}: found ({r['dx']:+.2f}, {r['dy']:+.2f}) px, error {r['error_px']:.2f} px, PSR top-3 "
+            + ", ".join(f"{v:.1f}" for v in r["psr"])
+        )
     print(f"figure: {s['figure']}  ({s['seconds']:.1f} s)")
     return 0
 
@@ -124,7 +145,9 @@ def _demo(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("demo", help="short self-contained demonstrations")
     dsub = p.add_subparsers(dest="demo", metavar="WHAT", required=True)
-    c = dsub.add_parser("correlator", help="OT-MACH + 8-bit SLM + optical correlation on a synthetic Mars scene")
+    c = dsub.add_parser(
+        "correlator", help="OT-MACH + 8-bit SLM + optical correlation on a synthetic Mars scene"
+    )
     c.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     c.add_argument("--size", type=int, default=512, help="frame size, px (default 512)")
     c.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

@@ -28,8 +28,23 @@ def test_demo_correlator_small(tmp_path, capsys):
 def test_bench_correlator_json_small():
     # The benchmark's machinery on a tiny case (speed itself is measured by benchmarks/, not asserted here).
     r = subprocess.run(
-        [sys.executable, "-m", "edl.cli", "bench", "correlator", "--json", "--ks", "2", "--size", "64", "--min-time", "0.05"],
-        capture_output=True, text=True, check=True,
+        [
+            sys.executable,
+            "-m",
+            "edl.cli",
+            "bench",
+            "correlator",
+            "--json",
+            "--ks",
+            "2",
+            "--size",
+            "64",
+            "--min-time",
+            "0.05",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
     )
     data = json.loads(r.stdout)
     row = data["rows"][0]
