@@ -390,8 +390,9 @@ def _build_bank_child(scenario_json: str, out_dir: str) -> None:  # runs in a sp
 
 def scenario_bank(scenario: Scenario, *, cache: Path | None = None, log=None):
     """The scenario's filter bank (``edl.bank_plan.build_bank``), cached by :func:`bank_key`."""
-    import multiprocessing as mp
     import shutil
+    import subprocess
+    import sys
 
     from correlator.bank import FilterBank
 
@@ -405,14 +406,21 @@ def scenario_bank(scenario: Scenario, *, cache: Path | None = None, log=None):
     tmp.parent.mkdir(parents=True, exist_ok=True)
     if log:
         log(f"planning the filter bank for {scenario.name} (cached afterwards in {path})")
-    ctx = mp.get_context("spawn")
-    proc = ctx.Process(target=_build_bank_child, args=(scenario.model_dump_json(), str(tmp)))
-    proc.start()
-    proc.join()
-    if proc.exitcode != 0 or not (tmp / "manifest.json").is_file():
+    # a child interpreter (not multiprocessing: it would re-import an unguarded __main__)
+    code = (
+        "import sys; from edl.sim import _build_bank_child; _build_bank_child(sys.stdin.read(), sys.argv[1])"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, str(tmp)],
+        input=scenario.model_dump_json(),
+        text=True,
+        capture_output=True,
+        cwd=str(Path(__file__).resolve().parent.parent),
+    )
+    if proc.returncode != 0 or not (tmp / "manifest.json").is_file():
+        tail = "\n".join(proc.stderr.strip().splitlines()[-3:])
         raise MocSimError(
-            f"bank planning for scenario {scenario.name!r} failed (exit code {proc.exitcode}); run "
-            f"`moc-sim bank build {scenario.name}` to see the error"
+            f"bank planning for scenario {scenario.name!r} failed (exit code {proc.returncode}): {tail}"
         )
     shutil.rmtree(path, ignore_errors=True)
     tmp.rename(path)
@@ -776,6 +784,8 @@ class Simulation:
         rec = TelemetryWriter(sc, self.nav_sensors, self.target_N)
         from correlator.tracker import psr_to_sigma_px
 
+        pc = time.perf_counter
+        tm = self.timing = dict.fromkeys(("physics", "nav", "guidance", "camera+sensor", "link+moc"), 0.0)
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -802,6 +812,7 @@ class Simulation:
                 t = w.time_ns
                 # ---- link: MOC I/O and fixes into the filter (fixes exposed at <= t)
                 if self.use_moc and k % every["link"] == 0:
+                    c0 = pc()
                     self.clock.set(t)
                     self.moc.step()
                     new = self.gnc.poll()
@@ -823,11 +834,15 @@ class Simulation:
                                 lid,
                             )
                         )
+                    c1 = pc()
                     for t_exp in sorted(groups):
                         res = nav.landmarks(t_exp, groups[t_exp])
                         rec.fix_outcome(t_exp, res)
+                    tm["link+moc"] += c1 - c0
+                    tm["nav"] += pc() - c1
                 # ---- IMU / nav tick
                 if k % every["nav"] == 0:
+                    c0 = pc()
                     if n_imu:
                         f_meas, omega_meas = self._imu_sample(f_sum, w_sum, n_imu)
                         nav.imu(t_prev_imu, f_meas, omega_meas)
@@ -854,6 +869,7 @@ class Simulation:
                         if alt > 0:
                             self.gnc.send_state_hint(min(alt, 199_999.0), q, est.t_ns)
                     rec.state(t, w, est, self.seq.phase.value, throttles, cmd)
+                    tm["nav"] += pc() - c0
                 # ---- camera / MOC frame
                 if (
                     self.use_moc
@@ -861,7 +877,9 @@ class Simulation:
                     and "heatshield" in w.separated
                     and self.seq.phase is not Phase.TOUCHDOWN
                 ):
+                    c0 = pc()
                     img, truth = self._render()
+                    tm["camera+sensor"] += pc() - c0
                     t_exp = t - dt if t >= dt else 0  # MuJoCo's kinematics lag the state by one step
                     if k % every["moc"] == 0:
                         self.moc.submit_frame(frame_id, t_exp, img)
@@ -871,6 +889,7 @@ class Simulation:
                         frame_id += 1
                 # ---- guidance (powered descent only)
                 if k % every["guidance"] == 0 and self.seq.phase is Phase.POWERED_DESCENT:
+                    c0 = pc()
                     est = nav.estimate(t)
                     cmd = law.step(t, est.r_BN_N, est.v_BN_N, self.m_lander)
                     thrust = cmd.thrust_N
@@ -881,7 +900,9 @@ class Simulation:
                     throttles = self._attitude_throttles(np.asarray(thrust), est, omega_meas)
                     w.set_thrust(throttles)
                     rec.command(t, cmd, throttles)
+                    tm["guidance"] += pc() - c0
                 # ---- physics
+                c0 = pc()
                 w.step()
                 k += 1
                 f_sum += w.accelerometer()
@@ -889,6 +910,7 @@ class Simulation:
                 n_imu += 1
                 fuel_kg += float(np.sum(w.thrust_n)) * dt * 1e-9 / (self.isp * STANDARD_GRAVITY)
                 self.seq.update()
+                tm["physics"] += pc() - c0
                 if len(self.seq.events) > n_events:
                     for ev in self.seq.events[n_events:]:
                         rec.event(ev)

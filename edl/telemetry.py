@@ -32,6 +32,7 @@ file (``sha256`` returned by :meth:`TelemetryWriter.write`). :func:`read_telemet
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -324,10 +325,8 @@ def read_telemetry(path: str | Path) -> Telemetry:
                 if isinstance(v, bytes):
                     v = v.decode()
                 if isinstance(v, str) and v[:1] in "[{":
-                    try:
+                    with contextlib.suppress(json.JSONDecodeError):
                         v = json.loads(v)
-                    except json.JSONDecodeError:
-                        pass
                 attrs[k] = v
             groups = {g: {c: f[g][c][()] for c in f[g]} for g in f}
     except OSError as exc:
