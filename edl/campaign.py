@@ -102,17 +102,28 @@ class Dispersions:
       ``sigma_vertical_mps`` are multiplied by one log-normal factor ``exp(0.3 z)`` (turbulence intensity
       is a positive scale with a spread of tens of percent between sols; assumption).
 
-    Navigation (``[nav]``; the IMU errors are the truth IMU's, the filter's noise model is unchanged):
+    Navigation (``[nav]`` of edl.sim.NavSettings; truth-side errors, the filter's tuning is unchanged):
 
-    - ``nav_position_m``: 1000 m per horizontal axis of initial knowledge error (3 sigma = 3 km per axis:
-      Mars 2020's Lander Vision System was designed for a 3.2 km initial error); ``nav_altitude_m``: 50 m;
-      ``nav_velocity_mps``: 1.0 m/s per axis (assumption: inertial propagation through entry).
-    - ``accel_bias_mps2``: 300 micro-g = 2.94e-3 m/s^2 per axis; ``gyro_bias_radps``: 1 deg/h = 4.85e-6
-      rad/s per axis. Source: tactical-grade IMU datasheets of the LN-200S class (1-sigma bias).
+    - ``nav_position_m``: 1000 m per horizontal axis, ``nav_altitude_m``: 50 m: the initial knowledge error
+      ``initial_position_error_m`` (truth minus estimate) is drawn here, zero-mean (it replaces the
+      scenario's fixed vector, a deterministic regression case). 3 sigma = 3 km per axis: Mars 2020's
+      Lander Vision System was designed for a 3.2 km initial error.
+    - ``nav_velocity_mps`` (1.0 m/s per axis), ``nav_attitude_rad`` (2e-3 rad per axis), ``accel_bias_mps2``
+      (300 micro-g = 2.94e-3 m/s^2 per axis) and ``gyro_bias_radps`` (1 deg/h = 4.85e-6 rad/s per axis) are
+      passed to the runner as ``initial_velocity_sigma_mps``, ``initial_attitude_sigma_rad``,
+      ``accel_bias_sigma_mps2`` and ``gyro_bias_sigma_radps``: edl.sim draws the initial velocity / attitude
+      error and the IMU turn-on biases itself, from the run's seed (so they are just as deterministic).
+      Sources: tactical-grade IMU datasheets of the LN-200S class (1-sigma turn-on bias); velocity and
+      attitude knowledge: assumption (inertial propagation through entry from a star-tracker attitude).
+      A zero ``nav_velocity_mps`` / ``nav_attitude_rad`` keeps the scenario's value (the runner needs > 0).
+    - Not dispersed: the radar altimeter noise (``altimeter_sigma_m`` is both the truth noise and the
+      filter's assumption in edl.sim, so dispersing it would not create a mismatch) and the IMU noise
+      densities (likewise shared).
 
     Sensor noise (``[sensor]``): ``read_noise_log_sigma`` (0.2) and ``jitter_log_sigma`` (0.3) are 1-sigma
-    of log-normal factors on the detector read noise and on the line-of-sight jitter rate (unit-to-unit and
-    thermal spread; assumption), ``altimeter_log_sigma`` (0.2) on the radar altimeter range noise.
+    of log-normal factors on the detector read noise ``read_noise_e`` and on the line-of-sight jitter rate
+    ``rate_rms_rad_s`` (unit-to-unit and thermal spread; assumption). An effect the scenario switches off
+    (``detector = false``, ``jitter = false``, the default for jitter) stays off: its factor is recorded as 1.
 
     Link faults (``[link]``, edl.link.faults.FaultConfig):
 
@@ -139,11 +150,11 @@ class Dispersions:
     nav_position_m: float = 1000.0
     nav_altitude_m: float = 50.0
     nav_velocity_mps: float = 1.0
+    nav_attitude_rad: float = 2e-3
     accel_bias_mps2: float = 300e-6 * G0_MPS2
     gyro_bias_radps: float = 1.0 * _DEG_PER_H
     read_noise_log_sigma: float = 0.2
     jitter_log_sigma: float = 0.3
-    altimeter_log_sigma: float = 0.2
     link_drop_rate: float = 0.01
     link_latency_ns: float = 2e6
     link_bus_off_probability: float = 0.1
@@ -247,25 +258,12 @@ class Dispersions:
         return np.interp(np.asarray(altitudes_m, float), self.wind_sigma_altitudes_m, self.wind_sigma_mps)
 
 
-# Keys of the runner's pass-through sections (edl.sim owns their schema) and nominal values used when a
-# scenario leaves a key out. Kept in one place so a schema change is a one-line edit here.
-_KEYS = {
-    "nav_position": "initial_position_error_m",
-    "nav_velocity": "initial_velocity_error_mps",
-    "accel_bias": "accel_bias_mps2",
-    "gyro_bias": "gyro_bias_radps",
-    "altimeter_sigma": "altimeter_sigma_m",
-}
-_NOMINAL = {"altimeter_sigma": 1.0, "read_noise_e": 15.0, "jitter_rate": 2e-3}
-
-
 # Fixed layout of one run's random vector: the index of each standard normal / uniform it consumes.
 _NORMALS = (
     "along_track", "cross_track", "altitude", "speed", "flight_path_angle", "heading", "spin_rate",
     "wind_east", "wind_north", "turbulence",
-    "nav_east", "nav_north", "nav_up", "nav_ve", "nav_vn", "nav_vu",
-    "accel_bias_x", "accel_bias_y", "accel_bias_z", "gyro_bias_x", "gyro_bias_y", "gyro_bias_z",
-    "read_noise", "jitter", "altimeter",
+    "nav_east", "nav_north", "nav_up",
+    "read_noise", "jitter",
     "link_drop", "link_latency",
 )  # fmt: skip
 _UNIFORMS = ("bus_off_occurs", "bus_off_start")
@@ -352,52 +350,41 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
         "sigma_vertical_mps": w.sigma_vertical_mps * f_turb,
     }
 
-    # navigation: initial knowledge error and the truth IMU's biases
+    # navigation: initial knowledge error (here); sigmas of the errors the runner draws from the run seed
     nav_err = [
         d.nav_position_m * z["nav_east"],
         d.nav_position_m * z["nav_north"],
         d.nav_altitude_m * z["nav_up"],
     ]
-    vel_err = [d.nav_velocity_mps * z[k] for k in ("nav_ve", "nav_vn", "nav_vu")]
-    b_a = [d.accel_bias_mps2 * z[k] for k in ("accel_bias_x", "accel_bias_y", "accel_bias_z")]
-    b_g = [d.gyro_bias_radps * z[k] for k in ("gyro_bias_x", "gyro_bias_y", "gyro_bias_z")]
-    for name, vec in (("d_nav_r", nav_err), ("d_nav_v", vel_err), ("accel_bias", b_a), ("gyro_bias", b_g)):
-        for axis, x in zip("xyz", vec, strict=True):
-            draws[f"{name}_{axis}"] = float(x)
-    nav = scenario.nav
-    r0 = _vector_or_default(nav, _KEYS["nav_position"], 3)
-    v0 = _vector_or_default(nav, _KEYS["nav_velocity"], 3)
-    f_alt = math.exp(d.altimeter_log_sigma * z["altimeter"])
-    draws["f_altimeter_noise"] = f_alt
+    for axis, x in zip("xyz", nav_err, strict=True):
+        draws[f"d_nav_r_{axis}"] = float(x)
     ov["nav"] = {
-        _KEYS["nav_position"]: [float(a + b) for a, b in zip(r0, nav_err, strict=True)],
-        _KEYS["nav_velocity"]: [float(a + b) for a, b in zip(v0, vel_err, strict=True)],
-        _KEYS["accel_bias"]: [float(x) for x in b_a],
-        _KEYS["gyro_bias"]: [float(x) for x in b_g],
-        _KEYS["altimeter_sigma"]: _scalar_or_default(
-            nav, _KEYS["altimeter_sigma"], _NOMINAL["altimeter_sigma"]
-        )
-        * f_alt,
+        "initial_position_error_m": [float(x) for x in nav_err],
+        "accel_bias_sigma_mps2": float(d.accel_bias_mps2),
+        "gyro_bias_sigma_radps": float(d.gyro_bias_radps),
     }
+    if d.nav_velocity_mps > 0:
+        ov["nav"]["initial_velocity_sigma_mps"] = float(d.nav_velocity_mps)
+    if d.nav_attitude_rad > 0:
+        ov["nav"]["initial_attitude_sigma_rad"] = float(d.nav_attitude_rad)
 
-    # sensor noise: log-normal factors on the detector read noise and the jitter rate
-    f_read = math.exp(d.read_noise_log_sigma * z["read_noise"])
-    f_jit = math.exp(d.jitter_log_sigma * z["jitter"])
-    draws.update(f_read_noise=f_read, f_jitter=f_jit)
-    sensor = scenario.sensor
-    det = dict(sensor.get("detector", {}) or {})
-    jit = dict(sensor.get("jitter", {}) or {})
-    ov["sensor"] = {
-        "detector": {
-            "read_noise_e": _scalar_or_default(det, "read_noise_e", _NOMINAL["read_noise_e"]) * f_read
-        },
-        "jitter": {
-            "rate_rms_rad_s": _scalar_or_default(jit, "rate_rms_rad_s", _NOMINAL["jitter_rate"]) * f_jit
-        },
-    }
+    # sensor noise: log-normal factors on the detector read noise and the jitter rate (effects left on/off)
+    ov["sensor"] = {}
+    for effect, key, zkey, log_sigma in (
+        ("detector", "read_noise_e", "read_noise", d.read_noise_log_sigma),
+        ("jitter", "rate_rms_rad_s", "jitter", d.jitter_log_sigma),
+    ):
+        factor = math.exp(log_sigma * z[zkey])
+        table = _effect_table(scenario, effect)
+        if table is None:
+            factor = 1.0
+        else:
+            table[key] = _scalar_or_default(table, key, _sensor_default(effect, key)) * factor
+            ov["sensor"][effect] = table
+        draws[f"f_{zkey}"] = factor
 
     # link faults: half-normal rates, one bus-off window with some probability
-    link = scenario.link
+    link = dict(scenario.link.get("faults", {}) or {})
     drop = min(1.0, _scalar_or_default(link, "drop_rate", 0.0) + d.link_drop_rate * abs(z["link_drop"]))
     latency = round(_scalar_or_default(link, "latency_ns", 0) + d.link_latency_ns * abs(z["link_latency"]))
     windows = [tuple(wnd) for wnd in link.get("bus_off_windows", ())]
@@ -408,8 +395,34 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
         windows.append((start_ns, d.link_bus_off_duration_ns))
     draws.update(link_drop_rate=drop, link_latency_ns=float(latency), bus_off=float(bus_off))
     draws["bus_off_start_s"] = start_ns * 1e-9 if bus_off else math.nan
-    ov["link"] = {"drop_rate": drop, "latency_ns": latency, "bus_off_windows": [list(wnd) for wnd in windows]}
+    ov["link"] = {
+        "faults": {
+            "drop_rate": drop,
+            "latency_ns": latency,
+            "bus_off_windows": [list(wnd) for wnd in windows],
+        }
+    }
     return ov, {k: float(v) for k, v in draws.items()}
+
+
+def _effect_table(scenario: Scenario, effect: str) -> dict | None:
+    """The scenario's ``[sensor] <effect>`` keyword table (``true``/absent -> defaults), or None if off."""
+    v = scenario.sensor.get(effect, effect == "detector")  # edl.sim.SensorSettings: detector on, jitter off
+    if v is False:
+        return None
+    if v is True:
+        return {}
+    if not isinstance(v, Mapping):
+        raise CampaignError(f"scenario [sensor] {effect} = {v!r}: expected true, false or a table")
+    return dict(v)
+
+
+def _sensor_default(effect: str, key: str) -> float:
+    """Default of an edl.sensor config field (the runner builds the effect from these defaults)."""
+    from edl import sensor
+
+    cls = {"detector": sensor.DetectorConfig, "jitter": sensor.JitterConfig}[effect]
+    return float(next(f.default for f in fields(cls) if f.name == key))
 
 
 def _vector_or_default(section: Mapping[str, Any], key: str, n: int) -> list[float]:
@@ -723,6 +736,19 @@ def campaign_statistics(runs: Sequence[RunRecord]) -> dict[str, Any]:
             if err.size else None
         )  # fmt: skip
         stats["landing"] = {"n": int(err.size), "empirical": emp, "gaussian": None}
+    done = np.array(
+        [
+            float(r.summary["landing_error_m"])
+            for r in runs
+            if r.summary and r.summary.get("landing_error_m") is not None
+        ]
+    )
+    # every completed run: landing error, or the final position's distance to the target if it did not land
+    stats["final_error_m"] = (
+        {"n": int(done.size), "p50": float(np.quantile(done, 0.5)), "p90": float(np.quantile(done, 0.9)),
+         "mean": float(done.mean()), "max": float(done.max())}
+        if done.size else {"n": 0}
+    )  # fmt: skip
     for key in (
         "touchdown_speed_mps",
         "fuel_kg",
@@ -787,7 +813,7 @@ def run_campaign(
         workers = os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise CampaignError(f"workers = {workers!r}: expected an integer >= 1")
-    workers = min(workers, runs)
+    workers = 1 if engine == "serial" else min(workers, runs)
     tdir = None
     if telemetry_dir is not None:
         tdir = Path(telemetry_dir)
@@ -800,8 +826,16 @@ def run_campaign(
         tel = None if tdir is None else str(tdir / f"run_{i:04d}.h5")
         tasks.append(RunTask(i, sim_seed, ov, sc, nav_sensors, max_sim_s, tel, run_fn))
 
-    results: dict[int, dict] = {}
     t0 = time.perf_counter()
+    if run_fn is None and "moc" in nav_sensors:
+        # every run flies the nominal pre-launch bank: plan it once here (edl.sim caches it on disk) instead
+        # of letting the first runs race to build the same cache entry
+        from edl.sim import bank_scenario, scenario_bank
+
+        scenario_bank(
+            bank_scenario(sc, None), log=(lambda m: print(m, file=sys.stderr)) if progress else None
+        )
+    results: dict[int, dict] = {}
 
     def on_done(res: dict) -> None:
         results[res["index"]] = res
@@ -846,12 +880,24 @@ _SUMMARY_COLUMNS = (
 )  # fmt: skip
 
 
+def _json_safe(x: Any) -> Any:
+    """NaN / inf -> None (strict JSON), recursively."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
 def write_outputs(result: CampaignResult, out_dir: str | Path) -> dict[str, Path]:
     """Write ``campaign.json`` (everything), ``runs.csv`` (one row per run), ``landing_scatter.png``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "campaign.json", "csv": out / "runs.csv", "plot": out / "landing_scatter.png"}
-    paths["json"].write_text(json.dumps(result.to_dict(), indent=2, allow_nan=True) + "\n", encoding="utf-8")
+    text = json.dumps(_json_safe(result.to_dict()), indent=2, allow_nan=False)
+    paths["json"].write_text(text + "\n", encoding="utf-8")
     draw_keys = sorted({k for r in result.runs for k in r.draws})
     with paths["csv"].open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
@@ -890,7 +936,12 @@ def plot_landing_scatter(result: CampaignResult, path: str | Path) -> Path:
             rad = emp[key]
             ax.add_patch(
                 Circle(
-                    (0, 0), rad, fill=False, ls=style, ec="tab:green", label=f"{key[:5].upper()} {rad:.1f} m"
+                    (0, 0),
+                    rad,
+                    fill=False,
+                    ls=style,
+                    ec="tab:green",
+                    label=f"empirical {key[:5].upper()} {rad:.1f} m",
                 )
             )
             extent = max(extent, rad)

@@ -44,9 +44,10 @@ def mars():
 
 @pytest.fixture(scope="module")
 def draws(mars):
+    # jitter is off in mars-edl (the runner's default): switch it on so its dispersion is drawn too
+    sc = mars.with_overrides(sensor={"jitter": True})
     rng = np.random.default_rng(12345)
-    rows = [draw_run(mars, Dispersions(), rng) for _ in range(N_DRAWS)]
-    return rows
+    return [draw_run(sc, Dispersions(), rng) for _ in range(N_DRAWS)]
 
 
 def _col(rows, key):
@@ -67,9 +68,6 @@ def test_normal_draws_match_stated_sigmas(draws, mars):
         "d_nav_r_x": d.nav_position_m,
         "d_nav_r_y": d.nav_position_m,
         "d_nav_r_z": d.nav_altitude_m,
-        "d_nav_v_x": d.nav_velocity_mps,
-        "accel_bias_y": d.accel_bias_mps2,
-        "gyro_bias_z": d.gyro_bias_radps,
         "z_wind_east": 1.0,
         "z_wind_north": 1.0,
     }
@@ -97,7 +95,7 @@ def test_normal_draws_match_stated_sigmas(draws, mars):
 def test_lognormal_halfnormal_and_bus_off_draws(draws):
     d, n = Dispersions(), N_DRAWS
     for key, s in (("f_turbulence", d.turbulence_log_sigma), ("f_read_noise", d.read_noise_log_sigma),
-                   ("f_jitter", d.jitter_log_sigma), ("f_altimeter_noise", d.altimeter_log_sigma)):  # fmt: skip
+                   ("f_jitter", d.jitter_log_sigma)):  # fmt: skip
         lx = np.log(_col(draws, key))
         assert abs(lx.mean()) < Z_TOL * s / math.sqrt(n), key
         assert abs(lx.std(ddof=1) - s) < Z_TOL * s / math.sqrt(2 * n), key
@@ -121,7 +119,7 @@ def test_lognormal_halfnormal_and_bus_off_draws(draws):
     assert starts.min() >= a and starts.max() <= b
     assert abs(starts.mean() - (a + b) / 2) < Z_TOL * (b - a) / math.sqrt(12 * starts.size)
     for ov, dr in draws[:200]:
-        windows = ov["link"]["bus_off_windows"]
+        windows = ov["link"]["faults"]["bus_off_windows"]
         assert len(windows) == int(dr["bus_off"])
         if windows:
             assert windows[0][1] == d.link_bus_off_duration_ns
@@ -130,8 +128,8 @@ def test_lognormal_halfnormal_and_bus_off_draws(draws):
 
 def test_draws_are_uncorrelated(draws):
     keys = ["d_along_track_m", "d_cross_track_m", "d_altitude_m", "d_speed_mps", "d_flight_path_angle_deg",
-            "d_heading_deg", "z_wind_east", "z_wind_north", "d_nav_r_x", "d_nav_r_y", "accel_bias_x",
-            "gyro_bias_x", "f_read_noise", "link_drop_rate"]  # fmt: skip
+            "d_heading_deg", "z_wind_east", "z_wind_north", "d_nav_r_x", "d_nav_r_y", "d_nav_r_z",
+            "f_read_noise", "f_jitter", "link_drop_rate"]  # fmt: skip
     corr = np.corrcoef(np.stack([_col(draws, k) for k in keys]))
     off = corr[~np.eye(len(keys), dtype=bool)]
     # the sample correlation of independent variables has SE ~ 1/sqrt(n); 91 pairs -> allow 4.5 SE
@@ -149,7 +147,10 @@ def test_zero_sigma_leaves_other_draws_unchanged(mars):
     ov, _ = draw_run(mars, Dispersions().scaled(0.0), np.random.default_rng(7))
     t = mars.trajectory
     assert ov["trajectory"]["east_m"] == t.east_m and ov["trajectory"]["heading_deg"] == t.heading_deg
-    assert ov["wind"]["east_mps"] == list(mars.wind.east_mps) and ov["link"]["bus_off_windows"] == []
+    assert (
+        ov["wind"]["east_mps"] == list(mars.wind.east_mps) and ov["link"]["faults"]["bus_off_windows"] == []
+    )
+    assert ov["nav"]["initial_position_error_m"] == [0.0, 0.0, 0.0]
 
 
 def test_prescribed_trajectory_disperses_its_own_fields():
@@ -163,6 +164,34 @@ def test_prescribed_trajectory_disperses_its_own_fields():
     u = np.array([-t.start_east_m, -t.start_north_m]) / math.hypot(t.start_east_m, t.start_north_m)
     along = np.array([dr["d_east_m"], dr["d_north_m"]]) @ u
     assert along == pytest.approx(dr["d_along_track_m"], abs=1e-9)
+
+
+@pytest.mark.parametrize("name", ["mars-edl", "seed-fast-descent"])
+def test_overrides_are_accepted_by_the_runner(name):
+    # the runner re-validates every section (unknown keys or out-of-range values raise ScenarioError)
+    from edl.sim import scenario_with_overrides, settings_of
+
+    base = load_scenario(name).with_overrides(sensor={"jitter": True})
+    rng = np.random.default_rng(0)
+    d = Dispersions()
+    for _ in range(20):
+        ov, dr = draw_run(base, d, rng)
+        sc = scenario_with_overrides(base, ov)
+        st = settings_of(sc)
+        assert list(st["nav"].initial_position_error_m) == pytest.approx(
+            [dr["d_nav_r_x"], dr["d_nav_r_y"], dr["d_nav_r_z"]]
+        )
+        assert st["nav"].accel_bias_sigma_mps2 == pytest.approx(300e-6 * 9.80665)
+        assert st["nav"].gyro_bias_sigma_radps == pytest.approx(math.radians(1.0) / 3600)
+        assert st["nav"].initial_velocity_sigma_mps == d.nav_velocity_mps
+        assert st["link"].faults["drop_rate"] == dr["link_drop_rate"]
+        # edl.sensor defaults: read noise 15 e-, jitter 2e-3 rad/s rms
+        assert st["sensor"].detector["read_noise_e"] == pytest.approx(15.0 * dr["f_read_noise"])
+        assert st["sensor"].jitter["rate_rms_rad_s"] == pytest.approx(2e-3 * dr["f_jitter"])
+        assert sc.wind.sigma_vertical_mps == pytest.approx(base.wind.sigma_vertical_mps * dr["f_turbulence"])
+    # an effect the scenario switches off stays off
+    ov, dr = draw_run(load_scenario(name), d, rng)
+    assert "jitter" not in ov["sensor"] and dr["f_jitter"] == 1.0
 
 
 def test_run_seeds_are_prefix_stable_and_distinct():
@@ -330,25 +359,67 @@ def _raising_run(scenario, **kw):
     raise ValueError("bad override")
 
 
-def test_ray_equals_local_pool(mars):
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray instance for this module (the engine uses an initialised Ray as it finds it)."""
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'moc-sim[ray]')")
-    import sys
-
     if ray.is_initialized():
         ray.shutdown()
-    try:  # the same call as the engine; started here so that only a failed start can skip
+    try:  # the engine's own call, made here so that only a failed start can skip (a wrong result fails)
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     except Exception as exc:
         pytest.skip(f"a local Ray instance could not start: {type(exc).__name__}: {exc}")
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_equals_local_pool_toy_runner(mars, local_ray):
+    # the campaign's part alone (seeds, draws, collection by index) over 20 runs, with a stand-in runner
+    import sys
+
+    module = sys.modules[toy_run.__module__]
     try:
-        # Ray workers cannot import this test module by name: ship the stand-in by value
-        ray.cloudpickle.register_pickle_by_value(sys.modules[toy_run.__module__])
+        local_ray.cloudpickle.register_pickle_by_value(
+            module
+        )  # Ray workers cannot import this module by name
         on_ray = run_campaign(mars, 20, engine="ray", workers=2, seed=2026, run_fn=toy_run)
     finally:
-        ray.cloudpickle.unregister_pickle_by_value(sys.modules[toy_run.__module__])
-        ray.shutdown()
+        local_ray.cloudpickle.unregister_pickle_by_value(module)
     pool = run_campaign(mars, 20, engine="local", workers=2, seed=2026, run_fn=toy_run)
     assert [r.error for r in on_ray.runs] == [None] * 20
     assert _comparable(on_ray) == _comparable(pool)
     assert json.dumps(on_ray.stats) == json.dumps(pool.stats)
-    print("ray == pool:", json.dumps(on_ray.stats["landing"]["empirical"]))
+
+
+def _ray_vs_pool_real_runner(mars, runs):
+    """Real runner, cheap runs: IMU + altimeter (no rendering), the first 0.5 simulated seconds. The cost
+    per run is the world build (~1.6 s on this machine), so 20 runs on each engine take 30-60 s here."""
+    kw = dict(workers=2, seed=2027, nav_sensors="imu+alt", max_sim_s=0.5)
+    on_ray = run_campaign(mars, runs, engine="ray", **kw)
+    pool = run_campaign(mars, runs, engine="local", **kw)
+    assert [r.error for r in pool.runs] == [None] * runs, pool.runs[0].error
+    assert _comparable(on_ray) == _comparable(pool)
+    assert json.dumps(on_ray.stats) == json.dumps(pool.stats)
+    # and the runs differ from each other: the dispersions reached the runner
+    final = [r.summary["landing_error_m"] for r in pool.runs]
+    assert len(set(final)) == runs
+    print(f"{runs} runs, ray == pool, final error:", json.dumps(pool.stats["final_error_m"]))
+
+
+def test_ray_equals_local_pool_20_runs(mars, local_ray):
+    # the issue's bar, verbatim: a 20-run campaign on a local Ray instance gives the local pool's statistics
+    _ray_vs_pool_real_runner(mars, 20)
+
+
+def test_cli_campaign_writes_outputs(tmp_path, capsys):
+    from edl.cli import main
+
+    rc = main(["campaign", "mars-edl", "--runs", "2", "--engine", "serial", "--sensors", "imu+alt",
+               "--max-sim-s", "0.2", "--seed", "5", "--out", str(tmp_path), "--quiet"])  # fmt: skip
+    assert rc == 0
+    data = json.loads((tmp_path / "campaign.json").read_text())
+    assert data["campaign_seed"] == 5 and data["stats"]["runs"] == 2 and data["stats"]["failed"] == 0
+    assert [r["seed"] for r in data["runs"]] == [s for _, s in run_seeds(5, 2)]
+    assert len((tmp_path / "runs.csv").read_text().splitlines()) == 3
+    assert (tmp_path / "landing_scatter.png").stat().st_size > 10_000
+    assert "campaign mars-edl (imu+alt)" in capsys.readouterr().out
