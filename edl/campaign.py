@@ -39,6 +39,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 import time
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
@@ -112,7 +113,8 @@ class Dispersions:
       (300 micro-g = 2.94e-3 m/s^2 per axis) and ``gyro_bias_radps`` (1 deg/h = 4.85e-6 rad/s per axis) are
       passed to the runner as ``initial_velocity_sigma_mps``, ``initial_attitude_sigma_rad``,
       ``accel_bias_sigma_mps2`` and ``gyro_bias_sigma_radps``: edl.sim draws the initial velocity / attitude
-      error and the IMU turn-on biases itself, from the run's seed (so they are just as deterministic).
+      error and the IMU turn-on biases itself, from the run's seed (so they are just as deterministic), and
+      initialises the filter's covariance with the same sigmas (a consistent filter, not a mismatch study).
       Sources: tactical-grade IMU datasheets of the LN-200S class (1-sigma turn-on bias); velocity and
       attitude knowledge: assumption (inertial propagation through entry from a star-tracker attitude).
       A zero ``nav_velocity_mps`` / ``nav_attitude_rad`` keeps the scenario's value (the runner needs > 0).
@@ -587,14 +589,35 @@ class RunRecord:
 
 
 def _touchdown_xy(summary: Mapping[str, Any]) -> tuple[float, float] | None:
-    """Touchdown (east, north) in m from a run summary, if it reports one."""
-    for key in ("touchdown_r_N", "r_touchdown_N", "touchdown_N"):
-        v = summary.get(key)
-        if v is not None:
-            return float(v[0]), float(v[1])
-    if "touchdown_east_m" in summary and "touchdown_north_m" in summary:
+    """Touchdown point relative to the target (east, north) in m, if the run reports one.
+
+    ``touchdown_r_N`` (site frame, m) and ``target_N`` come from the run summary when the runner gives them,
+    else from the run's telemetry (:func:`_touchdown_from_telemetry`); ``touchdown_east_m`` /
+    ``touchdown_north_m`` (already relative to the target) are accepted from stand-in runners.
+    """
+    v = summary.get("touchdown_r_N")
+    if v is not None:
+        t = summary.get("target_N") or (0.0, 0.0, 0.0)
+        return float(v[0]) - float(t[0]), float(v[1]) - float(t[1])
+    if summary.get("touchdown_east_m") is not None and summary.get("touchdown_north_m") is not None:
         return float(summary["touchdown_east_m"]), float(summary["touchdown_north_m"])
     return None
+
+
+def _touchdown_from_telemetry(path: str | Path) -> dict[str, Any]:
+    """``{"touchdown_r_N": [e, n, u] | None, "target_N": [e, n, u]}`` from a run's HDF5 telemetry (root
+    attributes ``touchdown`` and ``target_N`` written by edl.telemetry; None when the run did not land)."""
+    from edl.telemetry import read_telemetry
+
+    attrs = read_telemetry(path).attrs
+    td = attrs.get("touchdown")
+    if isinstance(td, str):  # "null" is not decoded by read_telemetry (it only decodes JSON objects/lists)
+        td = json.loads(td)
+    target = attrs.get("target_N")
+    return {
+        "touchdown_r_N": None if not td else [float(x) for x in td["r_N"]],
+        "target_N": [float(x) for x in target] if target is not None else None,
+    }
 
 
 def _limit_threads() -> None:
@@ -609,22 +632,33 @@ def execute_run(task: RunTask) -> dict:
     """Run one task (the function every engine calls): ``{"index", "summary", "error"}``."""
     _limit_threads()
     fn = task.run_fn
+    tmp = None
     try:
         if fn is None:
             fn = importlib.import_module("edl.sim").run_scenario
+        telemetry = task.telemetry
+        if telemetry is None and task.run_fn is None:
+            # RunSummary has no touchdown point: the run's telemetry does; a temporary file when none is kept
+            tmp = tempfile.TemporaryDirectory(prefix="moc-sim-run-")
+            telemetry = str(Path(tmp.name) / "telemetry.h5")
         summary = fn(
             task.scenario,
             seed=task.seed,
             overrides=task.overrides,
             nav_sensors=task.nav_sensors,
-            telemetry=task.telemetry,
+            telemetry=telemetry,
             max_sim_s=task.max_sim_s,
             progress=False,
         )
         data = summary.to_dict() if hasattr(summary, "to_dict") else dict(summary)
+        if "touchdown_r_N" not in data and telemetry is not None and Path(telemetry).is_file():
+            data.update(_touchdown_from_telemetry(telemetry))
         return {"index": task.index, "summary": json.loads(json.dumps(data)), "error": None}
     except Exception as exc:  # a failed run is a campaign result, not a campaign failure
         return {"index": task.index, "summary": None, "error": f"{type(exc).__name__}: {exc}"}
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
 
 
 def _engine_local(tasks: list[RunTask], workers: int, on_done: Callable[[dict], None]) -> None:
@@ -953,6 +987,8 @@ def plot_landing_scatter(result: CampaignResult, path: str | Path) -> Path:
                     angle=el["angle_deg"], fill=False, ec="tab:red",
                     label=f"3σ ellipse {el['semi_major_m']:.1f} x {el['semi_minor_m']:.1f} m")
         )  # fmt: skip
+        ax.plot([g["mean_east_m"]], [g["mean_north_m"]], marker="x", ms=8, mew=2, ls="", c="tab:red",
+                label=f"mean point of impact, fitted CEP50 {g['cep50_m']:.1f} m")  # fmt: skip
         extent = max(
             extent, abs(g["mean_east_m"]) + el["semi_major_m"], abs(g["mean_north_m"]) + el["semi_major_m"]
         )

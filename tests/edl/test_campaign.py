@@ -398,6 +398,8 @@ def _ray_vs_pool_real_runner(mars, runs):
     on_ray = run_campaign(mars, runs, engine="ray", **kw)
     pool = run_campaign(mars, runs, engine="local", **kw)
     assert [r.error for r in pool.runs] == [None] * runs, pool.runs[0].error
+    # per-run summaries include the SHA-256 of each run's telemetry file: byte-identical runs on both engines
+    assert all(r.summary["telemetry_sha256"] for r in pool.runs)
     assert _comparable(on_ray) == _comparable(pool)
     assert json.dumps(on_ray.stats) == json.dumps(pool.stats)
     # and the runs differ from each other: the dispersions reached the runner
@@ -409,6 +411,24 @@ def _ray_vs_pool_real_runner(mars, runs):
 def test_ray_equals_local_pool_20_runs(mars, local_ray):
     # the bar, verbatim: a 20-run campaign on a local Ray instance gives the local pool's statistics
     _ray_vs_pool_real_runner(mars, 20)
+
+
+def test_touchdown_point_from_telemetry_matches_the_miss_distance(tmp_path):
+    # edl.sim's RunSummary gives only the miss distance; the campaign reads the touchdown point from the
+    # run's telemetry. Here a telemetry file of the real writer with a known touchdown point.
+    from edl.campaign import _touchdown_from_telemetry, _touchdown_xy
+    from edl.telemetry import TelemetryWriter
+
+    sc = load_scenario("mars-edl")
+    w = TelemetryWriter(sc, "imu+alt", (10.0, -20.0, 2.0))
+    w.finish(touchdown={"time_ns": 5, "r_N": [13.0, -16.0, 2.0]})
+    w.write(tmp_path / "t.h5")
+    data = _touchdown_from_telemetry(tmp_path / "t.h5")
+    assert _touchdown_xy(data) == pytest.approx((3.0, 4.0))  # relative to the target: a 5 m miss
+    w = TelemetryWriter(sc, "imu+alt", (0.0, 0.0, 0.0))
+    w.finish(touchdown=None)  # not landed
+    w.write(tmp_path / "n.h5")
+    assert _touchdown_xy(_touchdown_from_telemetry(tmp_path / "n.h5")) is None
 
 
 def test_cli_campaign_writes_outputs(tmp_path, capsys):
