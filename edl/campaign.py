@@ -664,14 +664,19 @@ def execute_run(task: RunTask) -> dict:
 def _engine_local(tasks: list[RunTask], workers: int, on_done: Callable[[dict], None]) -> None:
     import multiprocessing as mp
 
-    with ProcessPoolExecutor(
+    ex = ProcessPoolExecutor(
         max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_limit_threads
-    ) as ex:
+    )
+    try:
         pending = {ex.submit(execute_run, t) for t in tasks}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 on_done(fut.result())
+    except BaseException:  # Ctrl-C or a dead worker: do not wait for the queued runs
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown(wait=True)
 
 
 def _engine_serial(tasks: list[RunTask], workers: int, on_done: Callable[[dict], None]) -> None:
@@ -1041,21 +1046,25 @@ def format_summary(result: CampaignResult) -> str:
 
 # -------------------------------------------------------------------------------------------------- CLI
 def _cli(args: argparse.Namespace) -> int:
-    disp = Dispersions.from_toml(args.dispersions) if args.dispersions else Dispersions()
-    if args.scale != 1.0:
-        disp = disp.scaled(args.scale)
-    result = run_campaign(
-        args.scenario,
-        args.runs,
-        engine=args.engine,
-        workers=args.workers,
-        seed=args.seed,
-        dispersions=disp,
-        nav_sensors=args.sensors,
-        max_sim_s=args.max_sim_s,
-        telemetry_dir=(Path(args.out) / "telemetry") if args.telemetry else None,
-        progress=not args.quiet,
-    )
+    try:
+        disp = Dispersions.from_toml(args.dispersions) if args.dispersions else Dispersions()
+        if args.scale != 1.0:
+            disp = disp.scaled(args.scale)
+        result = run_campaign(
+            args.scenario,
+            args.runs,
+            engine=args.engine,
+            workers=args.workers,
+            seed=args.seed,
+            dispersions=disp,
+            nav_sensors=args.sensors,
+            max_sim_s=args.max_sim_s,
+            telemetry_dir=(Path(args.out) / "telemetry") if args.telemetry else None,
+            progress=not args.quiet,
+        )
+    except MocSimError as exc:  # configuration errors: the message names the field and the fix
+        print(f"moc-sim campaign: error: {exc}", file=sys.stderr)
+        return 2
     paths = write_outputs(result, args.out)
     print(format_summary(result))
     print(f"written: {', '.join(str(p) for p in paths.values())}")

@@ -443,3 +443,18 @@ def test_cli_campaign_writes_outputs(tmp_path, capsys):
     assert len((tmp_path / "runs.csv").read_text().splitlines()) == 3
     assert (tmp_path / "landing_scatter.png").stat().st_size > 10_000
     assert "campaign mars-edl (imu+alt)" in capsys.readouterr().out
+
+
+def test_cli_campaign_configuration_errors(tmp_path, capsys):
+    from edl.cli import main
+
+    assert main(["campaign", "mars-edl", "--runs", "0", "--out", str(tmp_path)]) == 2
+    assert "runs = 0: expected an integer >= 1" in capsys.readouterr().err
+    bad = tmp_path / "d.toml"
+    bad.write_text("[dispersions]\nwind_sigma = 3.0\n")
+    assert (
+        main(["campaign", "mars-edl", "--runs", "1", "--dispersions", str(bad), "--out", str(tmp_path)]) == 2
+    )
+    assert "unknown field(s) ['wind_sigma']" in capsys.readouterr().err
+    assert main(["campaign", "no-such-scenario", "--runs", "1", "--out", str(tmp_path)]) == 2
+    assert "no embedded scenario of that name" in capsys.readouterr().err
