@@ -1,0 +1,780 @@
+"""Pre-launch filter-bank planning from the terrain maps and the nominal EDL profile (the ground segment).
+
+Seed §3.3: composite filters are pre-synthesized from the site maps along the planned descent; the MOC
+cycles them in flight and hands off from one landmark to the next. This module turns a scenario into a
+:class:`correlator.bank.FilterBank`:
+
+1. **Nominal trajectory** (:func:`nominal_trajectory`): the scenario's camera poses at the camera rate,
+   from MuJoCo (``edl.world``) on a flat datum: the prescribed mocap profile, or the physics descent flown
+   by ``edl.phases`` (sequencer + truth descent controller). A pose is *visible* when the ground is in view:
+   always for a prescribed run; after heat-shield separation for a physics descent (the shield fills the
+   view before), with the boresight within 60 deg of nadir. Visibility runs from the first such pose down to
+   ``min_altitude_m`` (the lowest altitude the bank must cover).
+2. **Altitude bands** (:func:`altitude_bands`): geometric, ``h_hi / h_lo = band_ratio``, from the first
+   visible altitude down to the lowest; the last band is stretched to end exactly there.
+3. **Landmarks** per band (:func:`choose_landmarks`): candidates are the landing site itself and a grid of
+   ground points over the footprint of the band's lowest pose; a candidate is *trackable* in a band when
+   its projection (nominal poses, terrain height from the maps) stays ``edge_margin_px`` inside the frame in
+   every pose of the band. Trackable candidates are ranked by a **PSR self-test on the shaded map at the
+   band's resolution** (:func:`saliency_psr`): the patch of radius ``patch_radius_px`` around the candidate,
+   resampled to the band's central ground sampling ``p_c = h_c / f_px`` and averaged over the band's
+   rotation sector (the azimuthal mean for a full-rotation filter, which is what such a filter can
+   respond to), is correlated (zero-mean, normalised) with the map around it over a region of
+   ``search_factor`` patch radii; the score is the correlation's PSR at the true place (exclusion disk of
+   ``patch_radius_px / 4``), zero if the strongest peak is elsewhere (the patch is ambiguous). The site is
+   always taken first when trackable (the seed's target), then the best-scoring candidates at least two
+   patch radii apart, ``landmarks_per_band`` in all.
+4. **Training views** (:func:`render_training_views`) rendered with **pyrender from the maps**
+   (``edl.pyrender_view``, never the flight camera): camera pointed at the landmark (so it sits at the
+   principal point, the filter's reference pixel), at ``n_scales`` altitudes spaced geometrically across the
+   band, ``n_angles`` image rotations evenly over the sector, and the band's expected perspective tilt
+   (the largest off-boresight angle of the landmark over the band's poses) on alternate views, at azimuths
+   cycling round the circle. Each view is the grey radiance factor times a soft disk of radius
+   ``patch_radius_px`` (cosine edge of ``patch_taper_px``), filled with the patch mean outside: a landmark
+   filter, not a whole-scene template. Validation views: ``n_val`` random poses in the same ranges
+   (seeded by ``scenario.rng("bank")``), for the trade-off search.
+5. :func:`correlator.bank.synthesize_bank` tunes (α, β, γ) per filter on the validation views
+   (``tune_levels``), synthesizes OT-MACH, codes it for the scenario's filter SLM (``[bank] slm``, default
+   the seed's 8-bit bipolar real SLM) and the bank is written with :meth:`FilterBank.save`.
+
+Rotation convention (as :mod:`correlator.views`): a view at angle ``a`` shows the scene rotated by ``a``
+counter-clockwise as displayed. A nadir camera whose x axis points at azimuth ψ (counter-clockwise from
+east, seen from above) shows the scene rotated by −ψ, so :func:`scene_rotation_deg` = −ψ; the scheduler's
+``NavHint.rotation_deg`` uses the same function in flight.
+
+Sectors vs full rotation: measured by :func:`sector_study` (the benchmark prints it; see
+docs/bank_planning.md for the numbers and the decision).
+
+All lengths m, angles deg unless a name says otherwise; pixels (u, v) = (column, row), continuous, origin
+at the image's top-left corner (``edl.camera``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from edl.camera import CameraIntrinsics, terrain_height
+from edl.errors import ScenarioError
+from edl.scenario import Scenario
+
+# ----------------------------------------------------------------------------------------------- config
+
+
+@dataclass(frozen=True)
+class BankPlanConfig:
+    """The scenario's ``[bank]`` table (every key optional), validated once.
+
+    Attributes:
+        band_ratio: h_hi / h_lo of each altitude band (> 1).
+        landmarks_per_band: landmarks planned per band (>= 1; the bars need 2).
+        patch_radius_px: radius of a landmark patch in the frame, px.
+        patch_taper_px: width of the patch's cosine edge, px.
+        n_scales: training altitudes per band (geometric across the band).
+        angle_step_deg: spacing of the training rotations, deg.
+        sector_deg: rotation sector width; 360 = one full-rotation filter per (landmark, band).
+        angle_margin_deg: training rotations extend this far beyond each sector edge (the scheduler's
+            attitude margin), deg.
+        max_offset_px: validation frames put the landmark up to this far from the image centre, px.
+        n_val: validation views per filter for the (α, β, γ) search.
+        tune_levels: weight levels of the trade-off search (:func:`correlator.tuning.candidate_weights`).
+        slm: filter SLM spec for :func:`correlator.slm.make_slm` (None = ideal, uncoded filters).
+        min_altitude_m: lowest altitude the bank covers, m (also the end of the evaluated descent).
+        edge_margin_px: a trackable landmark stays this far inside the frame over its band, px.
+        grid_points: candidate grid points per side of the band's lowest footprint.
+        search_factor: saliency search region radius / patch radius.
+        band_margin: fractional band widening used to collect the band's poses (= the scheduler's).
+    """
+
+    band_ratio: float = 1.3
+    landmarks_per_band: int = 2
+    patch_radius_px: float = 64.0
+    patch_taper_px: float = 16.0
+    n_scales: int = 6
+    angle_step_deg: float = 1.0
+    sector_deg: float = 20.0
+    angle_margin_deg: float = 2.0
+    max_offset_px: float = 80.0
+    n_val: int = 6
+    tune_levels: tuple[float, ...] = (0.0, 1e-2, 1e-1, 1.0)
+    slm: str | dict | None = "bipolar_real"
+    min_altitude_m: float = 20.0
+    edge_margin_px: float = 40.0
+    grid_points: int = 7
+    search_factor: float = 2.5
+    band_margin: float = 0.05
+
+    def __post_init__(self) -> None:
+        def bad(name, allowed):
+            raise ScenarioError(f"[bank] {name} = {getattr(self, name)!r}: {allowed}")
+
+        if not (math.isfinite(self.band_ratio) and self.band_ratio > 1.05):
+            bad("band_ratio", "expected a ratio > 1.05 (h_hi / h_lo of a band), e.g. 2.6")
+        for name, lo in (("landmarks_per_band", 1), ("n_scales", 1), ("n_val", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                bad(name, f"expected an integer >= {lo}")
+        if not isinstance(self.grid_points, int) or not 2 <= self.grid_points <= 32:
+            bad("grid_points", "expected an integer in [2, 32]")
+        if not (8.0 <= self.patch_radius_px <= 240.0):
+            bad("patch_radius_px", "expected 8..240 px (the patch must fit a 512 px frame)")
+        if not (0.0 <= self.patch_taper_px < self.patch_radius_px):
+            bad("patch_taper_px", "expected 0 <= taper < patch_radius_px")
+        if not (0.05 <= self.angle_step_deg <= 45.0):
+            bad("angle_step_deg", "expected 0.05..45 deg")
+        if not (0.0 <= self.angle_margin_deg <= 30.0):
+            bad("angle_margin_deg", "expected 0..30 deg")
+        if not (0.0 <= self.max_offset_px <= 200.0):
+            bad("max_offset_px", "expected 0..200 px")
+        if not (0.0 < self.sector_deg <= 360.0):
+            bad("sector_deg", "expected a sector width in (0, 360] deg (360 = full rotation)")
+        if abs(360.0 / self.sector_deg - round(360.0 / self.sector_deg)) > 1e-9:
+            bad("sector_deg", "expected a width that divides 360 (e.g. 360, 180, 90, 45)")
+        if not (math.isfinite(self.min_altitude_m) and self.min_altitude_m > 0):
+            bad("min_altitude_m", "expected a positive altitude in m")
+        if not (0.0 <= self.edge_margin_px < 200.0):
+            bad("edge_margin_px", "expected 0 <= margin < 200 px")
+        if not (1.2 <= self.search_factor <= 6.0):
+            bad("search_factor", "expected 1.2..6 patch radii")
+        if not (0.0 <= self.band_margin < 0.5):
+            bad("band_margin", "expected a fraction in [0, 0.5)")
+        lv = sorted(float(x) for x in self.tune_levels)
+        if not lv or lv[-1] != 1.0 or lv[0] < 0:
+            bad("tune_levels", "expected non-negative levels whose largest is 1.0")
+        object.__setattr__(self, "tune_levels", tuple(lv))
+
+    @classmethod
+    def from_dict(cls, d: Mapping | None) -> BankPlanConfig:
+        """Validate a ``[bank]`` table; unknown keys are refused with the list of known ones."""
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ScenarioError(f"[bank]: unknown key(s) {unknown}; known keys: {sorted(known)}")
+        if "tune_levels" in d:
+            d["tune_levels"] = tuple(d["tune_levels"])
+        try:
+            return cls(**d)
+        except TypeError as exc:
+            raise ScenarioError(f"[bank]: {exc}") from exc
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["tune_levels"] = list(self.tune_levels)
+        return out
+
+
+# ------------------------------------------------------------------------------------------- trajectory
+
+
+@dataclass(frozen=True, eq=False)
+class TrajectoryPoint:
+    """One nominal camera pose.
+
+    Attributes:
+        t_ns: time, ns. r_CN_N: camera position in N, m. R_NC: rotation C -> N.
+        altitude_m: camera height above the terrain below it, m. phase: EDL phase name.
+        visible: the ground is in view (module docstring, item 1).
+    """
+
+    t_ns: int
+    r_CN_N: np.ndarray
+    R_NC: np.ndarray
+    altitude_m: float
+    phase: str
+    visible: bool
+
+
+def scene_rotation_deg(R_NC: np.ndarray) -> float:
+    """Image-plane rotation of the scene (ccw as displayed) relative to the north-up reference view, deg.
+
+    −ψ with ψ the azimuth of the camera's x axis (ccw from east) projected on the horizontal plane.
+    """
+    x = np.asarray(R_NC, dtype=np.float64)[:, 0]
+    return float(-math.degrees(math.atan2(x[1], x[0])))
+
+
+def nominal_trajectory(
+    scenario: Scenario, *, levels=None, min_altitude_m: float | None = None, max_points: int | None = None
+) -> list[TrajectoryPoint]:
+    """The scenario's nominal camera poses at ``[sim] camera_rate_hz`` (module docstring, item 1).
+
+    Args:
+        scenario: the scenario (prescribed or dynamic trajectory).
+        levels: terrain levels for the height of the ground below the camera (None: the datum z = 0).
+        min_altitude_m: stop below this camera altitude (default: ``[bank] min_altitude_m``).
+        max_points: stop after this many poses (tests).
+    """
+    from edl.phases import EdlSequencer, Phase, TruthDescentController, advance
+    from edl.world import World
+
+    cfg = BankPlanConfig.from_dict(scenario.bank)
+    h_stop = cfg.min_altitude_m if min_altitude_m is None else float(min_altitude_m)
+    world = World(scenario)
+    seq = EdlSequencer(world, scenario.phases)
+    ctrl = TruthDescentController(world, scenario.phases) if world.prescribed is None else None
+    every = scenario.sim.steps_per_tick("camera_rate_hz")
+    limit_ns = round(scenario.sim.duration_s * 1e9)
+    seen_ground = {Phase.HEATSHIELD_OFF, Phase.FREE_FALL, Phase.POWERED_DESCENT, Phase.PRESCRIBED}
+    out: list[TrajectoryPoint] = []
+    while world.time_ns <= limit_ns:
+        r, R = world.camera_pose()
+        ground = terrain_height(levels, r[0], r[1]) if levels else 0.0
+        h = float(r[2] - ground)
+        down = -R[:, 2]
+        vis = seq.phase in seen_ground and down[2] < -math.cos(math.radians(60.0))
+        out.append(TrajectoryPoint(int(world.time_ns), r, R, h, seq.phase.value, bool(vis)))
+        if h < h_stop or seq.done or (max_points is not None and len(out) >= max_points):
+            break
+        advance(world, seq, ctrl, every)
+    return out
+
+
+def visible_span(traj: Sequence[TrajectoryPoint], min_altitude_m: float) -> list[TrajectoryPoint]:
+    """The poses from the first visible one down to the last at or above ``min_altitude_m``."""
+    first = next((i for i, p in enumerate(traj) if p.visible), None)
+    if first is None:
+        raise ScenarioError("nominal trajectory: the ground never comes into view (no visible pose)")
+    span = [p for p in traj[first:] if p.altitude_m >= min_altitude_m]
+    if len(span) < 2:
+        raise ScenarioError(
+            f"nominal trajectory: fewer than 2 visible poses above min_altitude_m = {min_altitude_m} m"
+        )
+    return span
+
+
+def altitude_bands(h_max: float, h_min: float, ratio: float) -> list[tuple[float, float]]:
+    """Geometric bands (h_lo, h_hi), highest first, covering [h_min, h_max]; the last ends at h_min."""
+    if not (0 < h_min < h_max):
+        raise ScenarioError(f"altitude_bands: need 0 < h_min ({h_min}) < h_max ({h_max}) in m")
+    n = max(1, math.ceil(math.log(h_max / h_min) / math.log(ratio) - 1e-9))
+    r = (h_max / h_min) ** (1.0 / n)  # equal ratios that end exactly at h_min
+    edges = [h_max / r**k for k in range(n + 1)]
+    edges[-1] = h_min
+    return [(edges[k + 1], edges[k]) for k in range(n)]
+
+
+# ------------------------------------------------------------------------------------------- saliency
+
+
+def _best_level(levels, x: float, y: float, radius_m: float, texel_m_wanted: float):
+    """Finest level containing the disk (x, y, radius) whose texel is not finer than needed... or finest."""
+    inside = [
+        lv
+        for lv in levels
+        if lv.contains(x - radius_m, y - radius_m) and lv.contains(x + radius_m, y + radius_m)
+    ]
+    if not inside:
+        return levels[0]
+    ok = [lv for lv in inside if lv.spacing_m / lv.texture_factor <= texel_m_wanted]
+    return ok[0] if ok else inside[-1]  # coarsest of the fine-enough ones (least aliasing), else the finest
+
+
+def map_patch(levels, x: float, y: float, p_m: float, half_px: int) -> np.ndarray:
+    """The shaded map around (x, y) resampled to ``p_m`` m/px, (2 half_px, 2 half_px), row 0 = north.
+
+    Box-prefiltered (Gaussian of sigma = 0.5 p / texel texels) before bilinear sampling, so a texture
+    finer than p does not alias. Pixel (i, j) centre at x + (j + 0.5 - half_px) p, y - (i + 0.5 - half_px) p
+    (the same orientation as a north-up nadir view).
+    """
+    from scipy import ndimage
+
+    lv = _best_level(levels, x, y, half_px * p_m * 1.42, p_m)
+    texel = lv.spacing_m / lv.texture_factor
+    tex = np.asarray(lv.shaded, dtype=np.float32)
+    off = (np.arange(2 * half_px) + 0.5 - half_px) * p_m
+    X = x + off[None, :]
+    Y = y - off[:, None]
+    # texel (k, l) centre at x0 - spacing/2 + (l + 0.5) * texel (edl.terrain.level)
+    col = (X - (lv.x0_m - lv.spacing_m / 2)) / texel - 0.5
+    row = (Y - (lv.y0_m - lv.spacing_m / 2)) / texel - 0.5
+    row, col = np.broadcast_arrays(row, col)
+    sigma = 0.5 * p_m / texel
+    r0, r1 = int(max(row.min() - 4 * sigma - 2, 0)), int(min(row.max() + 4 * sigma + 3, tex.shape[0]))
+    c0, c1 = int(max(col.min() - 4 * sigma - 2, 0)), int(min(col.max() + 4 * sigma + 3, tex.shape[1]))
+    sub = tex[r0:r1, c0:c1]
+    if sigma > 0.5:
+        sub = ndimage.gaussian_filter(sub, sigma)
+    return ndimage.map_coordinates(sub, [row - r0, col - c0], order=1, mode="nearest").astype(np.float32)
+
+
+def disk_mask(n: int, radius_px: float, taper_px: float, center=None) -> np.ndarray:
+    """(n, n) soft disk: 1 inside radius - taper, cosine roll-off to 0 at radius (pixel centres)."""
+    c = (n / 2.0, n / 2.0) if center is None else center
+    yy, xx = np.mgrid[0:n, 0:n]
+    r = np.hypot(xx + 0.5 - c[0], yy + 0.5 - c[1])
+    if taper_px <= 0:
+        return (r <= radius_px).astype(np.float32)
+    t = np.clip((radius_px - r) / taper_px, 0.0, 1.0)
+    return (0.5 - 0.5 * np.cos(np.pi * t)).astype(np.float32)
+
+
+def apply_patch(view: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``mask * view + (1 - mask) * masked mean``: the landmark patch on a flat background."""
+    m = float((view * mask).sum() / max(mask.sum(), 1e-9))
+    return (mask * view + (1.0 - mask) * m).astype(np.float32)
+
+
+def rotational_average(patch: np.ndarray, sector_deg: float, n_angles: int = 12) -> np.ndarray:
+    """Mean of the patch over rotations in the sector about its centre (azimuthal mean for 360 deg)."""
+    n = patch.shape[0]
+    if sector_deg >= 360.0:
+        yy, xx = np.mgrid[0:n, 0:n]
+        r = np.hypot(xx + 0.5 - n / 2, yy + 0.5 - n / 2)
+        ri = np.floor(r).astype(int)
+        f = r - ri
+        w0 = np.bincount(ri.ravel(), (1 - f).ravel(), minlength=ri.max() + 2)
+        w1 = np.bincount((ri + 1).ravel(), f.ravel(), minlength=ri.max() + 2)
+        s0 = np.bincount(ri.ravel(), ((1 - f) * patch).ravel(), minlength=ri.max() + 2)
+        s1 = np.bincount((ri + 1).ravel(), (f * patch).ravel(), minlength=ri.max() + 2)
+        prof = (s0 + s1) / np.maximum(w0 + w1, 1e-9)
+        return ((1 - f) * prof[ri] + f * prof[ri + 1]).astype(np.float32)
+    from scipy import ndimage
+
+    angles = np.linspace(-sector_deg / 2, sector_deg / 2, n_angles)
+    return np.mean(
+        [ndimage.rotate(patch, a, reshape=False, order=1, mode="nearest") for a in angles], axis=0
+    ).astype(np.float32)
+
+
+def saliency_psr(
+    levels, x: float, y: float, p_m: float, radius_px: float, *, sector_deg: float = 360.0, search_factor=2.5
+) -> float:
+    """PSR self-test of the landmark patch at (x, y) on the map at ``p_m`` m/px (module docstring, item 3).
+
+    Returns the normalised cross-correlation plane's PSR at the true place over the search region minus an
+    exclusion disk of radius_px / 4, or 0 if the plane's maximum lies more than 2 px from the true place.
+    """
+    half = int(math.ceil(radius_px * search_factor))
+    region = map_patch(levels, x, y, p_m, half)
+    n = region.shape[0]
+    mask = disk_mask(n, radius_px, radius_px / 6)
+    tmpl = rotational_average(region, sector_deg) if sector_deg > 0 else region
+    tmpl = (tmpl - (tmpl * mask).sum() / mask.sum()) * mask
+    if float(np.abs(tmpl).max()) < 1e-9:
+        return 0.0
+    reg = region - region.mean()
+    c = np.fft.irfft2(np.fft.rfft2(reg) * np.conj(np.fft.rfft2(tmpl)), s=reg.shape)
+    # normalise by the local energy of the region under the template footprint
+    e = np.fft.irfft2(np.fft.rfft2(reg**2) * np.conj(np.fft.rfft2(mask**2)), s=reg.shape)
+    c = c / np.sqrt(np.maximum(e, 1e-12))
+    c = np.fft.fftshift(c)
+    ic = n // 2
+    yy, xx = np.mgrid[0:n, 0:n]
+    rr = np.hypot(xx - ic, yy - ic)
+    # only shifts that keep the template inside the region (no wrap-around comparison)
+    valid = rr <= (half - radius_px)
+    i, j = np.unravel_index(np.argmax(np.where(valid, c, -np.inf)), c.shape)
+    if math.hypot(i - ic, j - ic) > 2.0:
+        return 0.0
+    side = valid & (rr > radius_px / 4)
+    s = c[side]
+    return float((c[ic, ic] - s.mean()) / max(s.std(), 1e-12))
+
+
+# ------------------------------------------------------------------------------------------- landmarks
+
+
+@dataclass(frozen=True)
+class Landmark:
+    """A planned landmark: ``landmark_id``, map position ``r_LN_N`` (m, site ENU, on the terrain), score."""
+
+    landmark_id: str
+    r_LN_N: tuple[float, float, float]
+    saliency: float
+
+
+@dataclass(frozen=True)
+class BandPlan:
+    """One altitude band: (h_lo, h_hi) m, its nominal pose indices, landmarks, expected tilt (deg)."""
+
+    band_m: tuple[float, float]
+    pose_indices: tuple[int, ...]
+    landmarks: tuple[Landmark, ...]
+    tilt_deg: float
+    candidates: int
+
+
+def project(points_N: np.ndarray, intr: CameraIntrinsics, r_CN_N: np.ndarray, R_NC: np.ndarray) -> np.ndarray:
+    """Site-frame points (M, 3) -> pixels (M, 2) for one pose (NaN behind the camera)."""
+    p_C = (np.asarray(points_N, dtype=np.float64).reshape(-1, 3) - r_CN_N) @ R_NC
+    uv, _ = intr.project_camera(p_C)
+    return uv
+
+
+def trackable(points_N, intr, poses: Sequence[TrajectoryPoint], margin_px: float) -> np.ndarray:
+    """(M,) bool: each point projects at least ``margin_px`` inside the frame in every pose."""
+    ok = np.ones(len(points_N), dtype=bool)
+    for p in poses:
+        uv = project(points_N, intr, p.r_CN_N, p.R_NC)
+        ok &= (
+            np.isfinite(uv).all(axis=1)
+            & (uv[:, 0] >= margin_px)
+            & (uv[:, 0] <= intr.width - margin_px)
+            & (uv[:, 1] >= margin_px)
+            & (uv[:, 1] <= intr.height - margin_px)
+        )
+    return ok
+
+
+def off_axis_deg(point_N, poses: Sequence[TrajectoryPoint]) -> float:
+    """Largest angle between the boresight and the line of sight to ``point_N`` over the poses, deg."""
+    worst = 0.0
+    for p in poses:
+        los = np.asarray(point_N) - p.r_CN_N
+        los /= np.linalg.norm(los)
+        worst = max(worst, math.degrees(math.acos(float(np.clip(los @ -p.R_NC[:, 2], -1, 1)))))
+    return worst
+
+
+def _ground_hit(intr, pose: TrajectoryPoint, uv, levels) -> np.ndarray:
+    ray = intr.ray_C([uv])[0] @ pose.R_NC.T
+    z = terrain_height(levels, pose.r_CN_N[0], pose.r_CN_N[1])
+    t = (z - pose.r_CN_N[2]) / min(ray[2], -1e-6)
+    return pose.r_CN_N + t * ray
+
+
+def choose_landmarks(
+    levels,
+    intr: CameraIntrinsics,
+    traj: Sequence[TrajectoryPoint],
+    band_m: tuple[float, float],
+    cfg: BankPlanConfig,
+    *,
+    band_index: int = 0,
+) -> BandPlan:
+    """Landmarks of one band (module docstring, item 3)."""
+    lo, hi = band_m
+    m = cfg.band_margin
+    idx = [i for i, p in enumerate(traj) if lo * (1 - m) <= p.altitude_m <= hi * (1 + m)]
+    if not idx:  # a band thinner than one frame step: use the nearest pose
+        c = math.sqrt(lo * hi)
+        idx = [int(np.argmin([abs(math.log(p.altitude_m / c)) for p in traj]))]
+    poses = [traj[i] for i in idx]
+    low = min(poses, key=lambda p: p.altitude_m)
+    # candidate grid over the lowest pose's footprint (inset by the edge margin)
+    g = np.linspace(cfg.edge_margin_px + 8, intr.width - cfg.edge_margin_px - 8, cfg.grid_points)
+    pts = [_ground_hit(intr, low, (u, v), levels) for v in g for u in g]
+    site = np.array([0.0, 0.0, terrain_height(levels, 0.0, 0.0)])
+    cand = np.array([site] + [np.array([q[0], q[1], terrain_height(levels, q[0], q[1])]) for q in pts])
+    ok = trackable(cand, intr, poses, cfg.edge_margin_px)
+    h_c = math.sqrt(lo * hi)
+    p_c = h_c / intr.f_px
+    scores = np.zeros(len(cand))
+    for k in np.flatnonzero(ok):
+        scores[k] = saliency_psr(
+            levels, cand[k, 0], cand[k, 1], p_c, cfg.patch_radius_px,
+            sector_deg=cfg.sector_deg, search_factor=cfg.search_factor,
+        )  # fmt: skip
+    chosen: list[int] = []
+    if ok[0]:
+        chosen.append(0)
+    order = [k for k in np.argsort(-scores, kind="stable") if ok[k] and k != 0 and scores[k] > 0]
+    min_sep = 2.0 * cfg.patch_radius_px * p_c
+    for k in order:
+        if len(chosen) >= cfg.landmarks_per_band:
+            break
+        if all(np.hypot(*(cand[k, :2] - cand[j, :2])) >= min_sep for j in chosen):
+            chosen.append(int(k))
+    lms = []
+    for j in chosen:
+        name = "site" if j == 0 else f"b{band_index}_lm{len(lms)}"
+        lms.append(Landmark(name, tuple(float(c) for c in cand[j]), float(scores[j])))
+    tilt = max((off_axis_deg(np.array(lm.r_LN_N), poses) for lm in lms), default=0.0)
+    return BandPlan((float(lo), float(hi)), tuple(idx), tuple(lms), float(tilt), int(ok.sum()))
+
+
+# ------------------------------------------------------------------------------------------- rendering
+
+
+def look_at_pose(
+    r_LN_N, altitude_m: float, rotation_deg: float, tilt_deg: float = 0.0, tilt_az_deg: float = 0.0
+):
+    """(r_CN_N, R_NC) of a camera ``altitude_m`` above the landmark, pointed at it.
+
+    The scene appears rotated by ``rotation_deg`` (ccw as displayed) relative to north-up; the line of
+    sight is tilted by ``tilt_deg`` from the vertical, the camera displaced towards azimuth ``tilt_az_deg``
+    (ccw from east). The landmark projects exactly onto the principal point.
+    """
+    L = np.asarray(r_LN_N, dtype=np.float64)
+    t, az = math.radians(tilt_deg), math.radians(tilt_az_deg)
+    d = altitude_m / math.cos(t)
+    r = L + d * np.array([math.sin(t) * math.cos(az), math.sin(t) * math.sin(az), math.cos(t)])
+    z_c = (r - L) / np.linalg.norm(r - L)  # camera looks along -z_C at L
+    psi = math.radians(-rotation_deg)
+    x_c = np.array([math.cos(psi), math.sin(psi), 0.0])
+    x_c = x_c - (x_c @ z_c) * z_c
+    x_c /= np.linalg.norm(x_c)
+    y_c = np.cross(z_c, x_c)
+    return r, np.column_stack([x_c, y_c, z_c])
+
+
+def base_views(
+    renderer, r_LN_N, band_m, cfg: BankPlanConfig, tilt_deg: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """pyrender views of the landmark at ``n_scales`` altitudes (geometric over the band), rotation 0.
+
+    Odd-numbered altitudes are seen with the band's expected tilt, at azimuths 137.5 deg apart (golden
+    angle). Returns (images (S, H, W) float32 grey radiance factors, altitudes (S,) m).
+    """
+    lo, hi = band_m
+    hs = np.geomspace(lo, hi, cfg.n_scales) if cfg.n_scales > 1 else np.array([math.sqrt(lo * hi)])
+    imgs = []
+    for i, h in enumerate(hs):
+        r, R = look_at_pose(r_LN_N, float(h), 0.0, tilt_deg if i % 2 else 0.0, (137.5 * i) % 360.0)
+        imgs.append(renderer.render(r, R).gray)
+    return np.stack(imgs), hs
+
+
+def sector_angles(sector, cfg: BankPlanConfig) -> np.ndarray:
+    """Training rotations of a sector: ``angle_step_deg`` apart over the sector widened by the margin."""
+    s0, s1 = sector
+    if s1 - s0 >= 360.0:
+        return np.arange(0.0, 360.0, cfg.angle_step_deg)
+    m = cfg.angle_margin_deg
+    n = max(1, int(round((s1 - s0 + 2 * m) / cfg.angle_step_deg)) + 1)
+    return np.linspace(s0 - m, s1 + m, n)
+
+
+def training_views(base: np.ndarray, sector, cfg: BankPlanConfig, mask: np.ndarray) -> np.ndarray:
+    """(S * A, H, W) masked training views: every base view rotated to every sector angle.
+
+    A camera roll about its boresight is an exact rotation of the image about the principal point (a
+    pure-rotation homography, no parallax), so the rotated views are kornia warps of the pyrender renders
+    (:func:`correlator.views.make_views`, reflection padding outside; the patch mask is applied after).
+    """
+    from correlator.views import make_views
+
+    h, w = base.shape[-2:]
+    angs = sector_angles(sector, cfg)
+    out = []
+    for b in base:
+        vs = make_views(b, angs, center=(w / 2.0 - 0.5, h / 2.0 - 0.5)).images.numpy()
+        out.extend(apply_patch(v, mask) for v in vs)
+    return np.stack(out).astype(np.float32)
+
+
+def validation_frames(renderer, r_LN_N, band_m, sector, cfg: BankPlanConfig, tilt_deg, rng, intr):
+    """``n_val`` full (unmasked) pyrender frames at random poses of the band and sector, with the landmark
+    up to ``max_offset_px`` off-centre; returns (frames (V, H, W), truth (V, 2) = (dx, dy) from ref_px)."""
+    lo, hi = band_m
+    s0, s1 = sector
+    L = np.asarray(r_LN_N, dtype=np.float64)
+    out, truth = [], []
+    for _ in range(cfg.n_val):
+        h = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        a = rng.uniform(s0, s1)
+        t = rng.uniform(0.0, max(tilt_deg, 0.0))
+        r, R = look_at_pose(L, h, a, t, rng.uniform(0.0, 360.0))
+        off = rng.uniform(-cfg.max_offset_px, cfg.max_offset_px, 2) * h / intr.f_px
+        r = r + R[:, 0] * off[0] + R[:, 1] * off[1]  # translate the camera in its own image plane
+        out.append(renderer.render(r, R).gray)
+        truth.append(project(L[None], intr, r, R)[0] - np.asarray(intr.principal_point))
+    return np.stack(out).astype(np.float32), np.stack(truth)
+
+
+def band_sectors(poses: Sequence[TrajectoryPoint], cfg: BankPlanConfig) -> tuple[tuple[float, float], ...]:
+    """Sectors of width ``sector_deg`` (centred on multiples of it) that the band's poses rotate through.
+
+    The nominal image rotation of every pose (:func:`scene_rotation_deg`), widened by ``angle_margin_deg``,
+    must fall in a planned sector; a sector no pose reaches is not built. Full rotation: ``(0, 360)``.
+    """
+    w = cfg.sector_deg
+    if w >= 360.0:
+        return ((0.0, 360.0),)
+    ks = set()
+    for p in poses:
+        a = scene_rotation_deg(p.R_NC)
+        for d in (-cfg.angle_margin_deg, 0.0, cfg.angle_margin_deg):
+            ks.add(int(math.floor((a + d) / w + 0.5)) % round(360.0 / w))
+    return tuple((k * w - w / 2, k * w + w / 2) for k in sorted(ks))
+
+
+# --------------------------------------------------------------------------------------------- the plan
+
+
+@dataclass(frozen=True, eq=False)
+class BankPlan:
+    """The plan of a bank: config, bands (with landmarks and sectors), the poses it was planned on."""
+
+    config: BankPlanConfig
+    bands: tuple[BandPlan, ...]
+    sectors: tuple[tuple[tuple[float, float], ...], ...]
+    trajectory: tuple[TrajectoryPoint, ...]
+    intrinsics: CameraIntrinsics
+
+    @property
+    def n_filters(self) -> int:
+        return sum(len(b.landmarks) * len(s) for b, s in zip(self.bands, self.sectors, strict=True))
+
+    def summary(self) -> list[str]:
+        lines = []
+        for k, (b, secs) in enumerate(zip(self.bands, self.sectors, strict=True)):
+            lms = ", ".join(
+                f"{lm.landmark_id}@({lm.r_LN_N[0]:.0f},{lm.r_LN_N[1]:.0f}) psr={lm.saliency:.1f}"
+                for lm in b.landmarks
+            )
+            lines.append(
+                f"band {k}: {b.band_m[0]:.0f}-{b.band_m[1]:.0f} m, {len(b.pose_indices)} poses, tilt "
+                f"{b.tilt_deg:.1f} deg, {len(secs)} sectors, {b.candidates} trackable candidates: {lms}"
+            )
+        return lines
+
+
+def plan_bank(
+    scenario: Scenario,
+    levels,
+    *,
+    trajectory=None,
+    config: BankPlanConfig | None = None,
+    altitude_range_m: tuple[float, float] | None = None,
+) -> BankPlan:
+    """Bands, landmarks and sectors for the scenario on the terrain ``levels`` (module docstring, 1-3).
+
+    ``altitude_range_m`` restricts the plan to a segment (h_min, h_max) of the visible descent (tests,
+    benchmarks of a segment); default: first visibility down to ``min_altitude_m``.
+    """
+    cfg = config or BankPlanConfig.from_dict(scenario.bank)
+    cam = scenario.camera
+    intr = CameraIntrinsics(cam.width, cam.height, cam.fovy_deg)
+    traj = list(trajectory) if trajectory is not None else nominal_trajectory(scenario, levels=levels)
+    span = visible_span(traj, cfg.min_altitude_m)
+    h_max = max(p.altitude_m for p in span)
+    h_min = max(cfg.min_altitude_m, min(p.altitude_m for p in span))
+    if altitude_range_m is not None:
+        h_min, h_max = max(h_min, altitude_range_m[0]), min(h_max, altitude_range_m[1])
+        span = [
+            p for p in span if h_min * (1 - cfg.band_margin) <= p.altitude_m <= h_max * (1 + cfg.band_margin)
+        ]
+    bands = altitude_bands(h_max, h_min, cfg.band_ratio)
+    plans = tuple(choose_landmarks(levels, intr, span, b, cfg, band_index=k) for k, b in enumerate(bands))
+    for k, bp in enumerate(plans):
+        if not bp.landmarks:
+            raise ScenarioError(
+                f"bank plan: band {k} ({bp.band_m[0]:.0f}-{bp.band_m[1]:.0f} m) has no trackable landmark; "
+                "lower [bank] edge_margin_px or patch_radius_px, or raise grid_points"
+            )
+    sectors = tuple(band_sectors([span[i] for i in bp.pose_indices], cfg) for bp in plans)
+    return BankPlan(cfg, plans, sectors, tuple(span), intr)
+
+
+def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, renderer=None, log=None):
+    """Render the plan's views with pyrender and synthesize the bank (module docstring, items 4-5).
+
+    Args:
+        scenario: the scenario (its ``[bank]`` table and seed).
+        levels: terrain levels (coarsest first) the views are rendered from.
+        plan: a :class:`BankPlan` (default: :func:`plan_bank`).
+        renderer: a :class:`edl.pyrender_view.PyrenderView` over these levels (default: made and closed here).
+        log: optional callable(str) for progress lines.
+
+    Returns:
+        (FilterBank, BankPlan, stats dict: render/synthesis seconds, renders, training views, filters).
+    """
+    import torch
+
+    from correlator.bank import FilterBank, FilterSpec, default_creation, synthesize_bank
+
+    plan = plan or plan_bank(scenario, levels)
+    cfg = plan.config
+    intr = plan.intrinsics
+    own = renderer is None
+    if own:
+        from edl.pyrender_view import PyrenderView
+        from edl.terrain_scene import Backdrop, terrain_mjcf
+
+        renderer = PyrenderView(terrain_mjcf(list(levels), backdrop=Backdrop()), intr)
+    rng = scenario.rng("bank")
+    mask = disk_mask(intr.width, cfg.patch_radius_px, cfg.patch_taper_px)
+    ref_px = intr.principal_point
+    provenance = {
+        "scenario": scenario.name,
+        "seed": scenario.seed,
+        "planner": "edl.bank_plan",
+        "bank_config": cfg.to_dict(),
+        "bands_m": [list(b.band_m) for b in plan.bands],
+        "tilt_deg": [b.tilt_deg for b in plan.bands],
+    }
+    # One view set at a time (a set is ~130 views of 1 MiB): synthesize it, keep only its filter.
+    entries, ideal, coded = [], [], []
+    t_render = t_synth = 0.0
+    renders = n_train = 0
+    try:
+        for k, (bp, secs) in enumerate(zip(plan.bands, plan.sectors, strict=True)):
+            for lm in bp.landmarks:
+                t0 = time.perf_counter()
+                base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg)
+                renders += len(base)
+                t_render += time.perf_counter() - t0
+                for sec in secs:
+                    t0 = time.perf_counter()
+                    train = training_views(base, sec, cfg, mask)
+                    val, truth = validation_frames(
+                        renderer, lm.r_LN_N, bp.band_m, sec, cfg, bp.tilt_deg, rng, intr
+                    )
+                    renders += len(val)
+                    n_train += len(train)
+                    t1 = time.perf_counter()
+                    t_render += t1 - t0
+                    spec = FilterSpec(lm.landmark_id, lm.r_LN_N, bp.band_m, sec, ref_px)
+                    one = synthesize_bank(
+                        [(spec, train, val, truth)],
+                        tune=True,
+                        slm=cfg.slm,
+                        tune_kwargs={"levels": cfg.tune_levels},
+                        generator=rng,
+                        provenance=provenance,
+                    )
+                    entries.extend(one.entries)
+                    ideal.append(one.ideal)
+                    coded.append(one.coded)
+                    t_synth += time.perf_counter() - t1
+                if log:
+                    log(
+                        f"band {k} ({bp.band_m[0]:.0f}-{bp.band_m[1]:.0f} m) {lm.landmark_id}: {len(secs)} sectors"
+                    )
+    finally:
+        if own:
+            renderer.close()
+    bank = FilterBank(entries, torch.cat(ideal), torch.cat(coded), creation=default_creation(provenance))
+    stats = {
+        "render_s": t_render,
+        "synth_s": t_synth,
+        "renders": renders,
+        "train_views": n_train,
+        "filters": len(bank),
+    }
+    return bank, plan, stats
+
+
+def terrain_levels(scenario: Scenario, *, params_override: Mapping | None = None):
+    """The scenario's terrain pyramid levels (built or loaded from the cache), coarsest first."""
+    from edl.terrain import TerrainParams, build_pyramid
+
+    base = scenario.source and __import__("pathlib").Path(scenario.source).parent
+    params = TerrainParams.from_dict({**scenario.terrain, **dict(params_override or {})}, base_dir=base)
+    return list(build_pyramid(params).levels)
+
+
+__all__ = [
+    "BandPlan",
+    "BankPlan",
+    "BankPlanConfig",
+    "Landmark",
+    "TrajectoryPoint",
+    "altitude_bands",
+    "band_sectors",
+    "build_bank",
+    "choose_landmarks",
+    "look_at_pose",
+    "nominal_trajectory",
+    "plan_bank",
+    "saliency_psr",
+    "scene_rotation_deg",
+    "terrain_levels",
+    "trackable",
+]

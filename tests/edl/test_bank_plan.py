@@ -1,0 +1,121 @@
+"""edl.bank_plan: bands, geometry, landmark saliency, and the `moc-sim bank` CLI on a tiny scenario."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+from _bank_cases import H_HI, H_LO, TOML
+
+from edl import bank_plan as bp
+from edl.camera import CameraIntrinsics
+from edl.errors import ScenarioError
+from edl.terrain.level import TerrainLevel
+
+
+def test_bands_cover_the_range_with_equal_ratios_no_wider_than_asked():
+    bands = bp.altitude_bands(55_000.0, 20.0, 1.3)
+    # contiguous, highest first, exactly [20, 55000]
+    assert bands[0][1] == 55_000.0 and bands[-1][0] == 20.0
+    assert all(math.isclose(a[0], b[1]) for a, b in zip(bands, bands[1:], strict=False))
+    ratios = [hi / lo for lo, hi in bands]
+    assert max(ratios) <= 1.3 + 1e-9
+    # the fewest bands that do it: ceil(ln 2750 / ln 1.3) = 31
+    assert len(bands) == math.ceil(math.log(55_000 / 20) / math.log(1.3))
+
+
+@pytest.mark.parametrize(
+    "rot,tilt,az", [(0.0, 0.0, 0.0), (37.0, 0.0, 0.0), (-120.0, 9.0, 45.0), (200.0, 14.0, 300.0)]
+)
+def test_look_at_pose_puts_the_landmark_on_the_principal_point(rot, tilt, az):
+    intr = CameraIntrinsics(512, 512, 30.0)
+    L = np.array([120.0, -40.0, 12.0])
+    r, R = bp.look_at_pose(L, 3000.0, rot, tilt, az)
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
+    uv = bp.project(L[None], intr, r, R)[0]
+    assert np.allclose(uv, intr.principal_point, atol=1e-9)  # exact by construction (boresight through L)
+    assert math.isclose(r[2] - L[2], 3000.0, rel_tol=1e-12)  # altitude above the landmark
+    if tilt == 0.0:
+        # the scheduler's rotation of this pose is the rotation it was asked for (mod 360)
+        assert math.isclose((bp.scene_rotation_deg(R) - rot + 180) % 360 - 180, 0.0, abs_tol=1e-9)
+
+
+def test_scene_rotation_sign_matches_the_image():
+    """A point north of the landmark appears rotated counter-clockwise (as displayed) by the rotation."""
+    intr = CameraIntrinsics(512, 512, 30.0)
+    L = np.zeros(3)
+    r, R = bp.look_at_pose(L, 1000.0, 30.0)
+    uv = bp.project(np.array([[0.0, 100.0, 0.0]]), intr, r, R)[0] - intr.principal_point
+    # north-up reference: straight up (v negative). ccw by 30 deg as displayed -> towards the left (u < 0)
+    ang = math.degrees(math.atan2(-uv[1], uv[0]))
+    assert math.isclose(ang, 90.0 + 30.0, abs_tol=1e-6)
+
+
+def _level(shaded: np.ndarray, spacing: float = 4.0) -> TerrainLevel:
+    n = shaded.shape[0]
+    x0 = -(n - 1) / 2 * spacing
+    return TerrainLevel(
+        0, spacing, x0, x0, np.zeros((n, n), np.float32), shaded, shaded, np.zeros((n, n), np.float32)
+    )
+
+
+def test_saliency_prefers_a_unique_texture_to_a_periodic_one():
+    """A white-noise texture matches itself only in place (high PSR); a grating with a period shorter than
+    the search region matches itself one period away as well as in place, so the self-test is ambiguous."""
+    rng = np.random.default_rng(3)
+    noise = (0.3 + 0.05 * rng.standard_normal((512, 512))).astype(np.float32)
+    yy, xx = np.mgrid[0:512, 0:512]
+    grating = (0.3 + 0.05 * np.sin(2 * np.pi * xx / 16.0) * np.sin(2 * np.pi * yy / 16.0)).astype(np.float32)
+    p = 4.0  # one texel per pixel
+    s_noise = bp.saliency_psr([_level(noise)], 0.0, 0.0, p, 24.0, sector_deg=20.0)
+    s_grat = bp.saliency_psr([_level(grating)], 0.0, 0.0, p, 24.0, sector_deg=20.0)
+    # noise: the normalised correlation elsewhere is ~N(0, 1/sqrt(patch pixels)); PSR is far above 10
+    assert s_noise > 10.0
+    assert s_grat < 0.5 * s_noise
+
+
+def test_config_refuses_unknown_keys_and_bad_values():
+    with pytest.raises(ScenarioError, match="unknown key.*band_ratoi"):
+        bp.BankPlanConfig.from_dict({"band_ratoi": 2})
+    with pytest.raises(ScenarioError, match="sector_deg"):
+        bp.BankPlanConfig.from_dict({"sector_deg": 50.0})  # does not divide 360
+    with pytest.raises(ScenarioError, match="band_ratio"):
+        bp.BankPlanConfig.from_dict({"band_ratio": 1.0})
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    import os
+
+    d = tmp_path_factory.mktemp("tiny_bank")
+    os.environ["MOC_SIM_CACHE"] = str(d / "cache")
+    path = d / "tiny.toml"
+    path.write_text(TOML)
+    return path
+
+
+@pytest.mark.gl
+def test_cli_build_loads_and_a_tampered_copy_is_refused(tiny, tmp_path, capsys):
+    from correlator.bank import FilterBank
+    from edl.cli import main
+
+    out = tmp_path / "bank"
+    assert main(["bank", "build", str(tiny), "--out", str(out), "--max-altitude", str(H_HI)]) == 0
+    bank = FilterBank.load(out)
+    # one band (3900/3000 = 1.3 = the band ratio), one sector (no spin), two landmarks: the site first
+    assert bank.landmark_ids[0] == "site" and len(bank.landmark_ids) == 2
+    assert {e.spec.band_m for e in bank.entries} == {(H_LO, H_HI)}
+    assert all(e.slm is not None and e.slm["type"] == "bipolar_real" for e in bank.entries)
+    assert main(["bank", "show", str(out), "--out", str(tmp_path / "sheet.png")]) == 0
+    assert (tmp_path / "sheet.png").stat().st_size > 1000
+    bad = tmp_path / "tampered"
+    shutil.copytree(out, bad)
+    raw = bytearray((bad / "filters.safetensors").read_bytes())
+    raw[-5] ^= 0x01  # one bit of one filter value
+    (bad / "filters.safetensors").write_bytes(bytes(raw))
+    capsys.readouterr()
+    assert main(["bank", "show", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "refused" in err and "checksum mismatch" in err and "moc-sim bank build" in err
