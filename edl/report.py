@@ -111,7 +111,7 @@ def _events(tel):
     ev = tel.groups.get("events", {})
     return [
         (n.decode() if isinstance(n, bytes) else str(n), t * 1e-9)
-        for n, t in zip(ev.get("name", []), ev.get("t_ns", []))
+        for n, t in zip(ev.get("name", []), ev.get("t_ns", []), strict=True)
     ]
 
 
@@ -209,7 +209,7 @@ def _save(fig, path: Path, plt) -> Path:
 
 def _mark(img: np.ndarray, u: float, v: float, color, size: int = 4, cross: bool = True) -> None:
     h, w, _ = img.shape
-    ui, vi = int(round(u)), int(round(v))
+    ui, vi = round(u), round(v)
     for d in range(-size, size + 1):
         pts = (
             [(ui + d, vi + d), (ui + d, vi - d)]

@@ -154,6 +154,8 @@ class LinkSettings(_Table):
     faults: dict[str, Any] = Field(default_factory=dict)
     """edl.link.FaultConfig fields (times in ns), e.g. ``bus_off_windows = [[30_000_000_000, 200_000_000]]``."""
     max_fix_age_ms: float = Field(50.0, gt=0)
+    moc_filter_rate_hz: float = Field(1000.0, gt=0)
+    """Filter correlations per second of the MOC device (seed: 1000); budget = rate / moc_rate_hz per frame."""
 
 
 class SensorSettings(_Table):
@@ -687,7 +689,14 @@ class Simulation:
             self.torch_gen = torch.Generator().manual_seed(int(sc.rng("sensor_frames").integers(2**62)))
             fixed = torch.Generator().manual_seed(int(sc.rng("sensor_fixed").integers(2**62)))
             self.sensor = _sensor_model(sensor_config(self.sensor_cfg, sc, f), cam.height, cam.width, fixed)
-            device = MocDevice(self.bank, config=DeviceConfig(frame_rate_hz=s.moc_rate_hz, use_coded=True))
+            device = MocDevice(
+                self.bank,
+                config=DeviceConfig(
+                    frame_rate_hz=s.moc_rate_hz,
+                    filter_rate_hz=self.link_cfg.moc_filter_rate_hz,
+                    use_coded=True,
+                ),
+            )
             self.processor = MocProcessor(device, R_BCm)
             self.clock = SimClock(0)
             channel = f"moc-sim-{next(_CHANNELS)}-{id(self)}"

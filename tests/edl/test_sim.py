@@ -44,10 +44,10 @@ def test_rates_must_divide_the_physics_step():
         steps_per(3.0, 2_000_000, "[nav] altimeter_rate_hz")
     # refused before anything is built: 7 Hz is 71.4 physics steps of 2 ms
     sc = scenario_with_overrides("mars-edl", {"nav": {"altimeter_rate_hz": 7.0}})
-    with pytest.raises(ScenarioError, match="altimeter_rate_hz = 7.0 Hz"):
+    with pytest.raises(ScenarioError, match=r"altimeter_rate_hz = 7\.0 Hz"):
         Simulation(sc, nav_sensors="imu+alt")
     sc = scenario_with_overrides("mars-edl", {"link": {"rate_hz": 300.0}})
-    with pytest.raises(ScenarioError, match="rate_hz = 300.0 Hz"):
+    with pytest.raises(ScenarioError, match=r"rate_hz = 300\.0 Hz"):
         Simulation(sc, nav_sensors="imu")
 
 

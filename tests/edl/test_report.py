@@ -1,0 +1,70 @@
+"""edl.report: the seed's Table 1, binning of measured fix errors, report files, annotated video."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edl.report import (
+    SEED_TABLE1,
+    annotated_frames,
+    pixel_resolution_m,
+    table1_rows,
+    write_comparison,
+    write_report,
+)
+from edl.sim import RunSummary
+from edl.telemetry import read_telemetry
+from tests.edl.telemetry_fake import fake_writer
+
+
+@pytest.mark.parametrize("h, p_seed", sorted(SEED_TABLE1.items()))
+def test_formula_reproduces_the_seed_table_1(h, p_seed):
+    # the seed rounds: 104.7 -> 104, 52.3 -> 50, 10.47 -> 10, 1.047 -> 1 (within 5 %)
+    assert pixel_resolution_m(h) == pytest.approx(p_seed, rel=0.05)
+    assert pixel_resolution_m(h) == pytest.approx(2 * h * np.tan(np.radians(15)) / 512, rel=1e-12)
+
+
+@pytest.fixture()
+def tel(tmp_path):
+    wr, _ = fake_writer()
+    wr.write(tmp_path / "t.h5")
+    return read_telemetry(tmp_path / "t.h5")
+
+
+def test_table1_bins_the_measured_errors(tel):
+    rows = table1_rows(tel, 30.0, 512)
+    by_h = {r["height_m"]: r for r in rows}
+    # the fake descent spans 2000 -> 1961 m: every fix falls in the 2 km row, 5 px off each
+    assert by_h[2000.0]["fixes"] == 10 and sum(r["fixes"] for r in rows) == 10
+    assert by_h[2000.0]["median_error_px"] == pytest.approx(5.0)
+    h = np.median(tel["moc_fixes"]["height_m"])
+    assert by_h[2000.0]["median_error_m"] == pytest.approx(5.0 * h / (256 / np.tan(np.radians(15))), rel=1e-6)
+    assert by_h[1000.0]["fixes"] == 0 and by_h[1000.0]["median_error_m"] is None
+
+
+def test_report_files(tmp_path, tel):
+    s = RunSummary("mars-edl", 1, "imu+alt+moc", True, 3.0, 0.5, 200.0, 0.9, 10, 9, 1, 1.0, 50.0, 10.0, None)
+    files = write_report(tel.path, tmp_path / "rep", summary=s)
+    for key in ("summary", "trajectory", "altitude", "nav_error", "psr_altitude", "table1", "video"):
+        assert files[key].is_file() and files[key].stat().st_size > 0, key
+    assert "| 2 km |" in (tmp_path / "rep" / "table1.md").read_text()
+
+
+def test_video_marks_fix_and_truth_where_they_are(tel):
+    frames = annotated_frames(tel, scale=2)
+    assert len(frames) == 10
+    _, img = frames[0]
+    mf = tel["moc_fixes"]
+    k = 256 / 512
+    u, v = round(mf["u_px"][0] * k), round(mf["v_px"][0] * k)
+    assert tuple(img[v, u]) == (255, 0, 0)  # LOCK fix: red cross centre
+    ut, vt = round(mf["u_true_px"][0] * k), round(mf["v_true_px"][0] * k)
+    assert tuple(img[vt - 5, ut]) == (0, 255, 0)  # true pixel: green square edge, 5 px from its centre
+
+
+def test_comparison(tmp_path):
+    mk = lambda s, e: RunSummary("m", 1, s, True, e, 0.5, 200.0, 0.0, 0, 0, 0, e, 50.0, 10.0, None)  # noqa: E731
+    files = write_comparison([mk("imu", 2900.0), mk("imu+alt", 2950.0), mk("imu+alt+moc", 2.0)], tmp_path)
+    text = files["table"].read_text()
+    assert "| imu+alt+moc | True | 2.00 |" in text and files["plot"].is_file()
