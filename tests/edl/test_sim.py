@@ -106,3 +106,15 @@ def test_summary_to_dict_is_json_safe():
     assert d["touchdown_speed_mps"] is None
     json.dumps(d)
     assert "NOT landed" in s.format()
+
+
+def test_run_command_prints_the_summary_and_writes_the_report(tmp_path, capsys):
+    from edl.cli import main
+
+    rc = main(
+        ["run", "mars-edl", "--sensors", "imu", "--max-sim-s", "2", "--out", str(tmp_path), "--no-progress"]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "mars-edl seed 20260412 sensors imu" in out and "NOT landed" in out  # 2 s of an 11.5 km entry
+    assert (tmp_path / "summary.json").is_file() and (tmp_path / "altitude.png").is_file()

@@ -24,7 +24,7 @@ def test_same_rows_give_identical_bytes(tmp_path):
 
 
 def test_round_trip(tmp_path):
-    wr, info = fake_writer()
+    wr, _ = fake_writer()
     wr.write(tmp_path / "t.h5")
     tel = read_telemetry(tmp_path / "t.h5")
     assert tel.attrs["scenario"] == "mars-edl" and tel.attrs["nav_sensors"] == "imu+alt+moc"

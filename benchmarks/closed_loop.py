@@ -1,0 +1,67 @@
+"""Closed-loop speed: simulated seconds per wall second for mars-edl with the MOC in the loop.
+
+Flies the mars-edl terminal segment (tests/edl/sim_cases.TERMINAL: 2.6 km under the parachute to
+touchdown) with 8 filters per frame at the camera rate ([link] moc_filter_rate_hz = 8 x camera_rate_hz),
+and prints sim s / wall s (target >= 1.0) and the wall-time split per component, next to an IMU + altimeter
+baseline of the same segment in the same process (no camera, no MOC).
+
+    .venv/bin/python benchmarks/closed_loop.py [--quick]      # --quick: the first 12 s only
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # run as a path from the repository (tests/ holds the segment)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args(argv)
+    from edl.sim import Simulation, scenario_bank, scenario_with_overrides
+    from tests.edl.sim_cases import TERMINAL
+
+    sc = scenario_with_overrides("mars-edl", TERMINAL)
+    cam = sc.sim.camera_rate_hz
+    sc8 = scenario_with_overrides(sc, {"link": {"moc_filter_rate_hz": 8 * cam}})
+    bank = scenario_bank(sc)
+    limit = 12.0 if args.quick else None
+    out = {}
+    for name, scen, sensors in (
+        ("imu+alt (baseline)", sc, "imu+alt"),
+        ("imu+alt+moc, 8 filters/frame", sc8, "imu+alt+moc"),
+    ):
+        sim = Simulation(scen, nav_sensors=sensors, bank=bank)
+        s = sim.run(limit)
+        sched = [n for _, _, n in sim.processor.results] if sim.processor is not None else []
+        out[name] = (s, dict(sim.timing), sched)
+    base = out["imu+alt (baseline)"][0]
+    for name, (s, tm, sched) in out.items():
+        ratio = s.sim_s / s.wall_s
+        print(
+            f"{name}: {s.sim_s:.1f} sim s in {s.wall_s:.1f} wall s = {ratio:.2f} sim s / wall s"
+            + (
+                f" (target >= 1.0); filters per frame mean {sum(sched) / max(len(sched), 1):.2f}, max {max(sched or [0])}"
+                if sched
+                else ""
+            )
+        )
+        total = sum(tm.values())
+        print(
+            "   split: "
+            + ", ".join(f"{k} {v:.1f} s ({100 * v / max(total, 1e-9):.0f} %)" for k, v in tm.items())
+        )
+    moc = out["imu+alt+moc, 8 filters/frame"][0]
+    print(
+        f"ratio MOC-in-the-loop / baseline speed: {(moc.sim_s / moc.wall_s) / (base.sim_s / base.wall_s):.2f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
