@@ -513,6 +513,49 @@ def look_at_pose(
     return r, np.column_stack([x_c, y_c, z_c])
 
 
+def nominal_sensor(scenario: Scenario, f_px: float):
+    """The camera's nominal sensor chain: haze, spin blur, attitude jitter, a 0.5 px Gaussian defocus,
+    PRNU, shot, read and dark noise and the 8-bit ADC (``edl.sensor`` defaults), at the scenario's
+    exposure. The bank's validation frames and the evaluated descent use it."""
+    from edl.sensor import (
+        DefocusConfig,
+        DetectorConfig,
+        HazeConfig,
+        JitterConfig,
+        SensorConfig,
+        SpinBlurConfig,
+    )
+
+    return SensorConfig(
+        exposure_s=scenario.camera.exposure_s,
+        f_px=f_px,
+        haze=HazeConfig(),
+        spin=SpinBlurConfig(),
+        jitter=JitterConfig(),
+        defocus=DefocusConfig(kind="gaussian", radius_px=0.5),
+        detector=DetectorConfig(),
+    )
+
+
+def pyrender_view(levels, intr: CameraIntrinsics):
+    """A :class:`edl.pyrender_view.PyrenderView` of the levels (with the flight scene's backdrop).
+
+    Work-around (measured): ``PyrenderView`` uploads RGB uint8 textures with OpenGL's default unpack
+    alignment of 4 bytes, so a texture whose row (3 x width bytes) is not a multiple of 4 is sheared on
+    upload (a 254-texel level rendered with a normalised correlation of 0.05 against MuJoCo, 0.999998 after
+    the fix). The alignment is set to 1 in the renderer's context before the first upload.
+    """
+    from OpenGL import GL
+
+    from edl.pyrender_view import PyrenderView
+    from edl.terrain_scene import Backdrop, terrain_mjcf
+
+    view = PyrenderView(terrain_mjcf(list(levels), backdrop=Backdrop()), intr)
+    view._renderer._platform.make_current()  # pyrender's own context: set before textures upload
+    GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 1)
+    return view
+
+
 def base_views(
     renderer, r_LN_N, band_m, cfg: BankPlanConfig, tilt_deg: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -558,9 +601,12 @@ def training_views(base: np.ndarray, sector, cfg: BankPlanConfig, mask: np.ndarr
     return np.stack(out).astype(np.float32)
 
 
-def validation_frames(renderer, r_LN_N, band_m, sector, cfg: BankPlanConfig, tilt_deg, rng, intr):
+def validation_frames(
+    renderer, r_LN_N, band_m, sector, cfg: BankPlanConfig, tilt_deg, rng, intr, sensor=None
+):
     """``n_val`` full (unmasked) pyrender frames at random poses of the band and sector, with the landmark
-    up to ``max_offset_px`` off-centre; returns (frames (V, H, W), truth (V, 2) = (dx, dy) from ref_px)."""
+    up to ``max_offset_px`` off-centre, through ``sensor`` (an :class:`edl.sensor.SensorModel`, the
+    camera's nominal noise) when given; returns (frames (V, H, W), truth (V, 2) = (dx, dy) from ref_px)."""
     lo, hi = band_m
     s0, s1 = sector
     L = np.asarray(r_LN_N, dtype=np.float64)
@@ -574,7 +620,13 @@ def validation_frames(renderer, r_LN_N, band_m, sector, cfg: BankPlanConfig, til
         r = r + R[:, 0] * off[0] + R[:, 1] * off[1]  # translate the camera in its own image plane
         out.append(renderer.render(r, R).gray)
         truth.append(project(L[None], intr, r, R)[0] - np.asarray(intr.principal_point))
-    return np.stack(out).astype(np.float32), np.stack(truth)
+    frames = np.stack(out).astype(np.float32)
+    if sensor is not None:  # the camera's noise model, as the flight frames will have it
+        import torch
+
+        gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+        frames = sensor.apply(torch.from_numpy(frames), generator=gen).numpy()
+    return frames, np.stack(truth)
 
 
 def band_sectors(poses: Sequence[TrajectoryPoint], cfg: BankPlanConfig) -> tuple[tuple[float, float], ...]:
@@ -684,11 +736,16 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
     intr = plan.intrinsics
     own = renderer is None
     if own:
-        from edl.pyrender_view import PyrenderView
-        from edl.terrain_scene import Backdrop, terrain_mjcf
-
-        renderer = PyrenderView(terrain_mjcf(list(levels), backdrop=Backdrop()), intr)
+        renderer = pyrender_view(levels, intr)
     rng = scenario.rng("bank")
+    import torch as _torch
+
+    from edl.sensor import SensorModel
+
+    sensor = SensorModel(
+        nominal_sensor(scenario, intr.f_px), intr.height, intr.width,
+        generator=_torch.Generator().manual_seed(int(rng.integers(2**62))),
+    )  # fmt: skip
     mask = disk_mask(intr.width, cfg.patch_radius_px, cfg.patch_taper_px)
     ref_px = intr.principal_point
     provenance = {
@@ -714,7 +771,7 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
                     t0 = time.perf_counter()
                     train = training_views(base, sec, cfg, mask)
                     val, truth = validation_frames(
-                        renderer, lm.r_LN_N, bp.band_m, sec, cfg, bp.tilt_deg, rng, intr
+                        renderer, lm.r_LN_N, bp.band_m, sec, cfg, bp.tilt_deg, rng, intr, sensor
                     )
                     renders += len(val)
                     n_train += len(train)
@@ -725,7 +782,7 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
                         [(spec, train, val, truth)],
                         tune=True,
                         slm=cfg.slm,
-                        tune_kwargs={"levels": cfg.tune_levels},
+                        tune_kwargs={"levels": cfg.tune_levels, "noise_rel": 0.0},
                         generator=rng,
                         provenance=provenance,
                     )

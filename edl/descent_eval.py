@@ -36,31 +36,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from edl.bank_plan import BankPlanConfig, scene_rotation_deg
+from edl.bank_plan import BankPlanConfig, nominal_sensor, scene_rotation_deg
 from edl.errors import ScenarioError
 from edl.scenario import Scenario
-
-
-def nominal_sensor(scenario: Scenario, f_px: float):
-    """The nominal sensor chain (module docstring, item 1) for the scenario's camera."""
-    from edl.sensor import (
-        DefocusConfig,
-        DetectorConfig,
-        HazeConfig,
-        JitterConfig,
-        SensorConfig,
-        SpinBlurConfig,
-    )
-
-    return SensorConfig(
-        exposure_s=scenario.camera.exposure_s,
-        f_px=f_px,
-        haze=HazeConfig(),
-        spin=SpinBlurConfig(),
-        jitter=JitterConfig(),
-        defocus=DefocusConfig(kind="gaussian", radius_px=0.5),
-        detector=DetectorConfig(),
-    )
 
 
 @dataclass(frozen=True)
@@ -138,6 +116,10 @@ def run_descent(
     rng = scenario.rng("descent_eval")
     tgen = torch.Generator().manual_seed(int(rng.integers(2**62)))
     renderer = CameraRenderer(world.model, world.terrain_scene, world.CAMERA, depth=False)
+    # Work-around (measured): MuJoCo draws rangefinder rays by default (mjVIS_RANGEFINDER) and the radar
+    # altimeter's ray runs along the boresight, a 3-px line of radiance 0.59 at the image centre that a
+    # whitened (MACE-like) filter locks onto. The flight camera must not see its own sensor's ray.
+    renderer._opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
     intr = renderer.intrinsics
     sensor = SensorModel(nominal_sensor(scenario, intr.f_px), intr.height, intr.width, generator=tgen)
     sched = FilterScheduler(
@@ -315,7 +297,7 @@ def write_figures(res: DescentResult, out_dir) -> list:
         fig = Figure(figsize=(2.2 * n, 2.6), dpi=90)
         axes = fig.subplots(1, n, squeeze=False)[0]
         colours = {}
-        for ax, (h, img, fixes, truth) in zip(axes, res.strip, strict=True):
+        for ax, (h, img, fixes, _truth) in zip(axes, res.strip, strict=True):
             ax.imshow(img, cmap="gray", vmin=0, vmax=float(np.percentile(img, 99.5)) or 1.0)
             for lid, u, v, state in fixes:
                 c = colours.setdefault(lid, f"C{len(colours) % 10}")

@@ -1,20 +1,16 @@
 """A tiny scenario shared by the bank-planning and descent tests.
 
-The seed's prescribed descent without spin or coning (one rotation sector per band), over the small test
-pyramid (three 128² levels, 512 m -> 32 m grid, texture 2 texels per cell), planned and flown only over the
-segment 3900 -> 3000 m: one band of ratio 1.3 (the default band ratio), about 20 frames at 10 Hz.
+The seed's prescribed descent without spin or coning (one rotation sector per band), over a small pyramid
+(four 128² levels, 128 m -> 2 m grid, 4 texels per cell: the finest level is 254 m wide with 0.5 m texels),
+planned and flown only over the segment 300 -> 231 m: one band of ratio 1.3 (the default band ratio),
+about 20 frames at 10 Hz. There the 0.5 m texel is 1.6 px of the camera's 0.31 m/px ground sampling and the
+footprint (161 m x 1.25 coverage) fits the finest level; the 4 x 4 texel test pyramid of the terrain tests
+would be 4x coarser than the pixels at any altitude its finest level covers, a featureless blur.
 """
 
 from __future__ import annotations
 
-SMALL_TERRAIN = {
-    "grid_size": 128,
-    "texture_factor": 2,
-    "n_levels": 3,
-    "coarsest_spacing_m": 512.0,
-    "backdrop_width_px": 128,
-}
-H_LO, H_HI = 3000.0, 3900.0
+H_LO, H_HI = 231.0, 300.0
 
 TOML = f"""
 [scenario]
@@ -36,9 +32,9 @@ coning_deg = 0.0
 coning_rate_dps = 0.0
 [terrain]
 grid_size = 128
-texture_factor = 2
-n_levels = 3
-coarsest_spacing_m = 512.0
+texture_factor = 4
+n_levels = 4
+coarsest_spacing_m = 128.0
 backdrop_width_px = 128
 [bank]
 min_altitude_m = {H_LO}

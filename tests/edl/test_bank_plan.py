@@ -97,6 +97,7 @@ def tiny(tmp_path_factory):
 
 
 @pytest.mark.gl
+@pytest.mark.slow
 def test_cli_build_loads_and_a_tampered_copy_is_refused(tiny, tmp_path, capsys):
     from correlator.bank import FilterBank
     from edl.cli import main
