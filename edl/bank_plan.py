@@ -88,6 +88,8 @@ class BankPlanConfig:
         grid_points: candidate grid points per side of the band's lowest footprint.
         search_factor: saliency search region radius / patch radius.
         band_margin: fractional band widening used to collect the band's poses (= the scheduler's).
+        max_filters: a plan needing more filters is refused (measured ~33 s and 4 MiB per 512² filter on
+            2 CPU cores: tuning ~16 s, MED coding ~13 s, OT-MACH ~2 s).
     """
 
     band_ratio: float = 1.3
@@ -107,6 +109,7 @@ class BankPlanConfig:
     grid_points: int = 7
     search_factor: float = 2.5
     band_margin: float = 0.05
+    max_filters: int = 64
 
     def __post_init__(self) -> None:
         def bad(name, allowed):
@@ -118,6 +121,12 @@ class BankPlanConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 bad(name, f"expected an integer >= {lo}")
+        if (
+            isinstance(self.max_filters, bool)
+            or not isinstance(self.max_filters, int)
+            or self.max_filters < 1
+        ):
+            bad("max_filters", "expected a positive integer")
         if not isinstance(self.grid_points, int) or not 2 <= self.grid_points <= 32:
             bad("grid_points", "expected an integer in [2, 32]")
         if not (8.0 <= self.patch_radius_px <= 240.0):
@@ -711,7 +720,16 @@ def plan_bank(
                 "lower [bank] edge_margin_px or patch_radius_px, or raise grid_points"
             )
     sectors = tuple(band_sectors([span[i] for i in bp.pose_indices], cfg) for bp in plans)
-    return BankPlan(cfg, plans, sectors, tuple(span), intr)
+    plan = BankPlan(cfg, plans, sectors, tuple(span), intr)
+    if plan.n_filters > cfg.max_filters:
+        raise ScenarioError(
+            f"bank plan for {scenario.name!r}: {plan.n_filters} filters needed ({len(plans)} bands of ratio "
+            f"{cfg.band_ratio} from {h_max:.0f} m to {h_min:.0f} m, {sum(len(x) for x in sectors)} band "
+            f"sectors of {cfg.sector_deg} deg), more than [bank] max_filters = {cfg.max_filters}; raise "
+            "max_filters (~33 s and 4 MiB per filter), widen band_ratio / sector_deg (less tolerance, see "
+            "docs/bank_planning.md) or plan a segment (moc-sim bank build --min-altitude/--max-altitude)"
+        )
+    return plan
 
 
 def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, renderer=None, log=None):

@@ -120,3 +120,15 @@ def test_cli_build_loads_and_a_tampered_copy_is_refused(tiny, tmp_path, capsys):
     assert main(["bank", "show", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "refused" in err and "checksum mismatch" in err and "moc-sim bank build" in err
+
+
+def test_a_plan_beyond_max_filters_is_refused_with_the_count(tiny):
+    """The tiny segment needs 2 filters (2 landmarks, 1 band, 1 sector); with max_filters = 1 the plan is
+    refused and the message gives the count and the limit."""
+    from edl.scenario import load_scenario
+
+    sc = load_scenario(tiny)
+    sc = sc.with_overrides(bank={**sc.bank, "max_filters": 1})
+    levels = bp.terrain_levels(sc)
+    with pytest.raises(ScenarioError, match=r"2 filters needed .* max_filters = 1"):
+        bp.plan_bank(sc, levels, altitude_range_m=(H_LO, H_HI))
