@@ -105,9 +105,12 @@ def test_cli_build_loads_and_a_tampered_copy_is_refused(tiny, tmp_path, capsys):
     out = tmp_path / "bank"
     assert main(["bank", "build", str(tiny), "--out", str(out), "--max-altitude", str(H_HI)]) == 0
     bank = FilterBank.load(out)
-    # one band (3900/3000 = 1.3 = the band ratio), one sector (no spin), two landmarks: the site first
+    # one band (300/231 = 1.3 = the band ratio), one sector (no spin), two landmarks: the site first
     assert bank.landmark_ids[0] == "site" and len(bank.landmark_ids) == 2
-    assert {e.spec.band_m for e in bank.entries} == {(H_LO, H_HI)}
+    ((lo, hi),) = {e.spec.band_m for e in bank.entries}
+    # the band ends at the lowest nominal pose above min_altitude_m: 10 Hz frames of a profile whose
+    # altitude falls by exp(-0.1 s / 7.86 s) = 1.3 % per frame
+    assert hi == H_HI and H_LO <= lo <= H_LO * 1.013
     assert all(e.slm is not None and e.slm["type"] == "bipolar_real" for e in bank.entries)
     assert main(["bank", "show", str(out), "--out", str(tmp_path / "sheet.png")]) == 0
     assert (tmp_path / "sheet.png").stat().st_size > 1000

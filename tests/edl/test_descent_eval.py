@@ -74,7 +74,8 @@ def test_every_frame_is_scheduled_and_checked_against_truth(descent):
     assert s["frames"] >= 15
     assert s["filters_used"] == 2  # both in-band filters scheduled (budget 1000 / 10 Hz = 100)
     for r in res.records:
-        assert r.n_scheduled == 2
+        # both in-band filters, or only the locked one once it is safe (no acquisition wanted)
+        assert 1 <= r.n_scheduled <= 2
         assert set(r.truth_px) == {"site", plan.bands[0].landmarks[1].landmark_id}
         for f in r.fixes:  # every fix carries its error against the landmark projected with the true pose
             assert f[8] == pytest.approx(((f[3] - f[5]) ** 2 + (f[4] - f[6]) ** 2) ** 0.5)
