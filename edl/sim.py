@@ -45,8 +45,11 @@ Models owned here:
   ``tau = I (w_n^2 e - 2 zeta w_n omega)`` (x, y; e = z_B x T_hat in B; the engines give no yaw torque),
   throttle from ``T . z_B`` split equally plus the differential part for tau (least squares over the
   engine lever arms, as ``edl.phases.TruthDescentController``), clipped to [0, 1].
-- **Touchdown**: after the law's planned touchdown (``source == "touchdown"``) the engines give
-  ``touchdown_settle_fraction`` of the hover thrust until a footpad touches (engines then off).
+- **Terminal descent and touchdown**: the powered-descent plan ends at rest ``[guidance] terminal_height_m``
+  (20 m) above the target; the law then holds a ``terminal_rate_mps`` (0.75 m/s) descent until a footpad
+  touches (engines then off), so the touchdown speed does not depend on the navigation's altitude error.
+  With ``terminal_height_m = 0`` the plan ends at the target and the engines give
+  ``touchdown_settle_fraction`` of the hover thrust until contact (``source == "touchdown"``).
 - **Fuel**: the world keeps the lander mass constant (edl.world); fuel is reported as
   ``sum |T| dt / (Isp g0)`` of the thrust actually produced, and the guidance gets the constant true mass.
 
@@ -143,6 +146,8 @@ class GuidanceSettings(_Table):
     attitude_bandwidth_radps: float = Field(2.0, gt=0)
     attitude_damping: float = Field(0.9, gt=0)
     touchdown_settle_fraction: float = Field(0.85, gt=0, lt=1)
+    terminal_height_m: float = Field(20.0, ge=0)
+    terminal_rate_mps: float = Field(0.75, gt=0, le=5)
 
 
 class LinkSettings(_Table):
@@ -668,6 +673,8 @@ class Simulation:
                 tf_max_s=g.tf_max_s,
                 solve_period_ns=round(g.solve_period_s * 1e9),
                 freeze_tgo_s=g.freeze_tgo_s,
+                terminal_height_m=g.terminal_height_m,
+                terminal_rate_mps=g.terminal_rate_mps,
             ),
             target_N=self.target_N,
         )

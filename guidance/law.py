@@ -75,6 +75,13 @@ class GuidanceConfig:
     feedback (pure open-loop plan between solves).
     ipopt_max_iter / ipopt_tol: Ipopt iteration limit and tolerance. constraint_tol: accepted residual of the
     returned solution in scaled units (checked independently of Ipopt's status).
+    terminal_height_m: height above the target of the powered-descent aim point (m); 0 (default) aims at
+    the target itself and hovers after the planned touchdown. When > 0 the fuel-optimal plan ends at rest
+    ``terminal_height_m`` above the target and a **terminal descent** follows (as MSL's last ~20 m): a
+    velocity-hold law ``a = −g + k (v_ref − v)`` with ``v_ref = (0, 0, −terminal_rate_mps)`` down to contact
+    (``source="terminal"``). The touchdown speed then no longer depends on the navigation's altitude error
+    (as long as that error is below the terminal height): the vehicle meets the ground at the terminal rate.
+    terminal_rate_mps: terminal descent rate (m/s, > 0). terminal_gain_per_s: velocity-loop gain k (1/s).
     """
 
     m_wet_kg: float
@@ -95,6 +102,9 @@ class GuidanceConfig:
     ipopt_max_iter: int = 300
     ipopt_tol: float = 1e-8
     constraint_tol: float = 1e-6
+    terminal_height_m: float = 0.0
+    terminal_rate_mps: float = 0.75
+    terminal_gain_per_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("m_wet_kg", "m_dry_kg", "thrust_min_N", "thrust_max_N", "isp_s", "length_scale_m"):
@@ -137,6 +147,19 @@ class GuidanceConfig:
             raise GuidanceInputError(
                 f"GuidanceConfig.tf_min_s ({self.tf_min_s}) must be < tf_max_s ({self.tf_max_s})"
             )
+        object.__setattr__(
+            self,
+            "terminal_height_m",
+            positive("GuidanceConfig.terminal_height_m", self.terminal_height_m, allow_zero=True),
+        )
+        object.__setattr__(
+            self, "terminal_rate_mps", positive("GuidanceConfig.terminal_rate_mps", self.terminal_rate_mps)
+        )
+        object.__setattr__(
+            self,
+            "terminal_gain_per_s",
+            positive("GuidanceConfig.terminal_gain_per_s", self.terminal_gain_per_s),
+        )
         p = as_time_ns("GuidanceConfig.solve_period_ns", self.solve_period_ns)
         if p <= 0:
             raise GuidanceInputError(f"GuidanceConfig.solve_period_ns must be > 0, got {p}")
@@ -220,7 +243,8 @@ class GuidanceCommand:
     q_BN_desired: desired attitude, scalar-first: the minimum rotation taking the body +z axis (thrust axis)
     from the site vertical onto the thrust direction (no yaw). t_go_ns: time to planned touchdown (ns).
     source: "plan" (fresh or between solves), "plan_fallback" (previous plan after a failed solve),
-    "zem_zev" (closed-form fallback), "touchdown" (past the planned touchdown: hover thrust).
+    "zem_zev" (closed-form fallback), "touchdown" (past the planned touchdown: hover thrust) or "terminal"
+    (past it, with ``terminal_height_m`` > 0: the terminal-descent velocity hold).
     """
 
     t_ns: int
@@ -272,7 +296,9 @@ class PoweredDescentGuidance:
         if not isinstance(config, GuidanceConfig):
             raise GuidanceInputError(f"config must be a GuidanceConfig, got {type(config).__name__}")
         self.config = config
-        self.target_N = as_vector("target_N", target_N, 3)
+        self.landing_target_N = as_vector("target_N", target_N, 3)
+        # the fuel-optimal problem aims at the terminal-descent gate above the landing target
+        self.target_N = readonly(self.landing_target_N + np.array([0.0, 0.0, config.terminal_height_m]))
         c = config
         self._N = c.n_intervals
         self._g = float(-c.gravity_N[2])
@@ -542,6 +568,15 @@ class PoweredDescentGuidance:
             source=source,
         )
 
+    def _after_plan(self, t: int, v: np.ndarray, m: float) -> GuidanceCommand:
+        """Past the plan's end: terminal descent (velocity hold) if configured, else hover thrust."""
+        c = self.config
+        if c.terminal_height_m <= 0:
+            return self._command(t, -m * c.gravity_N, 0, "touchdown")
+        v_ref = np.array([0.0, 0.0, -c.terminal_rate_mps])
+        a = -c.gravity_N + c.terminal_gain_per_s * (v_ref - v)
+        return self._command(t, m * a, 0, "terminal")
+
     def step(
         self, t_ns: int, r_BN_N: Sequence[float], v_BN_N: Sequence[float], m_kg: float
     ) -> GuidanceCommand:
@@ -572,7 +607,7 @@ class PoweredDescentGuidance:
                 self._plan_is_fallback = True
         if plan is not None:
             if t >= plan.t_end_ns:
-                return self._command(t, -m * c.gravity_N, 0, "touchdown")
+                return self._after_plan(t, v, m)
             source = "plan_fallback" if self._plan_is_fallback else "plan"
             a = plan.u_N[plan.interval_at(t)].copy()
             if c.tracking_tgo_floor_s > 0.0:
@@ -585,7 +620,7 @@ class PoweredDescentGuidance:
         if self._zem_t_end_ns is None:
             self._zem_t_end_ns = t + round(self._zem_zev_tgo(r_rel, v, m) * 1e9)
         if t >= self._zem_t_end_ns:
-            return self._command(t, -m * c.gravity_N, 0, "touchdown")
+            return self._after_plan(t, v, m)
         t_go = (self._zem_t_end_ns - t) * _NS
         a0, _ = zem_zev_acceleration(r_rel, v, c.gravity_N, t_go)
         return self._command(t, m * a0, self._zem_t_end_ns - t, "zem_zev")

@@ -259,3 +259,43 @@ def test_bad_config_and_inputs():
         law.step(0.0, (0, 0, 100.0), (0, 0, 0.0), 1900.0)
     with pytest.raises(GuidanceSolveError, match="no propellant"):
         law.solve(0, (0, 0, 100.0), (0, 0, 0.0), 1505.0)
+
+
+def _fly_biased(law, r0, v0, m0, alt_bias_m, dt=0.02, t_max=200.0):
+    """Point mass (semi-implicit Euler at 50 Hz) whose navigation altitude is off by ``alt_bias_m``; flies
+    until the truth reaches the ground (z = 0). Returns the vertical speed at contact, m/s."""
+    r, v, m = np.array(r0, float), np.array(v0, float), float(m0)
+    g = np.array([0.0, 0.0, -G])
+    for k in range(int(t_max / dt)):
+        cmd = law.step(round(k * dt * 1e9), r + [0.0, 0.0, alt_bias_m], v, m)
+        v = v + (cmd.thrust_N / m + g) * dt
+        r = r + v * dt
+        m -= np.linalg.norm(cmd.thrust_N) / VE * dt
+        if r[2] <= 0.0:
+            return -v[2], cmd.source
+    return float("nan"), "no contact"
+
+
+@pytest.mark.parametrize("bias", [-8.0, 8.0])
+def test_terminal_descent_makes_touchdown_speed_independent_of_altitude_error(bias):
+    # With a 20 m terminal gate the vehicle meets the ground at the terminal rate (0.75 m/s) whatever the
+    # navigation's altitude error below 20 m; 0.1 m/s covers the velocity loop's settling (k = 1/s over
+    # >= 12 s of terminal descent) and the 50 Hz integration.
+    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, terminal_height_m=20.0, terminal_rate_mps=0.75))
+    vz, source = _fly_biased(law, (300.0, 100.0, 600.0), (-10.0, 0.0, -40.0), 1905.0, bias)
+    assert source == "terminal"
+    assert vz == pytest.approx(0.75, abs=0.1)
+    # without the terminal phase the same +8 m error (navigation thinks it is higher than it is) crashes:
+    # the plan ends 8 m below the ground, at speed
+    if bias > 0:
+        hard = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+        vz_hard, _ = _fly_biased(hard, (300.0, 100.0, 600.0), (-10.0, 0.0, -40.0), 1905.0, bias)
+        assert vz_hard > 2.0
+
+
+def test_terminal_config_validated():
+    with pytest.raises(GuidanceInputError, match="terminal_rate_mps"):
+        GuidanceConfig(**VEHICLE, terminal_height_m=20.0, terminal_rate_mps=0.0)
+    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, terminal_height_m=20.0), target_N=(5.0, 0.0, 1.0))
+    np.testing.assert_allclose(law.target_N, [5.0, 0.0, 21.0])  # aim point = terminal gate
+    np.testing.assert_allclose(law.landing_target_N, [5.0, 0.0, 1.0])
