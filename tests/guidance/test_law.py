@@ -267,7 +267,7 @@ def _fly_biased(law, r0, v0, m0, alt_bias_m, dt=0.02, t_max=200.0):
     r, v, m = np.array(r0, float), np.array(v0, float), float(m0)
     g = np.array([0.0, 0.0, -G])
     for k in range(int(t_max / dt)):
-        cmd = law.step(round(k * dt * 1e9), r + [0.0, 0.0, alt_bias_m], v, m)
+        cmd = law.step(round(k * dt * 1e9), r + np.array([0.0, 0.0, alt_bias_m]), v, m)
         v = v + (cmd.thrust_N / m + g) * dt
         r = r + v * dt
         m -= np.linalg.norm(cmd.thrust_N) / VE * dt
