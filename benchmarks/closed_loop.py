@@ -1,7 +1,7 @@
 """Closed-loop speed: simulated seconds per wall second for mars-edl with the MOC in the loop.
 
-Flies the mars-edl terminal segment (tests/edl/sim_cases.TERMINAL: 2.6 km under the parachute to
-touchdown) with 8 filters per frame at the camera rate ([link] moc_filter_rate_hz = 8 x camera_rate_hz),
+Flies the mars-edl terminal segment (the embedded scenario mars-edl-terminal: 2.6 km under the parachute
+to touchdown) with 8 filters per frame at the camera rate ([link] moc_filter_rate_hz = 8 x camera_rate_hz),
 and prints sim s / wall s (target >= 1.0) and the wall-time split per component, next to an IMU + altimeter
 baseline of the same segment in the same process (no camera, no MOC).
 
@@ -12,21 +12,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))  # run as a path from the repository (tests/ holds the segment)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args(argv)
+    from edl.scenario import load_scenario
     from edl.sim import Simulation, scenario_bank, scenario_with_overrides
-    from tests.edl.sim_cases import TERMINAL
 
-    sc = scenario_with_overrides("mars-edl", TERMINAL)
+    sc = load_scenario("mars-edl-terminal")
     cam = sc.sim.camera_rate_hz
     sc8 = scenario_with_overrides(sc, {"link": {"moc_filter_rate_hz": 8 * cam}})
     bank = scenario_bank(sc)

@@ -358,7 +358,7 @@ def saliency_psr(
     Returns the normalised cross-correlation plane's PSR at the true place over the search region minus an
     exclusion disk of radius_px / 4, or 0 if the plane's maximum lies more than 2 px from the true place.
     """
-    half = int(math.ceil(radius_px * search_factor))
+    half = math.ceil(radius_px * search_factor)
     region = map_patch(levels, x, y, p_m, half)
     n = region.shape[0]
     mask = disk_mask(n, radius_px, radius_px / 6)
@@ -547,22 +547,11 @@ def nominal_sensor(scenario: Scenario, f_px: float):
 
 
 def pyrender_view(levels, intr: CameraIntrinsics):
-    """A :class:`edl.pyrender_view.PyrenderView` of the levels (with the flight scene's backdrop).
-
-    Work-around (measured): ``PyrenderView`` uploads RGB uint8 textures with OpenGL's default unpack
-    alignment of 4 bytes, so a texture whose row (3 x width bytes) is not a multiple of 4 is sheared on
-    upload (a 254-texel level rendered with a normalised correlation of 0.05 against MuJoCo, 0.999998 after
-    the fix). The alignment is set to 1 in the renderer's context before the first upload.
-    """
-    from OpenGL import GL
-
+    """A :class:`edl.pyrender_view.PyrenderView` of the levels (with the flight scene's backdrop)."""
     from edl.pyrender_view import PyrenderView
     from edl.terrain_scene import Backdrop, terrain_mjcf
 
-    view = PyrenderView(terrain_mjcf(list(levels), backdrop=Backdrop()), intr)
-    view._renderer._platform.make_current()  # pyrender's own context: set before textures upload
-    GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 1)
-    return view
+    return PyrenderView(terrain_mjcf(list(levels), backdrop=Backdrop()), intr)
 
 
 def base_views(
@@ -588,7 +577,7 @@ def sector_angles(sector, cfg: BankPlanConfig) -> np.ndarray:
     if s1 - s0 >= 360.0:
         return np.arange(0.0, 360.0, cfg.angle_step_deg)
     m = cfg.angle_margin_deg
-    n = max(1, int(round((s1 - s0 + 2 * m) / cfg.angle_step_deg)) + 1)
+    n = max(1, round((s1 - s0 + 2 * m) / cfg.angle_step_deg) + 1)
     return np.linspace(s0 - m, s1 + m, n)
 
 
@@ -651,7 +640,7 @@ def band_sectors(poses: Sequence[TrajectoryPoint], cfg: BankPlanConfig) -> tuple
     for p in poses:
         a = scene_rotation_deg(p.R_NC)
         for d in (-cfg.angle_margin_deg, 0.0, cfg.angle_margin_deg):
-            ks.add(int(math.floor((a + d) / w + 0.5)) % round(360.0 / w))
+            ks.add(math.floor((a + d) / w + 0.5) % round(360.0 / w))
     return tuple((k * w - w / 2, k * w + w / 2) for k in sorted(ks))
 
 

@@ -356,6 +356,9 @@ class CameraRenderer:
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[:] = 0
         self._opt.geomgroup[SHOWN_GROUP] = 1
+        # MuJoCo draws rangefinder rays by default; the radar altimeter's lies on the boresight and would put
+        # a bright 3-px line through the centre of every flight frame (filters lock onto it)
+        self._opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
         for g in extra_groups:
             if g in (SHOWN_GROUP, HIDDEN_GROUP) or not 0 <= g < len(self._opt.geomgroup):
                 raise RenderError(

@@ -89,7 +89,7 @@ def _fly(scenario: Scenario, world, levels, h_stop: float):
     limit_ns = round(scenario.sim.duration_s * 1e9)
     seen = {Phase.HEATSHIELD_OFF, Phase.FREE_FALL, Phase.POWERED_DESCENT, Phase.PRESCRIBED}
     while world.time_ns <= limit_ns:
-        r, R = world.camera_pose()
+        _r, R = world.camera_pose()
         vis = seq.phase in seen and (-R[:, 2])[2] < -math.cos(math.radians(60.0))
         yield int(world.time_ns), seq.phase, bool(vis)
         if seq.done:
@@ -116,10 +116,6 @@ def run_descent(
     rng = scenario.rng("descent_eval")
     tgen = torch.Generator().manual_seed(int(rng.integers(2**62)))
     renderer = CameraRenderer(world.model, world.terrain_scene, world.CAMERA, depth=False)
-    # Work-around (measured): MuJoCo draws rangefinder rays by default (mjVIS_RANGEFINDER) and the radar
-    # altimeter's ray runs along the boresight, a 3-px line of radiance 0.59 at the image centre that a
-    # whitened (MACE-like) filter locks onto. The flight camera must not see its own sensor's ray.
-    renderer._opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
     intr = renderer.intrinsics
     sensor = SensorModel(nominal_sensor(scenario, intr.f_px), intr.height, intr.width, generator=tgen)
     sched = FilterScheduler(

@@ -156,6 +156,14 @@ class PyrenderView:
                 f"pyrender: cannot create a {w}x{h} offscreen renderer ({exc}); set PYOPENGL_PLATFORM=egl "
                 "or osmesa (the same as MUJOCO_GL)"
             ) from exc
+        # pyrender uploads RGB uint8 textures with OpenGL's default unpack alignment of 4 bytes: a texture
+        # whose row (3 x width bytes) is not a multiple of 4 is sheared on upload (measured: a 254-texel level
+        # correlated 0.05 with MuJoCo's rendering of it, 0.999998 with alignment 1). Set it in pyrender's own
+        # context before the first texture upload (which happens at the first render).
+        from OpenGL import GL
+
+        self._renderer._platform.make_current()
+        GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 1)
         self._closed = False
 
     def render(self, r_CN_N, R_NC, *, level: int | None = None) -> CameraFrame:

@@ -14,7 +14,12 @@ from pathlib import Path
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("run", help="run a scenario end to end (the main job)", description=__doc__)
-    p.add_argument("scenario", nargs="?", default="mars-edl", help="embedded scenario name or .toml path")
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default="mars-edl-terminal",
+        help="embedded scenario name or .toml path (default mars-edl-terminal: mars-edl from 2.6 km, MOC in the loop)",
+    )
     p.add_argument("--seed", type=int, default=None, help="replace the scenario's seed")
     p.add_argument("--out", type=Path, default=None, help="report folder (default runs/<scenario>-<seed>)")
     p.add_argument("--sensors", choices=("imu", "imu+alt", "imu+alt+moc"), default="imu+alt+moc")

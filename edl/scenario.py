@@ -360,17 +360,15 @@ def available_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def parse_scenario(text: str, source: str = "<string>") -> Scenario:
-    """Validate a scenario from TOML text."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario {source}: not valid TOML: {exc}") from exc
-    return _validate(data, source)
+def _merge_tables(base: dict, over: dict) -> dict:
+    """``over`` laid on ``base``: tables merge key by key, every other value replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
-def load_scenario(path_or_name: str | Path = DEFAULT_SCENARIO) -> Scenario:
-    """Load a scenario from a ``.toml`` path or by the name of an embedded one (see available_scenarios)."""
+def _resolve_path(path_or_name: str | Path) -> Path:
     path = Path(path_or_name)
     if path.suffix != ".toml" and not path.exists():
         path = SCENARIO_DIR / f"{path_or_name}.toml"
@@ -381,4 +379,38 @@ def load_scenario(path_or_name: str | Path = DEFAULT_SCENARIO) -> Scenario:
             )
     if not path.is_file():
         raise ScenarioError(f"scenario {str(path)!r}: no such file")
+    return path
+
+
+def _raw(text: str, source: str, seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """TOML data of a scenario with its ``extends`` chain resolved.
+
+    A scenario may start with ``extends = "<embedded name or .toml path>"``: its tables are laid over the
+    base scenario's (key by key; arrays and values replace), so a variant states only what differs.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {source}: not valid TOML: {exc}") from exc
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ScenarioError(f"scenario {source}: extends = {base!r}: expected a scenario name or .toml path")
+    path = _resolve_path(base)
+    key = str(path.resolve())
+    if key in seen:
+        raise ScenarioError(f"scenario {source}: extends {base!r} forms a cycle ({' -> '.join(seen)})")
+    base_data = _raw(path.read_text(encoding="utf-8"), str(path), (*seen, key))
+    return _merge_tables(base_data, data)
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    """Validate a scenario from TOML text (``extends`` resolved, see :func:`_raw`)."""
+    return _validate(_raw(text, source), source)
+
+
+def load_scenario(path_or_name: str | Path = DEFAULT_SCENARIO) -> Scenario:
+    """Load a scenario from a ``.toml`` path or by the name of an embedded one (see available_scenarios)."""
+    path = _resolve_path(path_or_name)
     return parse_scenario(path.read_text(encoding="utf-8"), source=str(path))

@@ -12,17 +12,8 @@ import argparse
 from edl.report import write_comparison
 from edl.sim import run_scenario
 
-OVERRIDES = {
-    "trajectory": {
-        "altitude_m": 2600.0,
-        "east_m": -150.0,
-        "north_m": 50.0,
-        "speed_mps": 80.0,
-        "flight_path_angle_deg": -80.0,
-    },
-    "phases": {"heatshield_delay_s": 1.0},
-    "bank": {"min_altitude_m": 80.0},
-}
+SCENARIO = "mars-edl-terminal"  # the mars-edl terminal segment (scenarios/mars-edl-terminal.toml)
+OVERRIDES: dict = {}  # TOML-shaped tables laid over the scenario, the same for every sensor set
 
 
 def main() -> None:
@@ -34,7 +25,7 @@ def main() -> None:
     sets = ("imu", "imu+alt") if args.quick else ("imu", "imu+alt", "imu+alt+moc")
     runs = [
         run_scenario(
-            "mars-edl",
+            SCENARIO,
             seed=args.seed,
             overrides=OVERRIDES,
             nav_sensors=s,

@@ -1,9 +1,10 @@
-"""Fly the mars-edl scenario closed loop (MOC + altimeter + IMU) and write the report folder.
+"""Fly the mars-edl terminal segment closed loop (MOC + altimeter + IMU) and write the report folder.
 
     python examples/run_mars_edl.py [--out runs/example] [--quick]
 
---quick flies the terminal segment (2.6 km under the parachute to touchdown) with IMU + altimeter only,
-for 10 simulated seconds, in well under a minute. Copy this file and edit OVERRIDES to make your case.
+The scenario is the embedded ``mars-edl-terminal`` (2.6 km under the parachute to touchdown). --quick flies
+it with IMU + altimeter only, for 10 simulated seconds, in well under a minute. Copy this file and edit
+OVERRIDES (TOML-shaped tables laid over the scenario) to make your case, e.g. stronger winds.
 """
 
 from __future__ import annotations
@@ -12,18 +13,9 @@ import argparse
 
 from edl.sim import run_scenario
 
-# Terminal-descent segment of mars-edl (see tests/edl/sim_cases.py); {} flies the whole scenario.
-OVERRIDES = {
-    "trajectory": {
-        "altitude_m": 2600.0,
-        "east_m": -150.0,
-        "north_m": 50.0,
-        "speed_mps": 80.0,
-        "flight_path_angle_deg": -80.0,
-    },
-    "phases": {"heatshield_delay_s": 1.0},
-    "bank": {"min_altitude_m": 80.0},
-}
+SCENARIO = "mars-edl-terminal"
+# e.g. {"wind": {"sigma_horizontal_mps": 4.0}} for stronger gusts; {} flies the scenario as it is
+OVERRIDES: dict = {}
 
 
 def main() -> None:
@@ -32,7 +24,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     summary = run_scenario(
-        "mars-edl",
+        SCENARIO,
         overrides=OVERRIDES,
         nav_sensors="imu+alt" if args.quick else "imu+alt+moc",
         report_dir=args.out,

@@ -305,3 +305,29 @@ def test_sunk_parent_variant_removes_z_fighting(rig):
     a, b, c = (f.rgb[box].astype(int) for f in (fr_sunk, fr_child, fr_full))
     assert np.abs(a - b).max() <= 1
     assert np.mean(np.abs(c - b).max(axis=2) > 2) > 0.01
+
+
+def test_flight_camera_does_not_see_the_radar_altimeter_ray(levels):
+    # MuJoCo draws rangefinder rays by default; the altimeter's lies on the boresight and put a bright line
+    # through the centre of every flight frame (its site sits beside the camera, 0.6 m here). Same frame with
+    # the ray drawing flag on and off.
+    scene = terrain_mjcf(levels)
+    xml = camera_rig_xml(scene).replace(
+        '<camera name="nav_cam"', '<site name="alt" pos="0.6 0 0" zaxis="0 0 -1"/><camera name="nav_cam"', 1
+    )
+    xml = xml.replace("</mujoco>", '<sensor><rangefinder site="alt"/></sensor></mujoco>')
+    assert '<site name="alt"' in xml
+    model = mujoco.MjModel.from_xml_string(xml, assets=scene.assets)
+    data = mujoco.MjData(model)
+    data.mocap_pos[0] = (0.0, 0.0, terrain_height(levels, 0, 0) + 300.0)
+    mujoco.mj_forward(model, data)
+    cam = CameraRenderer(model, scene, "nav_cam", depth=False)
+    try:
+        assert cam._opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] == 0
+        off = np.asarray(cam.render(data).rgb, dtype=np.int32)
+        cam._opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 1
+        on = np.asarray(cam.render(data).rgb, dtype=np.int32)
+    finally:
+        cam.close()
+    assert np.abs(on - off).max() > 50  # the ray is visible when drawn: the check can fail
+    assert np.abs(on - off)[:, :200].max() == 0  # ... and only near the centre (nothing else changed)

@@ -1,6 +1,6 @@
 """Closed-loop guidance regression on the mars-edl scenario: fixed seeds, asserted bounds (issue 7 bars).
 
-Segment flown by every case: tests/edl/sim_cases.TERMINAL (mars-edl from 2.6 km under the parachute,
+Segment flown by every case: the embedded scenario mars-edl-terminal (mars-edl from 2.6 km under the parachute,
 heat-shield separation at 1 s, backshell separation at 2 km, powered descent from ~1.9 km to touchdown,
 ~55 s simulated), with the scenario's 3 km initial navigation error ([nav] initial_position_error_m =
 (2400, -1800, 0) m, truth minus estimate), winds, IMU errors and the planned bank (down to 80 m).
@@ -15,15 +15,15 @@ from __future__ import annotations
 
 import pytest
 
-from edl.sim import run_scenario, scenario_bank, scenario_with_overrides
-from tests.edl.sim_cases import TERMINAL
+from edl.sim import run_scenario, scenario_bank
+from tests.edl.sim_cases import terminal_scenario
 
 SEED = 20260412
 
 
 @pytest.fixture(scope="module")
 def terminal():
-    return scenario_with_overrides("mars-edl", TERMINAL)
+    return terminal_scenario()
 
 
 @pytest.fixture(scope="module")

@@ -129,3 +129,21 @@ def test_with_overrides_revalidates():
     assert sc.with_overrides(sim={"duration_s": 5.0}).sim.duration_s == 5.0
     with pytest.raises(ScenarioError, match="camera_rate_hz"):
         sc.with_overrides(sim={"camera_rate_hz": 3.0})
+
+
+def test_extends_lays_tables_over_the_base(tmp_path):
+    # the embedded variant states only what differs from mars-edl
+    from edl.scenario import load_scenario
+
+    base = load_scenario("mars-edl")
+    term = load_scenario("mars-edl-terminal")
+    assert term.name == "mars-edl-terminal" and term.trajectory.altitude_m == 2600.0
+    assert term.vehicle == base.vehicle and term.sim == base.sim and term.seed == base.seed
+    # a user variant of a variant, and a cycle refused with the chain named
+    (tmp_path / "mine.toml").write_text('extends = "mars-edl-terminal"\n[scenario]\nname = "mine"\nseed = 7\n')
+    mine = load_scenario(tmp_path / "mine.toml")
+    assert mine.seed == 7 and mine.trajectory.altitude_m == 2600.0
+    (tmp_path / "a.toml").write_text(f'extends = "{tmp_path / "b.toml"}"\n')
+    (tmp_path / "b.toml").write_text(f'extends = "{tmp_path / "a.toml"}"\n')
+    with pytest.raises(ScenarioError, match="cycle"):
+        load_scenario(tmp_path / "a.toml")
