@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import shutil
 
@@ -19,7 +20,7 @@ def test_bands_cover_the_range_with_equal_ratios_no_wider_than_asked():
     bands = bp.altitude_bands(55_000.0, 20.0, 1.3)
     # contiguous, highest first, exactly [20, 55000]
     assert bands[0][1] == 55_000.0 and bands[-1][0] == 20.0
-    assert all(math.isclose(a[0], b[1]) for a, b in zip(bands, bands[1:], strict=False))
+    assert all(math.isclose(a[0], b[1]) for a, b in itertools.pairwise(bands))
     ratios = [hi / lo for lo, hi in bands]
     assert max(ratios) <= 1.3 + 1e-9
     # the fewest bands that do it: ceil(ln 2750 / ln 1.3) = 31
@@ -77,7 +78,7 @@ def test_saliency_prefers_a_unique_texture_to_a_periodic_one():
 
 
 def test_config_refuses_unknown_keys_and_bad_values():
-    with pytest.raises(ScenarioError, match="unknown key.*band_ratoi"):
+    with pytest.raises(ScenarioError, match=r"unknown key.*band_ratoi"):
         bp.BankPlanConfig.from_dict({"band_ratoi": 2})
     with pytest.raises(ScenarioError, match="sector_deg"):
         bp.BankPlanConfig.from_dict({"sector_deg": 50.0})  # does not divide 360

@@ -37,7 +37,7 @@ def descent(tmp_path_factory):
     sc = parse_scenario(TOML, "tiny")
     levels = bp.terrain_levels(sc)
     plan = bp.plan_bank(sc, levels, altitude_range_m=(H_LO, H_HI))
-    bank, plan, stats = bp.build_bank(sc, levels, plan=plan)
+    bank, plan, _stats = bp.build_bank(sc, levels, plan=plan)
     res = de.run_descent(sc, levels, bank, config=de.EvalConfig(start_altitude_m=H_HI))
     return sc, plan, bank, res, de.summarize(res), d
 
@@ -45,9 +45,9 @@ def descent(tmp_path_factory):
 def test_plan_has_two_trackable_landmarks_in_the_band(descent):
     from edl import bank_plan as bp
 
-    sc, plan, bank, res, s, _ = descent
+    _sc, plan, bank, _res, _s, _ = descent
     (band,) = plan.bands
-    assert [lm.landmark_id for lm in band.landmarks][0] == "site"
+    assert next(lm.landmark_id for lm in band.landmarks) == "site"
     assert len(band.landmarks) == 2
     pts = [lm.r_LN_N for lm in band.landmarks]
     poses = [plan.trajectory[i] for i in band.pose_indices]
@@ -59,7 +59,7 @@ def test_plan_has_two_trackable_landmarks_in_the_band(descent):
     strict=True, reason="measured: bars not met on rendered MuJoCo + sensor frames (see docstring)"
 )
 def test_lock_and_fix_error_meet_the_bars(descent):
-    sc, plan, bank, res, s, _ = descent
+    _sc, _plan, _bank, _res, s, _ = descent
     n = s["frames"]
     assert n >= 15  # 300 -> 231 m at h/h_dot = 7.86 s: tau ln(1.3) = 2.06 s of 10 Hz frames
     assert s["lock_fraction"] >= (n - 2) / n
@@ -70,7 +70,7 @@ def test_lock_and_fix_error_meet_the_bars(descent):
 
 
 def test_every_frame_is_scheduled_and_checked_against_truth(descent):
-    sc, plan, bank, res, s, _ = descent
+    _sc, plan, _bank, res, s, _ = descent
     assert s["frames"] >= 15
     assert s["filters_used"] == 2  # both in-band filters scheduled (budget 1000 / 10 Hz = 100)
     for r in res.records:

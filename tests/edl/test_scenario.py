@@ -140,7 +140,9 @@ def test_extends_lays_tables_over_the_base(tmp_path):
     assert term.name == "mars-edl-terminal" and term.trajectory.altitude_m == 2600.0
     assert term.vehicle == base.vehicle and term.sim == base.sim and term.seed == base.seed
     # a user variant of a variant, and a cycle refused with the chain named
-    (tmp_path / "mine.toml").write_text('extends = "mars-edl-terminal"\n[scenario]\nname = "mine"\nseed = 7\n')
+    (tmp_path / "mine.toml").write_text(
+        'extends = "mars-edl-terminal"\n[scenario]\nname = "mine"\nseed = 7\n'
+    )
     mine = load_scenario(tmp_path / "mine.toml")
     assert mine.seed == 7 and mine.trajectory.altitude_m == 2600.0
     (tmp_path / "a.toml").write_text(f'extends = "{tmp_path / "b.toml"}"\n')
