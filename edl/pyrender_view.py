@@ -19,8 +19,8 @@ camera's own pixels (MuJoCo). Same conventions as :mod:`edl.camera`, by construc
   :func:`edl.camera.select_level` / :func:`edl.camera.clip_planes`.
 
 Process rules (stack.md): MuJoCo and pyrender share a process only on the same GL platform (both ``egl``
-or both ``osmesa``); on EGL ``pyrender.OffscreenRenderer.delete()`` terminates the shared EGL display, so
-close every MuJoCo renderer (``CameraRenderer.close``) *before* :meth:`PyrenderView.close`.
+or both ``osmesa``). On EGL, pyrender's own ``delete()`` terminates the process-wide EGL display under every
+other renderer; :func:`import_pyrender` patches that (trap 3), so renderers may be closed in any order.
 """
 
 from __future__ import annotations
@@ -58,6 +58,12 @@ def import_pyrender():
        ``pip install --no-deps pyrender``, see scripts/setup.sh). Refuse an older PyOpenGL with the fix.
     2. numpy 2 removed the ``np.infty`` alias that ``pyrender.Mesh.bounds`` still uses (every bounds or
        shadow computation reaches it): restore it before importing pyrender.
+    3. On EGL, pyrender's ``EGLPlatform.delete_context`` calls ``eglTerminate`` on the display, which is one
+       per device and shared with MuJoCo's renderers and every other pyrender renderer of the process:
+       any renderer deleted (or garbage-collected) ends the display under all the others (measured: later
+       renderers fail with EGL_NOT_INITIALIZED in a long test session). The patched ``delete_context``
+       destroys only its own context; the display lives until the process exits (MuJoCo terminates it
+       at exit).
 
     ``PYOPENGL_PLATFORM`` defaults to ``MUJOCO_GL`` (egl/osmesa) so both libraries use one platform.
     """
@@ -83,6 +89,19 @@ def import_pyrender():
         import pyrender
     except ImportError as exc:
         raise RenderError("pyrender is not installed: pip install --no-deps pyrender==0.1.45") from exc
+    if os.environ.get("PYOPENGL_PLATFORM") == "egl":
+        from pyrender.platforms.egl import EGLPlatform
+
+        def delete_context(self):  # trap 3: never eglTerminate the shared display
+            from OpenGL.EGL import EGL_NO_CONTEXT, EGL_NO_SURFACE, eglDestroyContext, eglMakeCurrent
+
+            if self._egl_display is not None and self._egl_context is not None:
+                eglMakeCurrent(self._egl_display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT)
+                eglDestroyContext(self._egl_display, self._egl_context)
+            self._egl_context = None
+            self._egl_display = None
+
+        EGLPlatform.delete_context = delete_context
     _PYRENDER = pyrender
     return pyrender
 
@@ -196,7 +215,7 @@ class PyrenderView:
         return CameraFrame(np.ascontiguousarray(color[..., :3]), depth, truth)
 
     def close(self) -> None:
-        """Delete the GL renderer. On EGL this ends the shared display: close MuJoCo renderers first."""
+        """Delete the GL renderer (its context only; the shared EGL display stays, see import_pyrender)."""
         if not self._closed:
             self._renderer.delete()
             self._closed = True

@@ -137,3 +137,28 @@ def test_import_restores_the_numpy_infty_alias():
     # pyrender's Mesh.bounds uses np.infty; it must work on this numpy
     m = pr.Mesh([pr.Primitive(positions=np.eye(3, dtype=np.float32), indices=np.array([[0, 1, 2]]))])
     np.testing.assert_allclose(m.bounds, [[0, 0, 0], [1, 1, 1]])
+
+
+def test_closing_a_pyrender_view_leaves_other_renderers_working():
+    # pyrender's own delete() calls eglTerminate on the process-wide display; import_pyrender patches it.
+    # Before the patch the second view below failed with EGL_NOT_INITIALIZED.
+    import os
+
+    if os.environ.get("PYOPENGL_PLATFORM") != "egl":
+        pytest.skip("the trap is EGL's; this session renders on another platform")
+    from edl.camera import CameraIntrinsics
+    from edl.pyrender_view import PyrenderView
+    from edl.terrain_scene import calibration_levels, terrain_mjcf
+
+    scene = terrain_mjcf(calibration_levels())
+    intr = CameraIntrinsics()
+    a = PyrenderView(scene, intr)
+    b = PyrenderView(scene, intr)
+    a.close()
+    c = PyrenderView(scene, intr)  # a new context after a close
+    pose = (np.array([0.0, 0.0, 500.0]), np.eye(3))
+    for v in (b, c):
+        frame = v.render(*pose)
+        assert frame.rgb.std() > 0  # a real picture, not an empty buffer
+    b.close()
+    c.close()
