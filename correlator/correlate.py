@@ -190,6 +190,7 @@ def match(
         "exclusion",
         "sidelobe",
         "psr_threshold",
+        "subpixel",
     }
     with torch.no_grad():
         if optics is None and bank.hermitian and x.device.type == "cpu" and single:
@@ -202,10 +203,11 @@ def match(
                 parts.append(find_peaks(c.mul_(c), **peak_kwargs))
         else:
             for s in range(0, len(bank), chunk):
-                sub = bank.chunk(s, s + chunk)
-                planes = (
-                    _ideal(x_pre, sub) if optics is None else optics.correlate(x_pre, sub.full, generator)
-                )
+                if optics is None:
+                    planes = _ideal(x_pre, bank.chunk(s, s + chunk))
+                else:  # the filter-SLM pattern is computed once per (bank, model), see PreparedFilters
+                    eff = bank.effective(optics)[s : s + chunk]
+                    planes = optics.correlate(x_pre, eff, generator, prepared=True)
                 parts.append(find_peaks(planes, **peak_kwargs))
     return Peaks.cat(parts, dim=1)
 

@@ -104,3 +104,33 @@ def test_bad_input_raises_clear_error(frames, filters, match_msg):
 def test_bad_chunk_rejected(scene):
     with pytest.raises(CorrelatorError, match="chunk"):
         c.match(scene, c.otmach(scene, 1, 0, 0), chunk=0)
+
+
+def test_match_through_optics_reuses_the_effective_filters_and_equals_correlate(scene):
+    # The device's filter-SLM pattern (coding, leakage, misalignment) is fixed while a bank is loaded:
+    # match computes it once per (bank, model); results equal the uncached correlate path.
+    from correlator.optics import FilterSLM, Misalignment, OpticalModel
+
+    model = OpticalModel(
+        filter_slm=FilterSLM(contrast_ratio=50.0), misalignment=Misalignment(rotation_deg=0.7)
+    )
+    bank = prepare_filters(torch.stack([c.otmach(scene, 1, 0.1, 0), c.otmach(scene[::-1].copy(), 1, 0.1, 0)]))
+    frame = shifted(scene, 2.5, -1.25)
+    calls = []
+    orig = OpticalModel.effective_filters
+
+    def counting(self, f):
+        calls.append(f.shape[0])
+        return orig(self, f)
+
+    OpticalModel.effective_filters = counting
+    try:
+        p1 = c.match(frame, bank, model)
+        p2 = c.match(frame, bank, model)
+    finally:
+        OpticalModel.effective_filters = orig
+    assert calls == [2]  # once for the whole bank, not per call or per chunk
+    ref = c.find_peaks(c.correlate(frame, bank, model))
+    for p in (p1, p2):
+        torch.testing.assert_close(p.dx, ref.dx, atol=1e-3, rtol=0)
+        torch.testing.assert_close(p.psr, ref.psr, rtol=1e-4, atol=1e-3)
