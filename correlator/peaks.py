@@ -33,6 +33,7 @@ suppressed before the next search.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -111,20 +112,26 @@ def _lanczos(d: np.ndarray, a: int) -> np.ndarray:
     return np.sinc(d) * np.sinc(d / a) * (np.abs(d) < a)
 
 
+@lru_cache(maxsize=8)
+def _lanczos_tables(a: int) -> tuple[np.ndarray, np.ndarray]:
+    """Kernel rows of the two search stages: coarse (25, 2a+1) and, per coarse node, fine (25, 51, 2a+1)."""
+    k = np.arange(-a, a + 1)
+    coarse = _lanczos(_COARSE[:, None] - k[None, :], a)
+    fine = _lanczos((_COARSE[:, None, None] + _FINE[None, :, None]) - k[None, None, :], a)
+    return coarse, fine
+
+
 def _lanczos_refine(win_amp: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray]:
     """Maximum of the Lanczos-a interpolant of (P, 2a+1, 2a+1) amplitude windows → (ox, oy) offsets (P,)."""
-    k = np.arange(-a, a + 1)
-    L = _lanczos(_COARSE[:, None] - k[None, :], a)  # (25, 2a+1)
+    L, fine = _lanczos_tables(a)
     U = L @ win_amp @ L.T  # (P, 25, 25)
     P = win_amp.shape[0]
     flat = U.reshape(P, -1).argmax(axis=1)
-    oy = _COARSE[flat // len(_COARSE)]
-    ox = _COARSE[flat % len(_COARSE)]
-    Ly = _lanczos((oy[:, None] + _FINE[None, :])[:, :, None] - k[None, None, :], a)  # (P, 51, 2a+1)
-    Lx = _lanczos((ox[:, None] + _FINE[None, :])[:, :, None] - k[None, None, :], a)
+    iy, ix = flat // len(_COARSE), flat % len(_COARSE)
+    Ly, Lx = fine[iy], fine[ix]  # (P, 51, 2a+1) each
     U2 = Ly @ win_amp @ Lx.transpose(0, 2, 1)  # (P, 51, 51)
     flat2 = U2.reshape(P, -1).argmax(axis=1)
-    return ox + _FINE[flat2 % len(_FINE)], oy + _FINE[flat2 // len(_FINE)]
+    return _COARSE[ix] + _FINE[flat2 % len(_FINE)], _COARSE[iy] + _FINE[flat2 // len(_FINE)]
 
 
 def _lanczos_refine_torch(win_amp: torch.Tensor, a: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -263,6 +270,47 @@ def _valid(psr: torch.Tensor, psr_threshold) -> torch.Tensor:
     return psr >= float(psr_threshold)
 
 
+@lru_cache(maxsize=16)
+def _sidelobe_mask(R: int, sidelobe: int, exclusion: int) -> np.ndarray:
+    m = np.zeros((2 * R + 1, 2 * R + 1), bool)
+    m[R - sidelobe : R + sidelobe + 1, R - sidelobe : R + sidelobe + 1] = True
+    m[R - exclusion : R + exclusion + 1, R - exclusion : R + exclusion + 1] = False
+    return m.reshape(-1)
+
+
+def _amplitude_windows_numpy(amp: np.ndarray, idx: np.ndarray, exclusion: int, sidelobe: int, psr_threshold):
+    """The hot path's peak statistics in numpy on one gathered window per plane (same definitions as
+    :func:`_peaks_at`: PSR over the sidelobe square minus the core, Lanczos sub-pixel on √I)."""
+    P, H, W = amp.shape
+    a = _LANCZOS_A
+    R = max(sidelobe, a)
+    r, c = np.divmod(idx, W)
+    o = np.arange(-R, R + 1)
+    ri = (r[:, None] + o[None, :]) % H
+    ci = (c[:, None] + o[None, :]) % W
+    win = amp[np.arange(P)[:, None, None], ri[:, :, None], ci[:, None, :]].astype(np.float64)
+    inten = win * win  # (P, 2R+1, 2R+1)
+    peak = inten[:, R, R]
+    sl = inten.reshape(P, -1)[:, _sidelobe_mask(R, sidelobe, exclusion)]
+    mean = sl.mean(axis=1)
+    std = sl.std(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        psr = np.where(std > 0, (peak - mean) / np.where(std > 0, std, 1.0), np.inf)
+    ox, oy = _lanczos_refine(np.sqrt(inten[:, R - a : R + a + 1, R - a : R + a + 1]), a)
+    dy = np.remainder(r + oy + H / 2, H) - H / 2
+    dx = np.remainder(c + ox + W / 2, W) - W / 2
+    psr_t = torch.from_numpy(psr.astype(np.float32))
+    return Peaks(
+        dx=torch.from_numpy(dx.astype(np.float32)),
+        dy=torch.from_numpy(dy.astype(np.float32)),
+        psr=psr_t,
+        peak=torch.from_numpy(peak.astype(np.float32)),
+        valid=_valid(psr_t, psr_threshold),
+        row=torch.from_numpy(r.astype(np.int64)),
+        col=torch.from_numpy(c.astype(np.int64)),
+    )
+
+
 def peaks_of_amplitude(
     amp: np.ndarray,
     *,
@@ -284,6 +332,8 @@ def peaks_of_amplitude(
     i_min = np.argmin(flat, axis=1)
     rows = np.arange(P)
     idx = np.where(np.abs(flat[rows, i_min]) > np.abs(flat[rows, i_max]), i_min, i_max)
+    if sidelobe is not None and subpixel == "lanczos" and (min(H, W) - 1) // 2 >= _LANCZOS_A:
+        return _amplitude_windows_numpy(amp, idx, exclusion, sidelobe, psr_threshold)
     t = torch.from_numpy(amp)
     dx, dy, psr, peak, r, c = _peaks_at(
         t, torch.from_numpy(idx), exclusion, sidelobe, H, W, amplitude=True, subpixel=subpixel
