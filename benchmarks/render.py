@@ -10,7 +10,7 @@ Sensor chain: haze, spin blur (``--spin-rate`` rad/s about the boresight, ``--ex
 pillbox defocus, window specks, detector; also timed without spin blur (its cost grows with the arc
 length at the image corner, one resampling per ``arc_step_px``).
 
-Run: MUJOCO_GL=egl .venv/bin/python benchmarks/render.py [--frames 15] [--threads 1]
+Run: MUJOCO_GL=egl .venv/bin/python benchmarks/render.py [--frames 15] [--threads N]
 """
 
 from __future__ import annotations
@@ -52,7 +52,12 @@ def _median_ms(fn, n: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=15)
-    ap.add_argument("--threads", type=int, default=1, help="torch threads for the sensor chain")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=torch.get_num_threads(),
+        help="torch threads for the sensor chain (default: torch's, all cores; the loop renders one frame at a time)",
+    )
     ap.add_argument("--spin-rate", type=float, default=2 * np.pi, help="rad/s (default 1 rev/s)")
     ap.add_argument("--exposure", type=float, default=1e-3, help="s")
     args = ap.parse_args()
