@@ -10,6 +10,14 @@ baseline of the same segment in the same process (no camera, no MOC).
 
 from __future__ import annotations
 
+import os as _os
+import sys as _sys
+
+# Run as a path, Python puts benchmarks/ first on sys.path, where correlator.py and guidance.py (the
+# benchmarks of those packages) would shadow the packages themselves: drop that entry first.
+_here = _os.path.dirname(_os.path.abspath(__file__))
+_sys.path[:] = [p for p in _sys.path if _os.path.abspath(p or _os.curdir) != _here]
+
 import argparse
 import sys
 
