@@ -137,6 +137,10 @@ class GuidanceSettings(_Table):
     isp_s: float = Field(225.0, gt=0)
     propellant_kg: float = Field(400.0, gt=0)
     thrust_min_fraction: float = Field(0.2, gt=0, lt=1)
+    # the plan may use this fraction of the engines' maximum (the rest is control margin). Measured on
+    # mars-edl-terminal with the MOC: 1.0 -> 2.57 m, touchdown 11.8 m/s; 0.85 -> 24.9 m, 22.4 m/s (the
+    # 3 km nav correction arrives after powered-descent ignition and the re-solves go infeasible either way).
+    thrust_max_fraction: float = Field(1.0, gt=0, le=1)
     glide_slope_deg: float = Field(5.0, ge=0, le=89)
     tilt_max_deg: float = Field(40.0, gt=0, le=90)
     n_intervals: int = Field(30, ge=5, le=400)
@@ -664,7 +668,7 @@ class Simulation:
                 m_wet_kg=self.m_lander,
                 m_dry_kg=self.m_lander - g.propellant_kg,
                 thrust_min_N=g.thrust_min_fraction * t_max,
-                thrust_max_N=t_max,
+                thrust_max_N=g.thrust_max_fraction * t_max,
                 isp_s=g.isp_s,
                 gravity_N=np.array([0.0, 0.0, -sc.environment.gravity_mps2]),
                 glide_slope_deg=g.glide_slope_deg,
