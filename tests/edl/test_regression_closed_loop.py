@@ -34,14 +34,14 @@ def bank(terminal):
 def test_imu_only_lands_far_from_the_target(terminal):
     s = run_scenario(terminal, seed=SEED, nav_sensors="imu")
     assert s.landed
-    # the navigation error is 3 km at the start and nothing observes it: >= 100 m (measured 2956 m)
+    # the navigation error is 3 km at the start and nothing observes it: >= 100 m (measured 2927 m)
     assert s.landing_error_m >= 100.0
     assert s.fixes_received == 0
 
 
 def test_moc_aided_lands_within_10_m(terminal, bank):
     s = run_scenario(terminal, seed=SEED, nav_sensors="imu+alt+moc", bank=bank)
-    # measured: 7.70 m, 55 fixes used, MOC lock 54.5 % of frames (touchdown 4.6 m/s: see docs/sim.md)
+    # measured: 2.57 m, 135 fixes used, MOC lock 53.9 % of frames (touchdown 11.8 m/s: see docs/sim.md)
     assert s.landed and s.landing_error_m <= 10.0
     assert s.fixes_used > 0
 
@@ -50,7 +50,7 @@ def test_moc_aided_lands_within_10_m(terminal, bank):
 def test_bus_off_200_ms_in_powered_descent_still_lands_within_20_m(terminal, bank):
     faults = {"link": {"faults": {"bus_off_windows": [[20_000_000_000, 200_000_000]]}}}
     s = run_scenario(terminal, seed=SEED, overrides=faults, nav_sensors="imu+alt+moc", bank=bank)
-    # measured: 0.52 m (the bus-off at 20-20.2 s costs ~2 frames of fixes; touchdown 18 m/s, docs/sim.md)
+    # measured: 2.53 m (the bus-off at 20-20.2 s costs ~2 frames of fixes; touchdown 11.8 m/s, docs/sim.md)
     assert s.landed and s.landing_error_m <= 20.0
 
 
