@@ -62,20 +62,6 @@ AERO_BODIES = ("vehicle", "heatshield", "backshell", "parachute")
 
 
 # --------------------------------------------------------------------------------------------- rotations
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of scalar-first quaternions."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
-
-
 def quat_axis_angle(axis, angle_rad: float) -> np.ndarray:
     """Scalar-first quaternion of a rotation by ``angle_rad`` about unit ``axis``."""
     axis = np.asarray(axis, dtype=np.float64)
