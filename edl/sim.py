@@ -50,8 +50,12 @@ Models owned here:
   touches (engines then off), so the touchdown speed does not depend on the navigation's altitude error.
   With ``terminal_height_m = 0`` the plan ends at the target and the engines give
   ``touchdown_settle_fraction`` of the hover thrust until contact (``source == "touchdown"``).
-- **Fuel**: the world keeps the lander mass constant (edl.world); fuel is reported as
-  ``sum |T| dt / (Isp g0)`` of the thrust actually produced, and the guidance gets the constant true mass.
+- **Fuel and mass**: the propellant burned, ``sum |T| dt / (Isp g0)`` of the thrust produced, is taken off
+  the lander's MuJoCo mass after every physics step (:meth:`edl.world.World.set_lander_mass`); the flight
+  software's mass estimate (guidance, attitude-control inertia) integrates the same figure from its own
+  throttle commands (ideal engines: commanded = delivered). Empty tanks (``[guidance] propellant_kg``) flame
+  the engines out. The plan's thrust bound is ``[guidance] plan_thrust_fraction`` of the maximum (0.9); the
+  tracking loop has the rest.
 
 The MOC (``correlator.device.MocDevice``) runs inside ``edl.link.MocNode`` as its processor
 (:class:`MocProcessor`): the GN&C state hint (altitude, ``q_BN``) gives ``NavHint.altitude_m`` and
@@ -82,7 +86,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -122,6 +126,12 @@ class NavSettings(_Table):
     altimeter_sigma_m: float = Field(1.0, gt=0)
     altimeter_min_range_m: float = Field(5.0, ge=0)
     altimeter_max_range_m: float = Field(20_000.0, gt=0)
+    altimeter_terrain: Literal["map", "flat"] = "map"
+    """Flight software's ground model for the range: "map" = the onboard site map (the terrain levels with a
+    grid of ``altimeter_map_spacing_m`` or coarser, bilinear), "flat" = flat ground at the target's height."""
+    altimeter_map_spacing_m: float = Field(32.0, gt=0)
+    altimeter_map_sigma_m: float = Field(1.5, ge=0)
+    """Height error of the onboard map (measured: the 32 m level is 1.1 m rms from the 2 m truth)."""
     gate_probability: float = Field(0.9999, gt=0, lt=1)
     history_s: float = Field(2.0, gt=0)
     iterations: int = Field(3, ge=1, le=50)
@@ -137,10 +147,11 @@ class GuidanceSettings(_Table):
     isp_s: float = Field(225.0, gt=0)
     propellant_kg: float = Field(400.0, gt=0)
     thrust_min_fraction: float = Field(0.2, gt=0, lt=1)
-    # the plan may use this fraction of the engines' maximum (the rest is control margin). Measured on
-    # mars-edl-terminal with the MOC: 1.0 -> 2.57 m, touchdown 11.8 m/s; 0.85 -> 24.9 m, 22.4 m/s (the
-    # 3 km nav correction arrives after powered-descent ignition and the re-solves go infeasible either way).
-    thrust_max_fraction: float = Field(1.0, gt=0, le=1)
+    # The plan may use this fraction of the engines' maximum thrust; the tracking loop, the fallbacks and the
+    # terminal descent may use all of it (guidance.law.GuidanceConfig.plan_thrust_fraction).
+    plan_thrust_fraction: float = Field(0.9, gt=0, le=1)
+    plan_tilt_margin_deg: float = Field(0.0, ge=0, lt=90)
+    """The plan's tilt cone is tilt_max_deg minus this; the commands may use the full cone."""
     glide_slope_deg: float = Field(5.0, ge=0, le=89)
     tilt_max_deg: float = Field(40.0, gt=0, le=90)
     n_intervals: int = Field(30, ge=5, le=400)
@@ -612,10 +623,39 @@ class Simulation:
         nc = self.nav_cfg
         gx0, gy0 = self.gd_cfg.target_east_m, self.gd_cfg.target_north_m
         imu = ImuNoise(nc.accel_noise_density, nc.gyro_noise_density, nc.accel_bias_rw, nc.gyro_bias_rw)
-        # Flat ground at the target's height for the altimeter model: the valley floor is within metres of
-        # flat over the descent footprint, and a DEM lookup at a position 3 km wrong couples the range into
-        # the horizontal estimate through the map's slopes (measured: it diverged; see docs/sim.md).
-        alt = RadarAltimeter([0.0, 0.0, -1.0], nc.altimeter_sigma_m, terrain=float(dem(gx0, gy0)))
+        # The radar's ground model. "flat": ground at the target's height; over this valley that is metres
+        # off where the beam hits (measured on mars-edl-terminal: up to 17 m with the 20-30 deg tilt of
+        # powered descent), which biased the vertical estimate and then locked the altimeter out of the
+        # chi-square gate (a 50 m altitude error at touchdown). "map": the onboard site map, with the map's
+        # height error in the noise and the horizontal position Schmidt-considered (a lookup at a position
+        # 3 km wrong must not drag the horizontal estimate along the map's slopes).
+        if nc.altimeter_terrain == "map":
+            onboard = sorted(
+                (lv for lv in self.levels if lv.spacing_m >= nc.altimeter_map_spacing_m),
+                key=lambda lv: lv.spacing_m,
+            )
+            if not onboard:
+                raise ScenarioError(
+                    f"[nav] altimeter_map_spacing_m = {nc.altimeter_map_spacing_m}: no terrain level is that "
+                    f"coarse (levels: {sorted(lv.spacing_m for lv in self.levels)} m); lower it"
+                )
+
+            def flight_map(x: float, y: float) -> float:
+                for lv in onboard:
+                    if lv.contains(x, y):
+                        return float(lv.height_at(x, y))
+                return float(onboard[-1].height_at(x, y))
+
+            alt = RadarAltimeter(
+                [0.0, 0.0, -1.0],
+                nc.altimeter_sigma_m,
+                terrain=flight_map,
+                gradient_step_m=0.5 * onboard[0].spacing_m,
+                map_sigma_m=nc.altimeter_map_sigma_m,
+                consider_horizontal=True,
+            )
+        else:
+            alt = RadarAltimeter([0.0, 0.0, -1.0], nc.altimeter_sigma_m, terrain=float(dem(gx0, gy0)))
         self.nav_config = NavConfig(
             imu=imu,
             gravity_N=np.array([0.0, 0.0, -sc.environment.gravity_mps2]),
@@ -655,7 +695,9 @@ class Simulation:
         self.alt_rng = sc.rng("altimeter")
         # guidance
         g = self.gd_cfg
-        self.m_lander = w.mass_kg["vehicle"]
+        self.m_lander = w.mass_kg["vehicle"]  # wet mass at the start; propellant burns off in run()
+        self.propellant_kg = g.propellant_kg
+        self.m_fsw = self.m_lander  # flight software's mass estimate (kg)
         t_max = N_ENGINES * sc.vehicle.engine_max_thrust_n
         self.t_max_engine = sc.vehicle.engine_max_thrust_n
         self.isp = g.isp_s
@@ -668,7 +710,9 @@ class Simulation:
                 m_wet_kg=self.m_lander,
                 m_dry_kg=self.m_lander - g.propellant_kg,
                 thrust_min_N=g.thrust_min_fraction * t_max,
-                thrust_max_N=g.thrust_max_fraction * t_max,
+                thrust_max_N=t_max,
+                plan_thrust_fraction=g.plan_thrust_fraction,
+                plan_tilt_margin_deg=g.plan_tilt_margin_deg,
                 isp_s=g.isp_s,
                 gravity_N=np.array([0.0, 0.0, -sc.environment.gravity_mps2]),
                 glide_slope_deg=g.glide_slope_deg,
@@ -767,7 +811,7 @@ class Simulation:
         e_b = R.T @ np.cross(z_b, a_hat)
         om = omega_meas - est.b_g
         wn, zeta = g.attitude_bandwidth_radps, g.attitude_damping
-        tau = self.inertia * (wn**2 * e_b - 2 * zeta * wn * om)
+        tau = self.inertia * (self.m_fsw / self.m_lander) * (wn**2 * e_b - 2 * zeta * wn * om)
         f = thrust / len(self._ex) + tau[0] * self._ey / self._sy - tau[1] * self._ex / self._sx
         return np.clip(f / self.t_max_engine, 0.0, 1.0)
 
@@ -819,6 +863,7 @@ class Simulation:
         throttles = np.zeros(8)
         cmd = None
         fuel_kg = 0.0
+        self.m_fsw = self.m_lander
         frame_id = 0
         frames_truth: dict[int, Any] = {}
         moc_frames = 0
@@ -911,13 +956,15 @@ class Simulation:
                 if k % every["guidance"] == 0 and self.seq.phase is Phase.POWERED_DESCENT:
                     c0 = pc()
                     est = nav.estimate(t)
-                    cmd = law.step(t, est.r_BN_N, est.v_BN_N, self.m_lander)
+                    cmd = law.step(t, est.r_BN_N, est.v_BN_N, self.m_fsw)
                     thrust = cmd.thrust_N
                     if cmd.source == "touchdown":
                         thrust = (
-                            -self.gd_cfg.touchdown_settle_fraction * self.m_lander * self.nav_config.gravity_N
+                            -self.gd_cfg.touchdown_settle_fraction * self.m_fsw * self.nav_config.gravity_N
                         )
                     throttles = self._attitude_throttles(np.asarray(thrust), est, omega_meas)
+                    if fuel_kg >= self.propellant_kg:
+                        throttles = np.zeros(8)  # tanks empty: the engines flame out
                     w.set_thrust(throttles)
                     rec.command(t, cmd, throttles)
                     tm["guidance"] += pc() - c0
@@ -928,7 +975,14 @@ class Simulation:
                 f_sum += w.accelerometer()
                 w_sum += w.gyro()
                 n_imu += 1
-                fuel_kg += float(np.sum(w.thrust_n)) * dt * 1e-9 / (self.isp * STANDARD_GRAVITY)
+                burn = float(np.sum(w.thrust_n)) * dt * 1e-9 / (self.isp * STANDARD_GRAVITY)
+                if burn > 0.0:
+                    fuel_kg = min(fuel_kg + burn, self.propellant_kg)
+                    # truth: the lander gets lighter; flight software: the same figure, integrated from its
+                    # own throttle commands (the engine model is ideal, so commanded = delivered thrust)
+                    self.m_fsw = self.m_lander - fuel_kg
+                    if w.prescribed is None:
+                        w.set_lander_mass(self.m_fsw)
                 self.seq.update()
                 tm["physics"] += pc() - c0
                 if len(self.seq.events) > n_events:

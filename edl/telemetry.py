@@ -54,7 +54,7 @@ PHASES = (
     "prescribed",
     "end",
 )
-SOURCES = ("plan", "plan_fallback", "zem_zev", "touchdown")
+SOURCES = ("plan", "plan_fallback", "zem_zev", "touchdown", "terminal", "plan_recovery")
 TRACK_STATES = ("acquire", "lock", "coast", "lost")
 
 

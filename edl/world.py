@@ -21,8 +21,9 @@ Loads, applied before every physics step through ``data.xfrc_applied`` at each a
     its own. The parachute's drag area grows as (t / t_inflation)^2 after deployment (diameter linear in
     time) up to Cd * pi D^2 / 4. Gravity is MuJoCo's (uniform Mars g). No aerodynamic moments: drag acts at
     the centre of mass, the stack is attitude-neutral in the air; its attitude under the parachute comes from
-    the tether pulling at the backshell bridle. Propellant mass depletion is not modelled (the lander mass is
-    constant; MSL burned ~390 kg over powered descent).
+    the tether pulling at the backshell bridle. Propellant depletion: the runner (edl.sim) lowers the lander's
+    mass as the engines burn (:meth:`World.set_lander_mass`, inertia scaled with the mass: the propellant is
+    taken as distributed like the vehicle, centre of mass fixed); MSL burned ~390 kg over powered descent.
 
 Prescribed motion (``trajectory.mode = "prescribed"``, the seed's run)
     The vehicle body becomes a MuJoCo mocap body driven by :class:`PrescribedDescent`; the separable parts,
@@ -311,6 +312,11 @@ class World:
         self.canopy_geoms = [i for i in range(m.ngeom) if m.body(m.geom_bodyid[i]).name == "parachute"]
         self.mass_kg = {name: float(m.body_mass[m.body(name).id]) for name in self.aero}
         self.lander_inertia_B = np.array(m.body_inertia[self.vehicle_id])
+        self.lander_mass0_kg = float(m.body_mass[self.vehicle_id])
+        self._lander_inertia0_B = self.lander_inertia_B.copy()
+        a, n = int(m.body_dofadr[self.vehicle_id]), int(m.body_dofnum[self.vehicle_id])
+        self._lander_dof_invweight0 = np.array(m.dof_invweight0[a : a + n])
+        self._lander_body_invweight0 = np.array(m.body_invweight0[self.vehicle_id])
 
     def _terrain_physics(self, spec: mujoco.MjSpec | None) -> None:
         """Make the LOD terrain one non-overlapping surface for contacts and the radar altimeter.
@@ -534,6 +540,40 @@ class World:
         if not np.all(np.isfinite(u)) or np.any(u < 0.0) or np.any(u > 1.0):
             raise ValueError(f"set_thrust: throttle {u.tolist()} outside [0, 1]; clip the command first")
         self.data.ctrl[self.engine_ids] = u
+
+    def set_lander_mass(self, mass_kg: float) -> None:
+        """Set the lander's mass (kg) for propellant depletion; its principal inertia scales with the mass.
+
+        ``mass_kg`` must lie in (0, initial mass]; the body's mass, inertia and the subtree masses of it and
+        its ancestors are updated in the MuJoCo model (read by the next :meth:`step`), and
+        ``mass_kg["vehicle"]`` / ``lander_inertia_B`` follow."""
+        mass = float(mass_kg)
+        if not (math.isfinite(mass) and 0.0 < mass <= self.lander_mass0_kg * (1 + 1e-12)):
+            raise ValueError(
+                f"set_lander_mass: {mass_kg!r} kg; expected a mass in (0, {self.lander_mass0_kg}] kg "
+                "(the initial lander mass)"
+            )
+        m, vid = self.model, self.vehicle_id
+        delta = mass - float(m.body_mass[vid])
+        ratio = mass / self.lander_mass0_kg
+        m.body_mass[vid] = mass
+        m.body_inertia[vid] = self._lander_inertia0_B * ratio
+        # MuJoCo's mj_setConst quantities of the free body (MuJoCo >= 3 builds the free joint's mass matrix
+        # from dof_M0: without this the translational mass stays the compiled one while gravity follows
+        # body_mass). Inverse weights (constraint scaling) scale with 1 / mass (inertia scales with mass).
+        a, n = int(m.body_dofadr[vid]), int(m.body_dofnum[vid])
+        m.dof_M0[a : a + 3] = mass
+        m.dof_M0[a + 3 : a + n] = m.body_inertia[vid]
+        m.dof_invweight0[a : a + n] = self._lander_dof_invweight0 / ratio
+        m.body_invweight0[vid] = self._lander_body_invweight0 / ratio
+        b = vid
+        while True:  # the subtree masses of the lander and every ancestor (MuJoCo's mj_setConst quantity)
+            m.body_subtreemass[b] += delta
+            if b == 0:
+                break
+            b = int(m.body_parentid[b])
+        self.mass_kg["vehicle"] = mass
+        self.lander_inertia_B = np.array(m.body_inertia[vid])
 
     @property
     def thrust_n(self) -> np.ndarray:

@@ -82,6 +82,17 @@ class GuidanceConfig:
     (``source="terminal"``). The touchdown speed then no longer depends on the navigation's altitude error
     (as long as that error is below the terminal height): the vehicle meets the ground at the terminal rate.
     terminal_rate_mps: terminal descent rate (m/s, > 0). terminal_gain_per_s: velocity-loop gain k (1/s).
+    plan_thrust_fraction: the plan's upper thrust bound is ``plan_thrust_fraction * thrust_max_N`` (in (0, 1],
+    and above ``thrust_min_N``); the commands (plan + tracking feedback, fallbacks, terminal descent) are
+    clipped to the full ``thrust_max_N``. A fuel-optimal plan ends on a braking arc at its upper bound
+    (bang-bang); planning at the engines' full thrust leaves the tracking loop nothing to correct with, and
+    any deviation (winds, navigation corrections) makes every later re-solve infeasible.
+    terminal_reserve_factor: the plans keep ``terminal_propellant_kg`` = this factor x the propellant of a
+    hover lasting the terminal descent (``terminal_height_m / terminal_rate_mps`` s at ``m_wet_kg``); a
+    fuel-optimal plan otherwise spends the tanks down to ``m_dry_kg`` at the gate and the engines flame out in
+    the terminal descent.
+    plan_tilt_margin_deg: the plan's tilt cone is ``tilt_max_deg - plan_tilt_margin_deg`` (>= 0, leaving a
+    cone > 0); the commands are clipped to ``tilt_max_deg``. Same reason: a divert brakes on the cone's edge.
     """
 
     m_wet_kg: float
@@ -105,6 +116,9 @@ class GuidanceConfig:
     terminal_height_m: float = 0.0
     terminal_rate_mps: float = 0.75
     terminal_gain_per_s: float = 1.0
+    plan_thrust_fraction: float = 1.0
+    plan_tilt_margin_deg: float = 0.0
+    terminal_reserve_factor: float = 1.25
 
     def __post_init__(self) -> None:
         for name in ("m_wet_kg", "m_dry_kg", "thrust_min_N", "thrust_max_N", "isp_s", "length_scale_m"):
@@ -160,6 +174,40 @@ class GuidanceConfig:
             "terminal_gain_per_s",
             positive("GuidanceConfig.terminal_gain_per_s", self.terminal_gain_per_s),
         )
+        object.__setattr__(
+            self,
+            "plan_thrust_fraction",
+            in_range(
+                "GuidanceConfig.plan_thrust_fraction", self.plan_thrust_fraction, 0.0, 1.0, lo_open=True
+            ),
+        )
+        if self.plan_thrust_fraction * self.thrust_max_N <= self.thrust_min_N:
+            raise GuidanceInputError(
+                f"GuidanceConfig.plan_thrust_fraction ({self.plan_thrust_fraction}) x thrust_max_N "
+                f"({self.thrust_max_N}) must exceed thrust_min_N ({self.thrust_min_N})"
+            )
+        object.__setattr__(
+            self,
+            "plan_tilt_margin_deg",
+            in_range(
+                "GuidanceConfig.plan_tilt_margin_deg",
+                self.plan_tilt_margin_deg,
+                0.0,
+                self.tilt_max_deg,
+                hi_open=True,
+            ),
+        )
+        object.__setattr__(
+            self,
+            "terminal_reserve_factor",
+            positive("GuidanceConfig.terminal_reserve_factor", self.terminal_reserve_factor, allow_zero=True),
+        )
+        if self.m_dry_kg + self.terminal_propellant_kg >= self.m_wet_kg:
+            raise GuidanceInputError(
+                f"GuidanceConfig: the terminal-descent reserve ({self.terminal_propellant_kg:.1f} kg for "
+                f"{self.terminal_height_m} m at {self.terminal_rate_mps} m/s) leaves no propellant for the "
+                f"powered descent (m_wet_kg - m_dry_kg = {self.m_wet_kg - self.m_dry_kg} kg)"
+            )
         p = as_time_ns("GuidanceConfig.solve_period_ns", self.solve_period_ns)
         if p <= 0:
             raise GuidanceInputError(f"GuidanceConfig.solve_period_ns must be > 0, got {p}")
@@ -184,6 +232,15 @@ class GuidanceConfig:
     def exhaust_velocity(self) -> float:
         """Isp g0 (m/s)."""
         return self.isp_s * STANDARD_GRAVITY
+
+    @property
+    def terminal_propellant_kg(self) -> float:
+        """Propellant the plans leave for the terminal descent (kg); 0 without one."""
+        if self.terminal_height_m <= 0:
+            return 0.0
+        t_s = self.terminal_height_m / self.terminal_rate_mps
+        g = float(-self.gravity_N[2])
+        return self.terminal_reserve_factor * t_s * self.m_wet_kg * g / self.exhaust_velocity
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,7 +299,8 @@ class GuidanceCommand:
     thrust_N: commanded thrust vector in the site frame (N). throttle: ``|thrust| / thrust_max_N``.
     q_BN_desired: desired attitude, scalar-first: the minimum rotation taking the body +z axis (thrust axis)
     from the site vertical onto the thrust direction (no yaw). t_go_ns: time to planned touchdown (ns).
-    source: "plan" (fresh or between solves), "plan_fallback" (previous plan after a failed solve),
+    source: "plan" (fresh or between solves), "plan_recovery" (the minimum-landing-error plan, solved when
+    the minimum-fuel problem failed), "plan_fallback" (previous plan after both solves failed),
     "zem_zev" (closed-form fallback), "touchdown" (past the planned touchdown: hover thrust) or "terminal"
     (past it, with ``terminal_height_m`` > 0: the terminal-descent velocity hold).
     """
@@ -306,7 +364,8 @@ class PoweredDescentGuidance:
         self._A = self._g
         self._T = math.sqrt(self._L / self._A)
         self._V = self._L / self._T
-        self._z_min = math.log(c.m_dry_kg / c.m_wet_kg)
+        # the plans end with the terminal-descent reserve still in the tanks
+        self._z_min = math.log((c.m_dry_kg + c.terminal_propellant_kg) / c.m_wet_kg)
         self._build_nlp()
         self.plan: PoweredDescentPlan | None = None
         self.solve_count = 0
@@ -314,16 +373,26 @@ class PoweredDescentGuidance:
         self.fallback_count = 0
         self.fallback_reasons: dict[str, int] = {}
         self._next_solve_ns: int | None = None
-        self._plan_is_fallback = False
+        self._plan_source = "plan"
+        self.recovery_count = 0
         self._zem_t_end_ns: int | None = None
 
     # -------------------------------------------------------------------------------- NLP (built once)
     def _build_nlp(self) -> None:
+        """Build both NLPs once: the minimum-fuel landing and the minimum-landing-error recovery.
+
+        Recovery (Blackmore, Açıkmeşe & Scharf 2010, *Minimum-landing-error powered-descent guidance for Mars
+        landing using convex optimization*, JGCD 33(4)): the same dynamics and constraints with the final
+        horizontal position free; minimise its distance to the target squared (plus 1e-3 x the fuel, which
+        only breaks ties), glide slope measured from the final point. It is solved when the minimum-fuel
+        problem fails (the target out of reach: propellant, thrust, time), so the vehicle still comes to
+        rest at the gate height, as near the target as it can.
+        """
         c, N = self.config, self._N
         rho1 = c.thrust_min_N / (c.m_wet_kg * self._A)
-        rho2 = c.thrust_max_N / (c.m_wet_kg * self._A)
+        rho2 = c.plan_thrust_fraction * c.thrust_max_N / (c.m_wet_kg * self._A)
         alpha = self._A * self._T / c.exhaust_velocity  # dz/dtau = -alpha sigma (scaled)
-        cos_tilt = math.cos(math.radians(c.tilt_max_deg))
+        cos_tilt = math.cos(math.radians(c.tilt_max_deg - c.plan_tilt_margin_deg))
         tan_gs = math.tan(math.radians(c.glide_slope_deg))
         gs = np.array([0.0, 0.0, -1.0])  # gravity in acceleration units
         r = ca.SX.sym("r", 3, N + 1)
@@ -343,12 +412,12 @@ class PoweredDescentGuidance:
             ineq += [s[k] - rho1 * ca.exp(-z[k + 1])]  # lower thrust bound at the interval's end
             ineq += [rho2 * ca.exp(-z[k]) - s[k]]  # upper thrust bound at the interval's start
             ineq += [u[2, k] - s[k] * cos_tilt]  # pointing
-        for k in range(1, N):  # glide slope; the initial node is given, the final node is the target
-            ineq += [r[2, k] - tan_gs * ca.sqrt(r[0, k] ** 2 + r[1, k] ** 2 + 1e-10)]
+        gs_fuel, gs_err = [], []
+        for k in range(1, N):  # glide slope; the initial node is given, the final node is the landing point
+            gs_fuel += [r[2, k] - tan_gs * ca.sqrt(r[0, k] ** 2 + r[1, k] ** 2 + 1e-10)]
+            dx, dy = r[0, k] - r[0, N], r[1, k] - r[1, N]
+            gs_err += [r[2, k] - r[2, N] - tan_gs * ca.sqrt(dx**2 + dy**2 + 1e-10)]
         g_eq = ca.vertcat(*eq)
-        g_in = ca.vertcat(*ineq)
-        self._n_eq = g_eq.shape[0]
-        self._n_in = g_in.shape[0]
         x = ca.vertcat(ca.vec(r), ca.vec(v), ca.vec(z), ca.vec(u), ca.vec(s), tf)
         self._nx = x.shape[0]
         # index helpers into x (column-major vec)
@@ -364,7 +433,6 @@ class PoweredDescentGuidance:
         self._ix_s = np.arange(o, o + N)
         o += N
         self._ix_tf = o
-        nlp = {"x": x, "f": -z[N], "g": ca.vertcat(g_eq, g_in)}
         opts = {
             "expand": True,
             "print_time": False,
@@ -376,9 +444,6 @@ class PoweredDescentGuidance:
                 "mu_strategy": "adaptive",
             },
         }
-        self._solver = ca.nlpsol("pdg", "ipopt", nlp, opts)
-        self._lbg = np.concatenate([np.zeros(self._n_eq), np.zeros(self._n_in)])
-        self._ubg = np.concatenate([np.zeros(self._n_eq), np.full(self._n_in, np.inf)])
         lbx = np.full(self._nx, -np.inf)
         ubx = np.full(self._nx, np.inf)
         lbx[self._ix_z] = self._z_min
@@ -390,16 +455,29 @@ class PoweredDescentGuidance:
         ubx[self._ix_s] = umax
         lbx[self._ix_tf] = c.tf_min_s / self._T
         ubx[self._ix_tf] = c.tf_max_s / self._T
-        lbx[self._ix_r[N]] = ubx[self._ix_r[N]] = 0.0  # touchdown at the target
-        lbx[self._ix_v[N]] = ubx[self._ix_v[N]] = 0.0  # with zero velocity
-        self._lbx0, self._ubx0 = lbx, ubx
+        lbx[self._ix_r[N, 2]] = ubx[self._ix_r[N, 2]] = 0.0  # at the gate height
+        lbx[self._ix_v[N]] = ubx[self._ix_v[N]] = 0.0  # at rest
+        self._problems = {}
+        for name, f, gsl in (
+            ("fuel", -z[N], gs_fuel),
+            ("landing_error", r[0, N] ** 2 + r[1, N] ** 2 - 1e-3 * z[N], gs_err),
+        ):
+            g_in = ca.vertcat(*ineq, *gsl)
+            n_in = g_in.shape[0]
+            solver = ca.nlpsol(f"pdg_{name}", "ipopt", {"x": x, "f": f, "g": ca.vertcat(g_eq, g_in)}, opts)
+            lbg = np.zeros(g_eq.shape[0] + n_in)
+            ubg = np.concatenate([np.zeros(g_eq.shape[0]), np.full(n_in, np.inf)])
+            lo, hi = lbx.copy(), ubx.copy()
+            if name == "fuel":
+                lo[self._ix_r[N]] = hi[self._ix_r[N]] = 0.0  # on the target
+            self._problems[name] = (solver, lo, hi, lbg, ubg)
         self._rho = (rho1, rho2)
 
     # -------------------------------------------------------------------------------- guesses
     def _zem_zev_tgo(self, r_rel: np.ndarray, v: np.ndarray, m: float) -> float:
         """Shortest t_go (0.25 s grid) whose ZEM/ZEV profile stays under 80 % of the maximum acceleration."""
         c = self.config
-        a_max = 0.8 * c.thrust_max_N / m
+        a_max = 0.8 * c.plan_thrust_fraction * c.thrust_max_N / m
         for t_go in np.arange(max(c.tf_min_s, 0.25), c.tf_max_s + 1e-9, 0.25):
             a0, af = zem_zev_acceleration(r_rel, v, c.gravity_N, float(t_go))
             if max(np.linalg.norm(a0), np.linalg.norm(af)) <= a_max:
@@ -469,25 +547,39 @@ class PoweredDescentGuidance:
         return t, r, v, min(m, self.config.m_wet_kg)
 
     def solve(
-        self, t_ns: int, r_BN_N: Sequence[float], v_BN_N: Sequence[float], m_kg: float, *, warm: bool = True
+        self,
+        t_ns: int,
+        r_BN_N: Sequence[float],
+        v_BN_N: Sequence[float],
+        m_kg: float,
+        *,
+        warm: bool = True,
+        problem: str = "fuel",
     ) -> PoweredDescentPlan:
-        """Solve the fuel-optimal landing from the given state (site frame, SI). Raises GuidanceSolveError.
+        """Solve the landing from the given state (site frame, SI). Raises GuidanceSolveError.
 
+        ``problem``: ``"fuel"`` (minimum fuel, on the target) or ``"landing_error"`` (the recovery: rest at
+        the gate height as near the target as reachable; see :meth:`_build_nlp`).
         ``warm`` starts from the current plan shifted to ``t_ns`` when one exists (else a ZEM/ZEV guess).
         Does not change the MPC's current plan (see :meth:`step`).
         """
+        if problem not in self._problems:
+            raise GuidanceInputError(f"problem = {problem!r}: expected one of {sorted(self._problems)}")
+        solver, lbx0, ubx0, lbg, ubg = self._problems[problem]
         t, r, v, m = self._check_state(t_ns, r_BN_N, v_BN_N, m_kg)
         c, N = self.config, self._N
         r_rel = r - self.target_N
-        if m <= c.m_dry_kg:
+        if m <= c.m_dry_kg + c.terminal_propellant_kg:
             raise GuidanceSolveError(
-                f"no propellant left: m_kg={m} <= m_dry_kg={c.m_dry_kg}", "no_propellant"
+                f"no propellant left for a plan: m_kg={m} <= m_dry_kg + terminal reserve = "
+                f"{c.m_dry_kg} + {c.terminal_propellant_kg:.1f}",
+                "no_propellant",
             )
         if warm and self.plan is not None and t < self.plan.t_end_ns:
             x0 = self._shifted_guess(self.plan, t, r_rel, v, m)
         else:
             x0 = self._cold_guess(r_rel, v, m)
-        lbx, ubx = self._lbx0.copy(), self._ubx0.copy()
+        lbx, ubx = lbx0.copy(), ubx0.copy()
         z0 = math.log(m / c.m_wet_kg)
         lbx[self._ix_r[0]] = ubx[self._ix_r[0]] = r_rel / self._L
         lbx[self._ix_v[0]] = ubx[self._ix_v[0]] = v / self._V
@@ -495,19 +587,19 @@ class PoweredDescentGuidance:
         x0 = np.clip(x0, lbx, ubx)
         t_start = time.perf_counter()
         try:
-            sol = self._solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+            sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         except RuntimeError as exc:  # casadi raises on NaN/inf evaluation errors
             raise GuidanceSolveError(
                 f"Ipopt raised for r={r.tolist()}, v={v.tolist()}, m={m}: {exc}", "solver_exception"
             ) from exc
         wall = time.perf_counter() - t_start
-        stats = self._solver.stats()
+        stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", -1))
         xs = np.asarray(sol["x"]).ravel()
         gs = np.asarray(sol["g"]).ravel()
         viol = max(
-            float(np.max(np.maximum(self._lbg - gs, 0.0) + np.maximum(gs - self._ubg, 0.0))),
+            float(np.max(np.maximum(lbg - gs, 0.0) + np.maximum(gs - ubg, 0.0))),
             float(np.max(np.maximum(lbx - xs, 0.0) + np.maximum(xs - ubx, 0.0))),
         )
         if status not in _OK_STATUS or not np.all(np.isfinite(xs)) or viol > c.constraint_tol:
@@ -583,8 +675,10 @@ class PoweredDescentGuidance:
         """MPC step from the navigation estimate: re-solve when due, then the command for ``t_ns``.
 
         ``r_BN_N`` (m), ``v_BN_N`` (m/s) in the site frame, ``m_kg`` the current mass estimate. Never raises
-        :class:`GuidanceSolveError`: a failed solve is counted in ``fallback_count`` / ``fallback_reasons``
-        and the previous plan keeps flying (``source="plan_fallback"``); without any plan the closed-form
+        :class:`GuidanceSolveError`: a failed minimum-fuel solve is counted in ``fallback_count`` /
+        ``fallback_reasons`` and the minimum-landing-error recovery is solved (``source="plan_recovery"``,
+        counted in ``recovery_count``); if that fails too (counted as ``"recovery:<status>"``) the previous
+        plan keeps flying (``source="plan_fallback"``); without any plan the closed-form
         ZEM/ZEV law flies (``"zem_zev"``) and a solve is retried every period. Past the planned touchdown
         the command is the hover thrust (``"touchdown"``).
         """
@@ -600,15 +694,22 @@ class PoweredDescentGuidance:
             self._next_solve_ns = t + c.solve_period_ns
             try:
                 self.plan = plan = self.solve(t, r, v, m, warm=True)
-                self._plan_is_fallback = False
+                self._plan_source = "plan"
                 self._zem_t_end_ns = None
             except GuidanceSolveError as exc:
                 self._count_fallback(exc.status)
-                self._plan_is_fallback = True
+                try:  # the target is out of reach: come to rest at the gate height as near it as possible
+                    self.plan = plan = self.solve(t, r, v, m, warm=True, problem="landing_error")
+                    self._plan_source = "plan_recovery"
+                    self.recovery_count += 1
+                    self._zem_t_end_ns = None
+                except GuidanceSolveError as exc2:
+                    self._count_fallback(f"recovery:{exc2.status}")
+                    self._plan_source = "plan_fallback"
         if plan is not None:
             if t >= plan.t_end_ns:
                 return self._after_plan(t, v, m)
-            source = "plan_fallback" if self._plan_is_fallback else "plan"
+            source = self._plan_source
             a = plan.u_N[plan.interval_at(t)].copy()
             if c.tracking_tgo_floor_s > 0.0:
                 r_p, v_p = plan.state_at(t, c.gravity_N)

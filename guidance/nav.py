@@ -21,6 +21,12 @@ Measurements (each an iterated EKF update, Gauss-Newton on the measurement model
 - Radar altimeter: slant range (m) along the body-fixed unit beam ``beam_B`` from the body origin to the
   ground, flat (a height) or a callable terrain height ``h(x, y)``; the range solves
   ``r_z + rho d_z = h(r_x + rho d_x, r_y + rho d_y)`` (Newton), Jacobian by implicit differentiation.
+  With an onboard map (callable terrain), ``map_sigma_m`` adds the map's height error to the range noise
+  (``sigma_m^2 + (map_sigma_m / cos)^2``), and ``consider_horizontal`` makes the update a Schmidt "consider"
+  update in the horizontal position: the range corrects altitude, velocity, attitude and biases but not
+  x, y, and the horizontal uncertainty enters the innovation covariance instead (``H_xy P_xy H_xy^T``). A
+  range read through a map at a horizontal position kilometres wrong otherwise drags the horizontal
+  estimate along the map's slopes (the terrain is far from linear over the error).
 - MOC landmark fixes: the measured pixel ``(u, v)`` of a landmark whose map position ``r_LN_N`` is known,
   through a pinhole camera (``fx, fy, cx, cy``; camera-to-body rotation ``R_BC``, lever arm ``r_CB_B``),
   with a per-fix 2x2 pixel covariance (from the correlator's PSR).
@@ -165,6 +171,8 @@ class RadarAltimeter:
     gradient_step_m: central-difference step for the terrain gradient of a callable terrain (m).
     max_iterations / tolerance_m: Newton iterations for the ray-terrain intersection.
     min_incidence_cos: the beam must point down with ``-d_z >= min_incidence_cos`` (else no ground return).
+    map_sigma_m: height error of the terrain map (m, >= 0), added along the beam to the range noise.
+    consider_horizontal: Schmidt-consider the horizontal position (see the module docstring).
     """
 
     beam_B: np.ndarray
@@ -174,6 +182,8 @@ class RadarAltimeter:
     max_iterations: int = 20
     tolerance_m: float = 1e-4
     min_incidence_cos: float = 0.1
+    map_sigma_m: float = 0.0
+    consider_horizontal: bool = False
 
     def __post_init__(self) -> None:
         b = as_vector("RadarAltimeter.beam_B", self.beam_B, 3)
@@ -197,6 +207,13 @@ class RadarAltimeter:
                 f"RadarAltimeter.max_iterations must be an int >= 1, got {self.max_iterations!r}"
             )
         object.__setattr__(self, "tolerance_m", positive("RadarAltimeter.tolerance_m", self.tolerance_m))
+        object.__setattr__(
+            self, "map_sigma_m", positive("RadarAltimeter.map_sigma_m", self.map_sigma_m, allow_zero=True)
+        )
+        if not isinstance(self.consider_horizontal, bool):
+            raise GuidanceInputError(
+                f"RadarAltimeter.consider_horizontal must be a bool, got {self.consider_horizontal!r}"
+            )
         object.__setattr__(
             self,
             "min_incidence_cos",
@@ -652,7 +669,22 @@ class NavFilter:
 
         def measure(x: _State) -> tuple[np.ndarray, np.ndarray] | None:
             out = alt.predict(x.r, dcm_NB(x.q))
-            return None if out is None else (np.array([out[0]]), out[1])
+            if out is None:
+                return None
+            H = out[1]
+            if alt.consider_horizontal:
+                H = H.copy()
+                H[0, 0:2] = 0.0
+            return np.array([out[0]]), H
+
+        if alt.map_sigma_m > 0.0 or alt.consider_horizontal:
+            full = alt.predict(self._x.r, dcm_NB(self._x.q))
+            if full is not None:
+                d = dcm_NB(self._x.q) @ alt.beam_B
+                Rm = Rm + (alt.map_sigma_m / max(-float(d[2]), alt.min_incidence_cos)) ** 2
+                if alt.consider_horizontal:
+                    Hxy = full[1][:, 0:2]
+                    Rm = Rm + Hxy @ self._x.P[0:2, 0:2] @ Hxy.T
 
         if replay:
             if ev.decision and ev.decision[0]:

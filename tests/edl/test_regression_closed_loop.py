@@ -2,7 +2,7 @@
 
 Segment flown by every case: the embedded scenario mars-edl-terminal (mars-edl from 2.6 km under the parachute,
 heat-shield separation at 1 s, backshell separation at 2 km, powered descent from ~1.9 km to touchdown,
-~55 s simulated), with the scenario's 3 km initial navigation error ([nav] initial_position_error_m =
+~62 s simulated), with the scenario's 3 km initial navigation error ([nav] initial_position_error_m =
 (2400, -1800, 0) m, truth minus estimate), winds, IMU errors and the planned bank (down to 80 m).
 
 Bars (never loosened): MOC-aided landing error <= 10 m (the Mars 2020 LVS brought 3.2 km to ~5 m, seed
@@ -34,24 +34,29 @@ def bank(terminal):
 def test_imu_only_lands_far_from_the_target(terminal):
     s = run_scenario(terminal, seed=SEED, nav_sensors="imu")
     assert s.landed
-    # the navigation error is 3 km at the start and nothing observes it: >= 100 m (measured 2927 m)
+    # the navigation error is 3 km at the start and nothing observes it: >= 100 m (measured 1670 m: the
+    # divert the wrong estimate asks for is beyond the propellant, so the recovery plan stops short of it)
     assert s.landing_error_m >= 100.0
     assert s.fixes_received == 0
 
 
 def test_moc_aided_lands_within_10_m(terminal, bank):
     s = run_scenario(terminal, seed=SEED, nav_sensors="imu+alt+moc", bank=bank)
-    # measured: 2.57 m, 135 fixes used, MOC lock 53.9 % of frames (touchdown 11.8 m/s: see docs/sim.md)
+    # measured: 0.92 m, touchdown 0.76 m/s, 179 fixes used, MOC lock 32.9 % of frames, 284 kg of propellant
     assert s.landed and s.landing_error_m <= 10.0
     assert s.fixes_used > 0
+    # soft: the terminal descent meets the ground at 0.75 m/s; 1.5 m/s is a legged lander's design limit
+    # class (before the propellant-depletion and onboard-map fixes this run touched down at 11.8 m/s)
+    assert s.touchdown_speed_mps <= 1.5
 
 
 @pytest.mark.slow
 def test_bus_off_200_ms_in_powered_descent_still_lands_within_20_m(terminal, bank):
     faults = {"link": {"faults": {"bus_off_windows": [[20_000_000_000, 200_000_000]]}}}
     s = run_scenario(terminal, seed=SEED, overrides=faults, nav_sensors="imu+alt+moc", bank=bank)
-    # measured: 2.53 m (the bus-off at 20-20.2 s costs ~2 frames of fixes; touchdown 11.8 m/s, docs/sim.md)
+    # the bus-off at 20-20.2 s costs ~2 frames of fixes (measured: see docs/sim.md)
     assert s.landed and s.landing_error_m <= 20.0
+    assert s.touchdown_speed_mps <= 1.5
 
 
 def test_same_scenario_and_seed_give_identical_telemetry(terminal, bank, tmp_path):

@@ -173,6 +173,38 @@ def test_engines_accelerate_the_lander_as_f_over_m():
     np.testing.assert_allclose(world.thrust_n, sc.vehicle.engine_max_thrust_n)
 
 
+def test_set_lander_mass_matches_a_world_compiled_with_that_mass():
+    # Propellant depletion: a world whose lander mass is lowered at run time must accelerate exactly like
+    # one compiled with that mass and the inertia scaled alike (MuJoCo's qacc to rounding), under thrust
+    # and differential throttles (a torque), spinning. Regression: MuJoCo >= 3 takes the free joint's
+    # translational mass from dof_M0, so changing body_mass alone left F/m at the compiled mass.
+    sc = _space()
+    inertia = np.array(sc.vehicle.lander_inertia_kgm2, dtype=float)
+    light = sc.with_overrides(
+        vehicle={"lander_mass_kg": 2000.0, "lander_inertia_kgm2": (inertia * 2000.0 / 2400.0).tolist()}
+    )
+    assert sc.vehicle.lander_mass_kg == 2400.0
+    worlds = []
+    for scen in (sc, light):
+        w = World(scen)
+        w.separate_heatshield()
+        w.separate_backshell()
+        worlds.append(w)
+    heavy, ref = worlds
+    heavy.set_lander_mass(2000.0)
+    for w in (heavy, ref):
+        w.data.qvel[w.aero["vehicle"][2] + 3 : w.aero["vehicle"][2] + 6] = [0.2, -0.1, 1.5]
+        w.set_thrust(np.linspace(0.3, 0.9, 8))
+        mujoco.mj_forward(w.model, w.data)
+    np.testing.assert_allclose(heavy.data.qacc, ref.data.qacc, rtol=1e-12, atol=1e-12)
+    assert heavy.mass_kg["vehicle"] == 2000.0
+    np.testing.assert_allclose(heavy.lander_inertia_B, ref.lander_inertia_B)
+    with pytest.raises(ValueError, match=r"expected a mass in \(0, 2400"):
+        heavy.set_lander_mass(2500.0)
+    with pytest.raises(ValueError, match="set_lander_mass"):
+        heavy.set_lander_mass(float("nan"))
+
+
 def test_set_thrust_validates():
     world = World(load_scenario("mars-edl"))
     with pytest.raises(ValueError, match=r"shape \(3,\).*\(8,\)"):

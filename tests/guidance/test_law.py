@@ -173,6 +173,70 @@ def test_mpc_with_disturbances_lands_within_bounds():
     assert np.linalg.norm(v_ol) > 2 * np.linalg.norm(v)
 
 
+def test_plan_thrust_margin_is_left_to_the_tracking_loop():
+    # The plan's upper thrust bound is plan_thrust_fraction x the maximum; the commands (plan + tracking
+    # feedback) may use the rest. With engines 2 % weak (an unmodelled shortfall) the 90 % plan still lands
+    # within the brief's 1 m / 0.1 m/s, its plans never exceed 90 %, and the feedback commands above 90 %.
+    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, plan_thrust_fraction=0.9))
+    plans = []
+    solve = law.solve
+
+    def spy(*a, **k):
+        p = solve(*a, **k)
+        plans.append(p)
+        return p
+
+    law.solve = spy
+    _, r, v, _, cmds = fly_point_mass(
+        law, (1500.0, 500.0, 2000.0), (-75.0, 0.0, -100.0), 1905.0, thrust_error=-0.02
+    )
+    t_max = VEHICLE["thrust_max_N"]
+    plan_max = max(float(np.max(np.linalg.norm(p.thrust_N, axis=1))) for p in plans)
+    cmd_max = max(float(np.linalg.norm(c.thrust_N)) for c in cmds)
+    print(
+        f"2 % weak engines, 90 % plan: |dr| {np.linalg.norm(r):.3f} m, |dv| {np.linalg.norm(v):.3f} m/s, "
+        f"plan max {plan_max / t_max:.3f}, command max {cmd_max / t_max:.3f} of the maximum; "
+        f"{len(plans)} plans, {law.fallback_count} failed minimum-fuel solves {law.fallback_reasons}"
+    )
+    assert np.linalg.norm(r) <= 1.0 and np.linalg.norm(v) <= 0.1
+    assert plan_max <= 0.9 * t_max * (1 + 1e-4)  # the bound holds at each interval's start mass
+    assert 0.91 * t_max < cmd_max <= t_max * (1 + 1e-9)
+
+
+def test_recovery_comes_to_rest_as_near_the_target_as_the_propellant_allows():
+    # A 15 km divert from 1.5 km is beyond 400 kg of propellant: the minimum-fuel problem fails and the
+    # minimum-landing-error recovery (Blackmore et al. 2010) ends at rest at the gate height, short of the
+    # target. Independent checks: (1) it spends the propellant down to the dry mass (a reachable boundary
+    # point uses it all), (2) the minimum-fuel problem aimed at that end point is feasible, with the same
+    # fuel to 0.5 %, and (3) closed loop, the MPC flies the recovery plans and stops there, at rest.
+    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+    r0, v0 = (15000.0, 0.0, 1500.0), (-20.0, 0.0, -60.0)
+    with pytest.raises(GuidanceSolveError):
+        law.solve(0, r0, v0, 1905.0, warm=False)
+    rec = law.solve(0, r0, v0, 1905.0, warm=False, problem="landing_error")
+    end = rec.r_N[-1]
+    print(
+        f"recovery: ends {end.round(1).tolist()} m, {np.linalg.norm(end[:2]):.0f} m short, fuel {rec.fuel_kg:.1f} kg, "
+        f"tf {rec.tf_s:.1f} s"
+    )
+    assert 1000.0 < np.linalg.norm(end[:2]) < 15000.0
+    assert abs(end[2]) < 1e-6 and np.allclose(rec.v_N[-1], 0.0, atol=1e-6)
+    assert rec.m_kg[-1] == pytest.approx(VEHICLE["m_dry_kg"], abs=0.5)
+    shifted = PoweredDescentGuidance(GuidanceConfig(**VEHICLE), target_N=end)
+    to_end = shifted.solve(0, r0, v0, 1905.0, warm=False)
+    assert to_end.fuel_kg == pytest.approx(rec.fuel_kg, rel=5e-3)
+    mpc = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+    _, r, v, _m, cmds = fly_point_mass(mpc, r0, v0, 1905.0)
+    print(
+        f"closed loop: stops at {r.round(1).tolist()}, |v| {np.linalg.norm(v):.3f} m/s, {mpc.recovery_count} recovery plans"
+    )
+    assert mpc.recovery_count > 0 and "plan_recovery" in {c.source for c in cmds}
+    assert np.linalg.norm(v) <= 0.1 and abs(r[2]) <= 1.0
+    assert np.linalg.norm(r[:2] - end[:2]) <= 0.05 * np.linalg.norm(end[:2])
+    with pytest.raises(GuidanceInputError, match="problem"):
+        law.solve(0, r0, v0, 1905.0, problem="fastest")
+
+
 def test_zem_zev_profile_lands_open_loop():
     # The energy-optimal profile is linear in time between a0 and af; integrated (RK4, exact for a
     # polynomial of degree 2) it must null position and velocity at t_go to rounding.
@@ -201,16 +265,19 @@ def test_fallback_without_a_plan_is_counted_and_flies_zem_zev():
     with pytest.raises(GuidanceSolveError) as info:
         law.solve(0, (1500.0, 500.0, 2000.0), (-75.0, 0.0, -100.0), 1905.0)
     assert info.value.status != "Solve_Succeeded"
+    # no recovery either: stopping at all needs more than 10 s
     cmd = law.step(0, (1500.0, 500.0, 2000.0), (-75.0, 0.0, -100.0), 1905.0)
-    assert cmd.source == "zem_zev" and law.fallback_count == 1 and law.plan is None
-    assert sum(law.fallback_reasons.values()) == 1
+    assert cmd.source == "zem_zev" and law.fallback_count == 2 and law.plan is None
+    assert law.recovery_count == 0
+    assert sum(law.fallback_reasons.values()) == 2
+    assert sum(v for k, v in law.fallback_reasons.items() if k.startswith("recovery:")) == 1
     n = np.linalg.norm(cmd.thrust_N)
     assert VEHICLE["thrust_min_N"] - 1e-9 <= n <= VEHICLE["thrust_max_N"] + 1e-9
     # the next step within the period does not retry; the one after the period does (and is counted)
     law.step(500_000_000, (1490.0, 500.0, 1950.0), (-75.0, 0.0, -100.0), 1900.0)
-    assert law.fallback_count == 1
-    law.step(1_000_000_000, (1480.0, 500.0, 1900.0), (-75.0, 0.0, -100.0), 1895.0)
     assert law.fallback_count == 2
+    law.step(1_000_000_000, (1480.0, 500.0, 1900.0), (-75.0, 0.0, -100.0), 1895.0)
+    assert law.fallback_count == 4
 
 
 def test_fallback_to_previous_plan_on_iteration_limit():
@@ -220,13 +287,16 @@ def test_fallback_to_previous_plan_on_iteration_limit():
     plan = law.plan
     # cripple the solver (one iteration cannot converge) to force a failed re-solve at t = 1 s
     crippled = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, ipopt_max_iter=1))
-    law._solver = crippled._solver  # same problem shape, iteration limit 1
+    law._problems = crippled._problems  # same problem shapes, iteration limit 1 (both problems)
     r1, v1 = plan.state_at(1_000_000_000, law.config.gravity_N)
     assert plan.dt_s > 1.0  # t = 1 s lies in interval 0, where m(t) = m0 exp(-sigma_0 t / ve)
     m1 = float(plan.m_kg[0] * np.exp(-plan.sigma[0] * 1.0 / VE))
     cmd = law.step(1_000_000_000, r1, v1, m1)
     assert cmd.source == "plan_fallback"
-    assert law.fallback_reasons == {"Maximum_Iterations_Exceeded": 1}
+    assert law.fallback_reasons == {
+        "Maximum_Iterations_Exceeded": 1,
+        "recovery:Maximum_Iterations_Exceeded": 1,
+    }
     assert law.plan is plan  # the previous plan keeps flying
     k = plan.interval_at(1_000_000_000)
     # on the planned state the tracking correction is zero: the command is the plan's acceleration
@@ -294,6 +364,10 @@ def test_terminal_descent_makes_touchdown_speed_independent_of_altitude_error(bi
 
 
 def test_terminal_config_validated():
+    with pytest.raises(GuidanceInputError, match="plan_thrust_fraction"):
+        GuidanceConfig(**VEHICLE, plan_thrust_fraction=0.3)  # 0.3 x max is below the 0.375 x max minimum
+    with pytest.raises(GuidanceInputError, match="plan_thrust_fraction"):
+        GuidanceConfig(**VEHICLE, plan_thrust_fraction=1.2)
     with pytest.raises(GuidanceInputError, match="terminal_rate_mps"):
         GuidanceConfig(**VEHICLE, terminal_height_m=20.0, terminal_rate_mps=0.0)
     law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, terminal_height_m=20.0), target_N=(5.0, 0.0, 1.0))
