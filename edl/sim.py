@@ -174,6 +174,8 @@ class LinkSettings(_Table):
     faults: dict[str, Any] = Field(default_factory=dict)
     """edl.link.FaultConfig fields (times in ns), e.g. ``bus_off_windows = [[30_000_000_000, 200_000_000]]``."""
     max_fix_age_ms: float = Field(50.0, gt=0)
+    predict_pixels: bool = True
+    """The MOC predicts landmark pixels from the hint's position estimate (gating, scheduling); False = blind."""
     moc_filter_rate_hz: float = Field(1000.0, gt=0)
     """Filter correlations per second of the MOC device (seed: 1000); budget = rate / moc_rate_hz per frame."""
 
@@ -456,16 +458,38 @@ class MocProcessor:
     Args:
         device: ``correlator.device.MocDevice``.
         R_BC: flight camera axes in the body frame (MuJoCo convention), for the hint's image rotation.
-        site_height_m: ground height of the site (the hint's altitude is above the site).
+        intrinsics / r_CB_B / site_height_m: the flight camera's pinhole and lever arm and the site's ground
+            height; with them the MOC predicts every landmark's pixel from the hint's position estimate
+            (``NavHint.predicted_px``): the scheduler drops filters whose landmark is predicted outside the
+            frame, and the tracker gates peaks around the prediction with
+            ``sigma_px = hypot(pos_sigma / gsd, attitude_sigma_rad * f, 1 px)`` (``gsd = altitude / f``).
+            Without a position estimate (``pos_sigma`` unknown) or with ``sigma_px > blind_sigma_px`` the
+            search is blind (no prediction), as before a first fix.
 
     Landmark ids on the link are indices into ``device.bank.landmark_ids`` (unique, bank order);
     (dx, dy) is the pixel minus the landmark's reference pixel (``ref_px`` of its first filter).
     """
 
-    def __init__(self, device, R_BC: np.ndarray) -> None:
+    def __init__(
+        self,
+        device,
+        R_BC: np.ndarray,
+        *,
+        intrinsics=None,
+        r_CB_B=None,
+        site_height_m: float = 0.0,
+        attitude_sigma_rad: float = 2e-3,
+        blind_sigma_px: float = 128.0,
+    ) -> None:
         from correlator.tracker import TrackState
 
         self.device = device
+        self.intrinsics = intrinsics
+        self.r_CB_B = np.zeros(3) if r_CB_B is None else np.asarray(r_CB_B, dtype=np.float64)
+        self.site_height_m = float(site_height_m)
+        self.attitude_sigma_rad = float(attitude_sigma_rad)
+        self.blind_sigma_px = float(blind_sigma_px)
+        self.predictions = 0  # frames processed with pixel predictions (the rest blind)
         self._lock = TrackState.LOCK
         self.R_BC = np.asarray(R_BC, dtype=np.float64)
         bank = device.bank
@@ -496,8 +520,29 @@ class MocProcessor:
         h = self.hint
         if h is None or not h.altitude_m > 0:
             return []
-        R_NC = quat_to_mat(np.asarray(h.q_BN, dtype=np.float64)) @ self.R_BC
-        hint = NavHint(int(t_exposure_ns), float(h.altitude_m), scene_rotation_deg(R_NC))
+        R_NB = quat_to_mat(np.asarray(h.q_BN, dtype=np.float64))
+        R_NC = R_NB @ self.R_BC
+        pred, sigma_px = None, 10.0
+        sig_m = float(getattr(h, "pos_sigma_m", math.inf))
+        if self.intrinsics is not None and math.isfinite(sig_m):
+            from edl.bank_plan import project
+
+            f = self.intrinsics.f_px
+            sigma_px = math.hypot(sig_m * f / float(h.altitude_m), self.attitude_sigma_rad * f, 1.0)
+            if sigma_px <= self.blind_sigma_px:
+                r_BN = np.array([h.east_m, h.north_m, self.site_height_m + float(h.altitude_m)])
+                pts = np.array([self.r_LN_N[lid] for lid in self.landmarks], dtype=np.float64)
+                uv = project(pts, self.intrinsics, r_BN + R_NB @ self.r_CB_B, R_NC)
+                pred = {lid: (float(p[0]), float(p[1])) for lid, p in zip(self.landmarks, uv, strict=True)
+                        if np.all(np.isfinite(p))}  # fmt: skip
+                self.predictions += 1
+        hint = NavHint(
+            int(t_exposure_ns),
+            float(h.altitude_m),
+            scene_rotation_deg(R_NC),
+            predicted_px=pred,
+            sigma_px=sigma_px,
+        )
         res = self.device.process(image, hint)
         self.results.append((int(t_exposure_ns), res, self.active_filters()))
         out = []
@@ -752,7 +797,14 @@ class Simulation:
                     use_coded=True,
                 ),
             )
-            self.processor = MocProcessor(device, R_BCm)
+            self.processor = MocProcessor(
+                device,
+                R_BCm,
+                intrinsics=self.intrinsics if self.link_cfg.predict_pixels else None,
+                r_CB_B=r_CB_B,
+                site_height_m=float(self.target_N[2]),
+                attitude_sigma_rad=self.nav_cfg.initial_attitude_sigma_rad,
+            )
             self.clock = SimClock(0)
             channel = f"moc-sim-{next(_CHANNELS)}-{id(self)}"
             cfg = LinkBusConfig()
@@ -932,7 +984,13 @@ class Simulation:
                         alt = float(est.r_BN_N[2] - self.target_N[2] + 0.0)
                         q = est.q_BN / np.linalg.norm(est.q_BN)
                         if alt > 0:
-                            self.gnc.send_state_hint(min(alt, 199_999.0), q, est.t_ns)
+                            sig = math.sqrt(max(est.P[0, 0], est.P[1, 1]))
+                            east, north = float(est.r_BN_N[0]), float(est.r_BN_N[1])
+                            if max(abs(east), abs(north)) > 999_999.0:  # beyond the DBC's range: unknown
+                                east, north, sig = 0.0, 0.0, math.inf
+                            self.gnc.send_state_hint(
+                                min(alt, 199_999.0), q, est.t_ns, east_m=east, north_m=north, pos_sigma_m=sig
+                            )
                     rec.state(t, w, est, self.seq.phase.value, throttles, cmd)
                     tm["nav"] += pc() - c0
                 # ---- camera / MOC frame

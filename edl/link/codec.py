@@ -130,12 +130,41 @@ class CommandFrame:
 
 @dataclass(frozen=True, slots=True)
 class StateHintFrame:
-    """Content of ``GNC_STATE_HINT``: altitude above the site [m], attitude ``q_BN`` (scalar first), time."""
+    """Content of ``GNC_STATE_HINT``: altitude above the site [m], attitude ``q_BN`` (scalar first), time,
+    estimated horizontal position in the site frame [m] and its 1-σ uncertainty [m] (``inf`` = unknown; on
+    the wire a log-scale code, :func:`encode_sigma`)."""
 
     seq: int
     altitude_m: float
     q_BN: tuple[float, float, float, float]
     t_state_ns: int
+    east_m: float = 0.0
+    north_m: float = 0.0
+    pos_sigma_m: float = math.inf
+
+
+SIGMA_CODE_UNKNOWN = 255
+_SIGMA_BASE_M = 0.05
+
+
+def encode_sigma(sigma_m: float) -> int:
+    """``pos_sigma_code`` of a 1-σ position uncertainty (m): ``round(16 log2(sigma / 0.05 m))`` clipped to
+    [0, 254], rounded up so the MOC never sees a tighter sigma than navigation's by more than half a step;
+    ``inf`` (or anything above 2.9 km) is 255 = unknown. Negative or NaN raises LinkError."""
+    s = float(sigma_m)
+    if not s >= 0.0:
+        raise LinkError(f"GNC_STATE_HINT.pos_sigma_m={sigma_m!r}: expected a sigma >= 0 m or inf (unknown)")
+    if s <= _SIGMA_BASE_M:
+        return 0
+    if math.isinf(s):
+        return SIGMA_CODE_UNKNOWN
+    code = math.ceil(16.0 * math.log2(s / _SIGMA_BASE_M) - 1e-9)
+    return SIGMA_CODE_UNKNOWN if code >= SIGMA_CODE_UNKNOWN else code
+
+
+def decode_sigma(code: int) -> float:
+    """The 1-σ position uncertainty (m) of a ``pos_sigma_code``; 255 -> inf (unknown)."""
+    return math.inf if code >= SIGMA_CODE_UNKNOWN else _SIGMA_BASE_M * 2.0 ** (code / 16.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,11 +191,17 @@ _FIELDS: dict[str, dict[str, str]] = {
     "MOC_FIX": {f: f for f in FixFrame.__slots__},
     "MOC_CMD": {f: f for f in CommandFrame.__slots__},
     "MOC_STATUS": {f: f for f in StatusFrame.__slots__},
-    "GNC_STATE_HINT": {"seq": "seq", "altitude_m": "altitude_m", "t_state_ns": "t_state_ns"},
+    "GNC_STATE_HINT": {
+        "seq": "seq",
+        "altitude_m": "altitude_m",
+        "t_state_ns": "t_state_ns",
+        "east_m": "east_m",
+        "north_m": "north_m",
+    },
 }
 _RESERVED: dict[str, tuple[str, ...]] = {
     "MOC_CMD": ("reserved_a", "reserved_b"),
-    "GNC_STATE_HINT": ("reserved",),
+    "GNC_STATE_HINT": (),
     "MOC_FIX": (),
     "MOC_STATUS": (),
 }
@@ -340,6 +375,7 @@ class LinkCodec:
                 raise LinkError(f"GNC_STATE_HINT.q_BN={frame.q_BN!r}: expected 4 components (w, x, y, z)")
             for sig, q in zip(_QUAT, frame.q_BN, strict=True):
                 raw[sig] = self._raw(name, sig, float(q))
+            raw["pos_sigma_code"] = encode_sigma(frame.pos_sigma_m)
         out = self._pack(name, raw)
         out.timestamp = timestamp_s
         return out
@@ -427,6 +463,9 @@ class LinkCodec:
             altitude_m=raw["altitude_m"] * specs["altitude_m"].scale,
             q_BN=q,
             t_state_ns=raw["t_state_ns"],
+            east_m=raw["east_m"] * specs["east_m"].scale,
+            north_m=raw["north_m"] * specs["north_m"].scale,
+            pos_sigma_m=decode_sigma(raw["pos_sigma_code"]),
         )
 
 

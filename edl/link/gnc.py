@@ -29,6 +29,7 @@ from an ASC or BLF log bit-identical to the live run. ``rx_time="clock"`` uses t
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter, OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -439,15 +440,33 @@ class GncAdapter:
             CommandFrame(self._cmd_seq, Mode(mode), bank, filter_first, filter_count, psr_threshold)
         )
 
-    def send_state_hint(self, altitude_m: float, q_BN, t_state_ns: int) -> bool:
-        """Send GNC_STATE_HINT (altitude above the site [m], q_BN scalar first, time of validity [ns])."""
+    def send_state_hint(
+        self,
+        altitude_m: float,
+        q_BN,
+        t_state_ns: int,
+        *,
+        east_m: float = 0.0,
+        north_m: float = 0.0,
+        pos_sigma_m: float = math.inf,
+    ) -> bool:
+        """Send GNC_STATE_HINT (altitude above the site [m], q_BN scalar first, time of validity [ns],
+        estimated horizontal site-frame position [m] and its 1-σ [m]; ``inf`` = unknown)."""
         q = tuple(float(c) for c in q_BN)
         norm = sum(c * c for c in q) ** 0.5
         if len(q) != 4 or not abs(norm - 1.0) <= 1e-6:
             raise LinkError(
                 f"send_state_hint q_BN={q_BN!r}: expected a unit quaternion (w, x, y, z), |q| = {norm:g}"
             )
-        frame = StateHintFrame(self._hint_seq, float(altitude_m), q, t_state_ns)
+        frame = StateHintFrame(
+            self._hint_seq,
+            float(altitude_m),
+            q,
+            t_state_ns,
+            float(east_m),
+            float(north_m),
+            float(pos_sigma_m),
+        )
         self._hint_seq = (self._hint_seq + 1) & 0xFF
         return self._send(frame)
 

@@ -109,6 +109,10 @@ def _frame_with(msg_name: str, sig: str, value):
             q[(i + 1) % 4] = math.sqrt(max(0.0, 1.0 - value * value))
             return StateHintFrame(seq=0, altitude_m=10.0, q_BN=tuple(q), t_state_ns=0)
         kw = dict(seq=0, altitude_m=10.0, q_BN=tuple(q), t_state_ns=0)
+        if sig == "pos_sigma_code":
+            from edl.link.codec import decode_sigma
+
+            sig, value = "pos_sigma_m", decode_sigma(int(value))
         kw[sig] = value
         return StateHintFrame(**kw)
     cls = FRAME_TYPES[msg_name]
@@ -124,6 +128,10 @@ def _frame_with(msg_name: str, sig: str, value):
 
 
 def _get(frame, sig: str):
+    if sig == "pos_sigma_code":  # the log-scale code of pos_sigma_m
+        from edl.link.codec import encode_sigma
+
+        return encode_sigma(frame.pos_sigma_m)
     if sig.startswith("q_BN_"):
         return frame.q_BN["wxyz".index(sig[-1])]
     return getattr(frame, sig)
@@ -208,8 +216,11 @@ def test_decode_reasons():
     d = bytearray(good.data)
     d[6], d[7] = 0xFF, 0xFF
     cases.append((_corrupt(good, data=_resign(ID_MOC_FIX, d)), RejectReason.OUT_OF_RANGE))
-    # a fix put on GNC_STATE_HINT's identifier (same 24-byte length): caught because the CRC covers the id
-    cases.append((_corrupt(good, arbitration_id=0x140), RejectReason.CRC))
+    # a hint payload whose CRC was computed for MOC_FIX's identifier: caught because the CRC covers the id
+    hint32 = CODEC.encode(StateHintFrame(0, 100.0, (1.0, 0.0, 0.0, 0.0), 0))
+    cases.append((_corrupt(hint32, data=_resign(ID_MOC_FIX, bytearray(hint32.data))), RejectReason.CRC))
+    # a fix (24 bytes) on GNC_STATE_HINT's identifier (32 bytes): malformed length
+    cases.append((_corrupt(good, arbitration_id=0x140), RejectReason.MALFORMED))
     # right CRC, reserved nibble of MOC_CMD set -> reserved_bits
     cmd = CODEC.encode(CommandFrame(1, Mode.TRACK, 0, 0, 0, 5.0))
     d = bytearray(cmd.data)
@@ -291,3 +302,29 @@ def test_fuzz_random_frames_into_gnc_decoder():
     assert s.internal_errors == 0
     for m in gnc.measurements:
         assert (m.seq, m.landmark_id, m.t_exposure_ns) in intact
+
+
+def test_state_hint_position_and_log_sigma_round_trip():
+    # position at the DBC's 0.01 m; sigma through the log code: never decoded tighter than sent, at most one
+    # 4.4 % step looser (2^(1/16)); inf and > 2.9 km are "unknown"; a negative sigma is refused
+    from edl.link.codec import decode_sigma, encode_sigma
+
+    for sigma in (0.0, 0.05, 0.3, 1.0, 7.5, 120.0, 2000.0):
+        f = StateHintFrame(
+            3, 1234.5, (1.0, 0.0, 0.0, 0.0), 7, east_m=-1503.27, north_m=820.01, pos_sigma_m=sigma
+        )
+        got = CODEC.decode(CODEC.encode(f))
+        assert abs(got.east_m + 1503.27) <= 0.005 and abs(got.north_m - 820.01) <= 0.005
+        assert (
+            max(sigma, 0.05) * (1 - 1e-9) <= got.pos_sigma_m <= max(sigma, 0.05) * 2 ** (1 / 16) * (1 + 1e-9)
+        )
+    assert (
+        CODEC.decode(CODEC.encode(StateHintFrame(0, 10.0, (1.0, 0.0, 0.0, 0.0), 0))).pos_sigma_m == math.inf
+    )
+    assert encode_sigma(5000.0) == 255 and decode_sigma(255) == math.inf
+    with pytest.raises(LinkError, match="pos_sigma_m"):
+        encode_sigma(-1.0)
+    with pytest.raises(LinkError, match="pos_sigma_m"):
+        encode_sigma(float("nan"))
+    with pytest.raises(LinkError, match="east_m"):
+        CODEC.encode(StateHintFrame(0, 10.0, (1.0, 0.0, 0.0, 0.0), 0, east_m=2.0e6))
