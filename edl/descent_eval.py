@@ -12,8 +12,12 @@ every camera tick is
    shot, read and dark noise, 8-bit ADC);
 2. given a navigation hint: altitude and image rotation (:func:`edl.bank_plan.scene_rotation_deg`) from
    truth plus nominal knowledge errors (1-σ ``altimeter_sigma_frac`` of the altitude and
-   ``attitude_sigma_deg``, drawn per frame from ``scenario.rng("descent_eval")``), and **no pixel
-   predictions** (``predicted_px=None``): acquisition is blind, tracking uses the tracker's own predictions;
+   ``attitude_sigma_deg``, drawn per frame from ``scenario.rng("descent_eval")``), and, by default, **no
+   pixel predictions** (``predicted_px=None``): acquisition is blind, tracking uses the tracker's own
+   predictions. With ``position_sigma_m`` set, navigation also predicts every landmark's pixel (as the
+   closed loop's MOC does from the GN&C hint): the landmark projected with the true pose displaced by a
+   horizontal position error drawn per frame (1-σ ``position_sigma_m``), with the gate
+   ``sigma_px = hypot(position_sigma_m f / h, attitude_sigma f, 1 px)``;
 3. scheduled (:class:`correlator.schedule.FilterScheduler`, budget ``moc_filter_rate_hz / camera_rate_hz``),
    correlated (:func:`correlator.match` on the SLM-coded filters, ideal correlator, top-2 peaks per filter)
    and tracked (:class:`correlator.tracker.Tracker`).
@@ -48,6 +52,7 @@ class EvalConfig:
     moc_filter_rate_hz: float = 1000.0
     altimeter_sigma_frac: float = 0.01
     attitude_sigma_deg: float = 1.0
+    position_sigma_m: float | None = None
     top_k: int = 2
     max_frames: int | None = None
     start_altitude_m: float | None = None
@@ -148,11 +153,24 @@ def run_descent(
             x = sensor.apply(
                 torch.from_numpy(frame.gray)[None], generator=tgen, spin_rate_rad_s=float(omega[2])
             )[0]
+            alt_hint = h * (1.0 + cfg.altimeter_sigma_frac * float(rng.standard_normal()))
+            rot_hint = scene_rotation_deg(R) + cfg.attitude_sigma_deg * float(rng.standard_normal())
+            pred, sig_px = None, 10.0
+            if cfg.position_sigma_m is not None:
+                dr = np.zeros(3)
+                dr[:2] = cfg.position_sigma_m * rng.standard_normal(2)
+                from edl.bank_plan import project
+
+                uv_nav = project(P, intr, r + dr, R)
+                pred = {k: (float(uv_nav[i, 0]), float(uv_nav[i, 1])) for i, k in enumerate(ids)
+                        if np.all(np.isfinite(uv_nav[i]))}  # fmt: skip
+                sig_px = math.hypot(
+                    cfg.position_sigma_m * intr.f_px / h,
+                    math.radians(cfg.attitude_sigma_deg) * intr.f_px,
+                    1.0,
+                )
             hint = NavHint(
-                t_ns=t_ns,
-                altitude_m=h * (1.0 + cfg.altimeter_sigma_frac * float(rng.standard_normal())),
-                rotation_deg=scene_rotation_deg(R) + cfg.attitude_sigma_deg * float(rng.standard_normal()),
-                predicted_px=None,
+                t_ns=t_ns, altitude_m=alt_hint, rotation_deg=rot_hint, predicted_px=pred, sigma_px=sig_px
             )
             s = tracker.schedule(sched, hint)
             used.update(s.indices)

@@ -24,8 +24,11 @@ navigation-in-the-loop controller. Law (SI):
 - reference descent speed ``v_ref(h) = min(v_max, sqrt(v_td^2 + 2 a_ref max(h - h_c, 0)))`` with
   ``h`` the footpad height above ground, ``a_ref = 0.5 * (T_max / m - g)`` (half the available braking
   deceleration), ``h_c = 2 * v_td * time_constant_s / 8`` a short constant-speed final segment;
-- commanded acceleration ``a = [-k_h v_e, -k_h v_n, g + k_v (-v_ref - v_u) + a_ff]`` with
-  ``k_h = 0.3 / s`` (horizontal velocity nulling), ``k_v = velocity_gain_per_s``, feed-forward ``a_ff`` =
+- commanded acceleration ``a = [k_p e_e - k_h v_e, k_p e_n - k_h v_n, g + k_v (-v_ref - v_u) + a_ff]`` with
+  ``k_h = 0.3 / s`` (horizontal velocity damping), ``k_p = k_h^2 / 4`` (critically damped steering onto the
+  target ``[guidance] target_east_m / target_north_m``, ``e`` = target minus position; so the nominal
+  trajectory the filter bank is planned on ends over the target, like the guided flight),
+  ``k_v = velocity_gain_per_s``, feed-forward ``a_ff`` =
   the reference's own deceleration ``a_ref`` above ``h_c``; its direction is limited to 20 deg from vertical;
 - thrust magnitude ``T = m (a . z_B)`` split equally over the 8 engines, plus a differential part for the
   attitude torque ``tau = I (w_n^2 e - 2 zeta w_n omega_B)`` (x, y only; e = z_B x a_hat in B), allocated by
@@ -159,6 +162,8 @@ class TruthDescentController:
         self._x, self._y = pos[:, 0], pos[:, 1]
         self._sx, self._sy = float(self._x @ self._x), float(self._y @ self._y)
         self.inertia = world.lander_inertia_B
+        gd = world.scenario.guidance or {}
+        self.target_xy = np.array([float(gd.get("target_east_m", 0.0)), float(gd.get("target_north_m", 0.0))])
 
     def v_ref(self, h: float) -> float:
         """Reference descent speed (positive down) at footpad height h above ground, m/s."""
@@ -174,12 +179,14 @@ class TruthDescentController:
         g = w.gravity
         h = w.altitude - FOOTPAD_DEPTH_M
         v = w.v_BN_N
+        r = w.r_BN_N
+        k_p = 0.25 * self.K_HORIZONTAL**2
         vref = self.v_ref(h)
         a_ff = self.a_ref if (h > self.h_c and vref < c.max_descent_speed_mps) else 0.0
         a = np.array(
             [
-                -self.K_HORIZONTAL * v[0],
-                -self.K_HORIZONTAL * v[1],
+                k_p * (self.target_xy[0] - r[0]) - self.K_HORIZONTAL * v[0],
+                k_p * (self.target_xy[1] - r[1]) - self.K_HORIZONTAL * v[1],
                 g + c.velocity_gain_per_s * (-vref - v[2]) + a_ff,
             ]
         )

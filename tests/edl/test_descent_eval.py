@@ -89,3 +89,28 @@ def test_figures_are_written(descent):
     assert [p.name for p in paths] == ["descent_strip.png", "psr_error_vs_altitude.png"]
     assert all(p.stat().st_size > 5000 for p in paths)
     assert "lock held" in de.format_summary(s)
+
+
+@pytest.fixture(scope="module")
+def nav_aided(descent):
+    """The same descent with navigation's pixel predictions (3 m horizontal 1-σ, as after the first fixes)."""
+    from edl import descent_eval as de
+
+    sc, _plan, bank, _res, _s, _ = descent
+    levels = __import__("edl.bank_plan", fromlist=["terrain_levels"]).terrain_levels(sc)
+    res = de.run_descent(sc, levels, bank, config=de.EvalConfig(start_altitude_m=H_HI, position_sigma_m=3.0))
+    return res, de.summarize(res)
+
+
+def test_nav_aided_tracking_meets_the_bars(nav_aided):
+    # the issue's bars with navigation's pixel predictions in the hint (the closed loop's MOC gets them
+    # from GNC_STATE_HINT): the gate removes the far false peaks that break the blind case above
+    _res, s = nav_aided
+    n = s["frames"]
+    print(f"nav-aided: lock {s['lock_fraction']:.3f} of {n} frames, median {s['err_med_px']:.3f} px, "
+          f"p95 {s['err_p95_px']:.3f} px, gaps {s['gaps']}")  # fmt: skip
+    assert n >= 15
+    assert s["lock_fraction"] >= (n - 2) / n
+    assert s["gaps"] == []
+    assert s["err_med_px"] <= 0.5
+    assert s["err_p95_px"] <= 2.0

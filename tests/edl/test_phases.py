@@ -55,6 +55,9 @@ def test_event_sequence_and_msl_anchors(mars_edl_flight):
     # Scenario design, not physics: the start offset (-10.06 km E, -0.39 km N) was chosen so that this
     # seed's descent (winds included) ends over the terrain's finest levels, near the site (~1 m here).
     assert np.hypot(*world.r_BN_N[:2]) < 100.0
+    # and the controller's position loop (k_p = k_h^2 / 4) steers onto the target in powered descent
+    # (measured 0.21 m; without the loop this seed ended ~70 m off on the terminal segment)
+    assert np.hypot(*world.r_BN_N[:2]) < 2.0
 
 
 def test_parachute_descent_is_near_terminal_at_backshell_separation(mars_edl_flight):

@@ -66,3 +66,53 @@ def test_same_scenario_and_seed_give_identical_telemetry(terminal, bank, tmp_pat
     c = run_scenario(terminal, seed=SEED + 1, bank=bank, telemetry=tmp_path / "c.h5", max_sim_s=4.0)
     assert a.telemetry_sha256 == b.telemetry_sha256
     assert a.telemetry_sha256 != c.telemetry_sha256  # the seed reaches the telemetry (winds, IMU, noise)
+
+
+def test_moc_predicts_landmark_pixels_from_the_hint(terminal, bank):
+    """The MOC's pixel prediction (edl.sim.MocProcessor, edl.bank_plan.project) against the navigation
+    filter's own camera model (guidance.nav.PinholeCamera, independent code): equal to 1e-6 px; the gate
+    sigma is hypot(sigma_pos f / h, sigma_att f, 1 px); an unknown position sigma means a blind search."""
+    import math
+
+    import numpy as np
+
+    from edl.link.codec import StateHintFrame
+    from edl.sim import Simulation
+    from edl.world import quat_to_mat
+    from guidance.rotation import quat_exp
+
+    sim = Simulation(terminal, nav_sensors="imu+alt+moc", bank=bank, record_frames=False)
+    try:
+        proc = sim.processor
+        seen = []
+
+        class Spy:
+            bank = proc.device.bank
+            last_schedule = None
+
+            def process(self, image, hint):
+                seen.append(hint)
+                return type("R", (), {"fixes": []})()
+
+        proc.device = Spy()
+        q = quat_exp(np.array([0.02, -0.03, 2.0]))  # near-nadir camera, spun about the vertical
+        alt, east, north = 900.0, -40.0, 65.0
+        for sigma in (3.0, math.inf):
+            proc.on_state_hint(
+                StateHintFrame(0, alt, tuple(q), 0, east_m=east, north_m=north, pos_sigma_m=sigma)
+            )
+            proc(np.zeros((512, 512), np.float32), 1_000)
+        known, blind = seen
+        assert blind.predicted_px is None
+        cam = sim.nav_config.camera
+        r_BN = np.array([east, north, sim.target_N[2] + alt])
+        f = sim.intrinsics.f_px
+        for lid, uv in known.predicted_px.items():
+            ref = cam.project(r_BN, quat_to_mat(q), np.asarray(proc.r_LN_N[lid], dtype=float))
+            assert ref is not None
+            np.testing.assert_allclose(uv, ref[0], atol=1e-6)
+        assert len(known.predicted_px) == len(proc.landmarks)
+        expected = math.hypot(3.0 * f / alt, sim.nav_cfg.initial_attitude_sigma_rad * f, 1.0)
+        assert known.sigma_px == pytest.approx(expected, rel=1e-12)
+    finally:
+        sim.close()
