@@ -24,10 +24,11 @@ navigation-in-the-loop controller. Law (SI):
 - reference descent speed ``v_ref(h) = min(v_max, sqrt(v_td^2 + 2 a_ref max(h - h_c, 0)))`` with
   ``h`` the footpad height above ground, ``a_ref = 0.5 * (T_max / m - g)`` (half the available braking
   deceleration), ``h_c = 2 * v_td * time_constant_s / 8`` a short constant-speed final segment;
-- commanded acceleration ``a = [k_p e_e - k_h v_e, k_p e_n - k_h v_n, g + k_v (-v_ref - v_u) + a_ff]`` with
-  ``k_h = 0.3 / s`` (horizontal velocity damping), ``k_p = k_h^2 / 4`` (critically damped steering onto the
-  target ``[guidance] target_east_m / target_north_m``, ``e`` = target minus position; so the nominal
-  trajectory the filter bank is planned on ends over the target, like the guided flight),
+- commanded acceleration ``a = [k_h (u_e - v_e), k_h (u_n - v_n), g + k_v (-v_ref - v_u) + a_ff]`` with
+  ``k_h = 0.3 / s`` (horizontal velocity loop) and the horizontal velocity reference ``u = (k_h / 4) e``
+  capped at 5 m/s, ``e`` = the target ``[guidance] target_east_m / target_north_m`` minus the position
+  (critically damped steering onto the target near it, a bounded drift towards it from far away; so the
+  nominal trajectory the filter bank is planned on ends over the target, like the guided flight),
   ``k_v = velocity_gain_per_s``, feed-forward ``a_ff`` =
   the reference's own deceleration ``a_ref`` above ``h_c``; its direction is limited to 20 deg from vertical;
 - thrust magnitude ``T = m (a . z_B)`` split equally over the 8 engines, plus a differential part for the
@@ -141,6 +142,7 @@ class TruthDescentController:
     """Powered-descent controller on truth state (see module docstring for the law)."""
 
     K_HORIZONTAL = 0.3
+    MAX_STEER_MPS = 5.0
     MAX_TILT_RAD = math.radians(20.0)
 
     def __init__(self, world: World, config: PhasesConfig) -> None:
@@ -180,13 +182,16 @@ class TruthDescentController:
         h = w.altitude - FOOTPAD_DEPTH_M
         v = w.v_BN_N
         r = w.r_BN_N
-        k_p = 0.25 * self.K_HORIZONTAL**2
+        u_ref = 0.25 * self.K_HORIZONTAL * (self.target_xy - r[:2])
+        n_u = float(np.hypot(u_ref[0], u_ref[1]))
+        if n_u > self.MAX_STEER_MPS:
+            u_ref *= self.MAX_STEER_MPS / n_u
         vref = self.v_ref(h)
         a_ff = self.a_ref if (h > self.h_c and vref < c.max_descent_speed_mps) else 0.0
         a = np.array(
             [
-                k_p * (self.target_xy[0] - r[0]) - self.K_HORIZONTAL * v[0],
-                k_p * (self.target_xy[1] - r[1]) - self.K_HORIZONTAL * v[1],
+                self.K_HORIZONTAL * (u_ref[0] - v[0]),
+                self.K_HORIZONTAL * (u_ref[1] - v[1]),
                 g + c.velocity_gain_per_s * (-vref - v[2]) + a_ff,
             ]
         )
