@@ -3,7 +3,9 @@
 Flies the mars-edl terminal segment (the embedded scenario mars-edl-terminal: 2.6 km under the parachute
 to touchdown) with 8 filters per frame at the camera rate ([link] moc_filter_rate_hz = 8 x camera_rate_hz),
 and prints sim s / wall s (target >= 1.0) and the wall-time split per component, next to an IMU + altimeter
-baseline of the same segment in the same process (no camera, no MOC).
+baseline of the same segment in the same process (no camera, no MOC). A third run forces the full budget:
+8 correlations on every MOC frame (the scheduler offers fewer eligible filters; the extra peaks are
+discarded), the bar's workload.
 
     .venv/bin/python benchmarks/closed_loop.py [--quick]      # --quick: the first 12 s only
 """
@@ -22,6 +24,32 @@ import argparse
 import sys
 
 
+def _force_full_budget(device) -> None:
+    """Make the MOC correlate exactly ``budget`` filters on every frame it processes: after the scheduled ones,
+    the rest of the budget is spent on other bank filters whose peaks are discarded. The scheduler offers
+    fewer eligible filters than the budget (2 landmarks per band, one sector), so this is the workload the
+    bar names (8 correlations per frame at the camera rate) without changing what the tracker sees."""
+    import torch
+
+    from correlator import match
+
+    real = device.process
+
+    def process(frame, hint):
+        res = real(frame, hint)
+        n = len(device.last_schedule.indices) if device.last_schedule is not None else 0
+        extra = [i for i in range(len(device.bank)) if i not in set(device.last_schedule.indices)]
+        extra = (extra * device.budget)[: max(device.budget - n, 0)]
+        if extra:
+            x = torch.as_tensor(frame)[None] if not isinstance(frame, torch.Tensor) else frame[None]
+            match(x, device._filters.select(extra), device.optics, chunk=device.config.chunk,
+                  generator=device.generator, k=device.config.top_k)  # fmt: skip
+            device.filters_run += len(extra)
+        return res
+
+    device.process = process
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
@@ -38,18 +66,23 @@ def main(argv=None) -> int:
     for name, scen, sensors in (
         ("imu+alt (baseline)", sc, "imu+alt"),
         ("imu+alt+moc, 8 filters/frame", sc8, "imu+alt+moc"),
+        ("imu+alt+moc, 8 correlations every frame (forced)", sc8, "imu+alt+moc"),
     ):
         sim = Simulation(scen, nav_sensors=sensors, bank=bank)
+        if "forced" in name:
+            _force_full_budget(sim.processor.device)
         s = sim.run(limit)
         sched = [n for _, _, n in sim.processor.results] if sim.processor is not None else []
-        out[name] = (s, dict(sim.timing), sched)
+        corr = sim.processor.device.filters_run / max(len(sched), 1) if sim.processor is not None else 0.0
+        out[name] = (s, dict(sim.timing), sched, corr)
     base = out["imu+alt (baseline)"][0]
-    for name, (s, tm, sched) in out.items():
+    for name, (s, tm, sched, corr) in out.items():
         ratio = s.sim_s / s.wall_s
         print(
             f"{name}: {s.sim_s:.1f} sim s in {s.wall_s:.1f} wall s = {ratio:.2f} sim s / wall s"
             + (
-                f" (target >= 1.0); filters per frame mean {sum(sched) / max(len(sched), 1):.2f}, max {max(sched or [0])}"
+                f" (target >= 1.0); scheduled filters per frame mean {sum(sched) / max(len(sched), 1):.2f}, "
+                f"max {max(sched or [0])}; correlations per MOC frame {corr:.2f}"
                 if sched
                 else ""
             )
@@ -59,10 +92,9 @@ def main(argv=None) -> int:
             "   split: "
             + ", ".join(f"{k} {v:.1f} s ({100 * v / max(total, 1e-9):.0f} %)" for k, v in tm.items())
         )
-    moc = out["imu+alt+moc, 8 filters/frame"][0]
-    print(
-        f"ratio MOC-in-the-loop / baseline speed: {(moc.sim_s / moc.wall_s) / (base.sim_s / base.wall_s):.2f}"
-    )
+    for key in ("imu+alt+moc, 8 filters/frame", "imu+alt+moc, 8 correlations every frame (forced)"):
+        moc = out[key][0]
+        print(f"ratio [{key}] / baseline speed: {(moc.sim_s / moc.wall_s) / (base.sim_s / base.wall_s):.2f}")
     return 0
 
 
