@@ -209,6 +209,8 @@ def _save(fig, path: Path, plt) -> Path:
 
 def _mark(img: np.ndarray, u: float, v: float, color, size: int = 4, cross: bool = True) -> None:
     h, w, _ = img.shape
+    if not (math.isfinite(u) and math.isfinite(v)):
+        return  # no pixel (a true landmark behind the camera, a frame without a pose): nothing to draw
     ui, vi = round(u), round(v)
     for d in range(-size, size + 1):
         pts = (

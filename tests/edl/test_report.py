@@ -63,6 +63,19 @@ def test_video_marks_fix_and_truth_where_they_are(tel):
     assert tuple(img[vt - 5, ut]) == (0, 255, 0)  # true pixel: green square edge, 5 px from its centre
 
 
+def test_video_skips_a_true_pixel_that_does_not_exist(tmp_path):
+    # a fix whose landmark has no true pixel (behind the camera: NaN) is drawn, its truth mark skipped
+    # (regression: the full mars-edl MOC run crashed writing camera.mp4 on round(NaN))
+    wr, _ = fake_writer()
+    mf = wr.rows["moc_fixes"]
+    mf["u_true_px"][0] = mf["v_true_px"][0] = float("nan")
+    wr.write(tmp_path / "t.h5")
+    frames = annotated_frames(read_telemetry(tmp_path / "t.h5"), scale=2)
+    assert len(frames) == 10
+    u, v = round(mf["u_px"][0] * 0.5), round(mf["v_px"][0] * 0.5)
+    assert tuple(frames[0][1][v, u]) == (255, 0, 0)
+
+
 def test_comparison(tmp_path):
     mk = lambda s, e: RunSummary("m", 1, s, True, e, 0.5, 200.0, 0.0, 0, 0, 0, e, 50.0, 10.0, None)  # noqa: E731
     files = write_comparison([mk("imu", 2900.0), mk("imu+alt", 2950.0), mk("imu+alt+moc", 2.0)], tmp_path)
