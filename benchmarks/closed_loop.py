@@ -4,8 +4,8 @@ Flies the mars-edl terminal segment (the embedded scenario mars-edl-terminal: 2.
 to touchdown) with 8 filters per frame at the camera rate ([link] moc_filter_rate_hz = 8 x camera_rate_hz),
 and prints sim s / wall s (target >= 1.0) and the wall-time split per component, next to an IMU + altimeter
 baseline of the same segment in the same process (no camera, no MOC). A third run forces the full budget:
-8 correlations on every MOC frame (the scheduler offers fewer eligible filters; the extra peaks are
-discarded), the bar's workload.
+8 correlations on every MOC frame in one call (``DeviceConfig.fill_budget``: the scheduler offers fewer
+eligible filters; the extra peaks are discarded), the bar's workload.
 
     .venv/bin/python benchmarks/closed_loop.py [--quick]      # --quick: the first 12 s only
 """
@@ -25,29 +25,13 @@ import sys
 
 
 def _force_full_budget(device) -> None:
-    """Make the MOC correlate exactly ``budget`` filters on every frame it processes: after the scheduled ones,
-    the rest of the budget is spent on other bank filters whose peaks are discarded. The scheduler offers
-    fewer eligible filters than the budget (2 landmarks per band, one sector), so this is the workload the
-    bar names (8 correlations per frame at the camera rate) without changing what the tracker sees."""
-    import torch
+    """Make the MOC correlate exactly its budget on every frame (``DeviceConfig.fill_budget``): the
+    scheduler offers fewer eligible filters than the budget (2 landmarks per band, one sector), so this is
+    the workload the bar names (8 correlations per frame at the camera rate) without changing what the
+    tracker sees (tests/correlator/test_device.py)."""
+    from dataclasses import replace
 
-    from correlator import match
-
-    real = device.process
-
-    def process(frame, hint):
-        res = real(frame, hint)
-        n = len(device.last_schedule.indices) if device.last_schedule is not None else 0
-        extra = [i for i in range(len(device.bank)) if i not in set(device.last_schedule.indices)]
-        extra = (extra * device.budget)[: max(device.budget - n, 0)]
-        if extra:
-            x = torch.as_tensor(frame)[None] if not isinstance(frame, torch.Tensor) else frame[None]
-            match(x, device._filters.select(extra), device.optics, chunk=device.config.chunk,
-                  generator=device.generator, k=device.config.top_k)  # fmt: skip
-            device.filters_run += len(extra)
-        return res
-
-    device.process = process
+    device.config = replace(device.config, fill_budget=True)
 
 
 def main(argv=None) -> int:

@@ -36,6 +36,10 @@ class DeviceConfig:
         use_coded: correlate with the SLM-coded filters (the device) rather than the ideal ones.
         chunk: filters per correlation chunk.
         band_margin, angle_margin_deg, edge_margin_px: scheduler margins (see correlator.schedule).
+        fill_budget: correlate the full budget on every frame (an optical correlator tests filters at its
+            fixed rate whether or not they are wanted): the scheduled filters first, then other bank
+            filters in index order, in one correlation call; only the scheduled filters' peaks reach the
+            tracker. For workload measurements (benchmarks/closed_loop.py); results are unchanged.
     """
 
     frame_rate_hz: float = 20.0
@@ -46,6 +50,7 @@ class DeviceConfig:
     band_margin: float = 0.05
     angle_margin_deg: float = 5.0
     edge_margin_px: float = 0.0
+    fill_budget: bool = False
 
     def __post_init__(self):
         if not (self.frame_rate_hz > 0 and self.filter_rate_hz >= self.frame_rate_hz):
@@ -107,20 +112,34 @@ class MocDevice:
         schedule = self.tracker.schedule(self.scheduler, hint)
         self.last_schedule = schedule
         idx = list(schedule.indices)
-        if idx:
+        run = idx
+        if self.config.fill_budget and len(idx) < self.budget and len(self.bank):
+            taken = set(idx)
+            rest = [i for i in range(len(self.bank)) if i not in taken] or list(range(len(self.bank)))
+            run = idx + [rest[j % len(rest)] for j in range(self.budget - len(idx))]
+        if run:
             peaks = match(
                 torch.as_tensor(frame)[None] if not isinstance(frame, torch.Tensor) else frame[None],
-                self._filters.select(idx),
+                self._filters.select(run),
                 self.optics,
                 chunk=self.config.chunk,
                 generator=self.generator,
                 k=self.config.top_k,
                 psr_threshold=self.tracker.config.psr_threshold,
             )
-            self.filters_run += len(idx)
+            self.filters_run += len(run)
+            if len(run) > len(idx):  # the padding's peaks are discarded
+                peaks = _first_filters(peaks, len(idx)) if idx else None
         else:
             peaks = None
         return self.tracker.update(hint, schedule, peaks if peaks is not None else _no_peaks())
+
+
+def _first_filters(peaks, n: int):
+    """The peaks of the first ``n`` filters (dimension 1 of every field)."""
+    from dataclasses import fields
+
+    return type(peaks)(**{f.name: getattr(peaks, f.name)[:, :n] for f in fields(peaks)})
 
 
 def _no_peaks():

@@ -45,6 +45,27 @@ def test_locks_and_reports_fixes_against_truth(bank):
     assert dev.filters_run == 8
 
 
+def test_fill_budget_runs_the_full_rate_and_changes_nothing_the_tracker_sees(bank):
+    # budget 2, one eligible filter per frame: fill_budget correlates the other one too (discarded), so
+    # filters_run doubles, while every fix, PSR and state equals the plain device's
+    ref, b = bank
+    plain = MocDevice(b, config=DeviceConfig(frame_rate_hz=500.0))
+    full = MocDevice(b, config=DeviceConfig(frame_rate_hz=500.0, fill_budget=True))
+    for i in range(6):
+        d = (1.3 * i, -0.7 * i)
+        frame = np.fft.ifft2(fourier_shift(np.fft.fft2(ref), (d[1], d[0]))).real.astype(np.float32)
+        hint = NavHint(t_ns=i * 2_000_000, altitude_m=800.0)
+        a, c = plain.process(frame, hint), full.process(frame, hint)
+        assert a.states == c.states
+        assert [(f.u, f.v, f.psr, f.filter_index) for f in a.fixes] == [
+            (f.u, f.v, f.psr, f.filter_index) for f in c.fixes
+        ]
+    assert plain.filters_run == 6 and full.filters_run == 12
+    # no eligible filter at all: the budget is still spent, nothing reaches the tracker
+    r = full.process(np.zeros((128, 128), np.float32), NavHint(t_ns=20_000_000, altitude_m=20_000.0))
+    assert r.fixes == () and full.filters_run == 14
+
+
 def test_no_filter_outside_every_band(bank):
     _, b = bank
     dev = MocDevice(b, config=DeviceConfig(frame_rate_hz=20.0))
