@@ -1,4 +1,7 @@
-"""CPU hot-path inverse FFT for the ideal correlator: FFTW plans (pyfftw) cached per shape, torch fallback.
+"""CPU hot-path inverse FFTs for the ideal correlator: FFTW plans (pyfftw) cached per shape, torch fallback.
+
+:class:`HalfSpectrumIFFT` (c2r) serves Hermitian banks, :class:`FullSpectrumIFFT` (c2c) the general complex
+banks (e.g. SLM-coded filters that are not Hermitian).
 
 Measured on the 2-core build machine (512², 8 planes): torch/pocketfft ``irfft2`` ~1600 planes/s,
 FFTW with an ``FFTW_MEASURE`` plan ~2150 planes/s. The plan (≈0.3 s to measure) and its aligned buffers are
@@ -69,4 +72,33 @@ class HalfSpectrumIFFT:
             torch.fft.irfft2(
                 torch.from_numpy(self._a), s=(self.H, self.W), norm="forward", out=torch.from_numpy(self._o)
             )
+        return self._o
+
+
+class FullSpectrumIFFT:
+    """Batched c2c inverse FFT of (n, H, W) complex64 spectra into (n, H, W) complex64 planes, on
+    ``torch.fft`` (pocketfft) into preallocated buffers.
+
+    Same contract as :class:`HalfSpectrumIFFT`: fill :meth:`input`, call :meth:`run` (output reused by the
+    next call, **unnormalised**). Not FFTW, by measurement (512², 8 planes, 2 cores, per correlation incl.
+    product, |c|² and peaks): FFTW_MEASURE 1.5–2.0 ms, but its plan is chosen by timing and may differ
+    between processes, and this path feeds the closed loop, whose telemetry must be bit-identical for the
+    same scenario and seed; FFTW_ESTIMATE 6.8 ms; pocketfft 1.9 ms and deterministic.
+    """
+
+    def __init__(self, n: int, H: int, W: int):
+        self.n, self.H, self.W = n, H, W
+        key = ("c2c", n, H, W)
+        with _lock:
+            entry = _plans.get(key)
+            if entry is None:
+                entry = (np.empty((n, H, W), dtype=np.complex64), np.empty((n, H, W), dtype=np.complex64))
+                _plans[key] = entry
+        self._a, self._o = entry
+
+    def input(self) -> np.ndarray:
+        return self._a
+
+    def run(self) -> np.ndarray:
+        torch.fft.ifft2(torch.from_numpy(self._a), norm="forward", out=torch.from_numpy(self._o))
         return self._o

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from ._checks import as_tensor, check_finite, real_images
-from ._fft import HalfSpectrumIFFT
+from ._fft import FullSpectrumIFFT, HalfSpectrumIFFT
 from .errors import CorrelatorError
 from .otmach import is_hermitian
 from .peaks import Peaks, find_peaks, peaks_of_amplitude
@@ -195,6 +195,13 @@ def match(
     with torch.no_grad():
         if optics is None and bank.hermitian and x.device.type == "cpu" and single:
             return _match_cpu_hermitian(x_pre, bank, chunk, peak_kwargs)
+        if (
+            optics is None
+            and not bank.hermitian
+            and x.device.type == "cpu"
+            and bank.full.dtype == torch.complex64
+        ):
+            return _match_cpu_complex(x_pre, bank, chunk, peak_kwargs)
         if optics is None and bank.hermitian:
             X = torch.fft.rfft2(x_pre)
             H, W = x_pre.shape[-2:]
@@ -209,6 +216,29 @@ def match(
                     eff = bank.effective(optics)[s : s + chunk]
                     planes = optics.correlate(x_pre, eff, generator, prepared=True)
                 parts.append(find_peaks(planes, **peak_kwargs))
+    return Peaks.cat(parts, dim=1)
+
+
+def _match_cpu_complex(x_pre: torch.Tensor, bank: PreparedFilters, chunk: int, peak_kwargs: dict) -> Peaks:
+    """CPU path for general complex (non-Hermitian) banks: numpy products into a reused FFTW c2c input
+    buffer, intensity ``|c|^2`` into a reused float32 buffer, then :func:`find_peaks`. Same planes as
+    :func:`_ideal` to float32 rounding (tested); the 1/(H·W) is folded into the frame spectrum."""
+    B, H, W = x_pre.shape
+    X = (torch.fft.fft2(x_pre.to(torch.float32)) / (H * W)).to(torch.complex64).numpy()
+    full = bank.full.numpy()
+    K = len(bank)
+    n = min(chunk, K)
+    parts = []
+    for s in range(0, K, n):
+        m = min(n, K - s)
+        ifft = FullSpectrumIFFT(m, H, W)
+        inten = np.empty((B, m, H, W), dtype=np.float32)
+        for b in range(B):
+            np.multiply(X[b], full[s : s + m], out=ifft.input())
+            c = ifft.run()
+            np.multiply(c.real, c.real, out=inten[b])
+            inten[b] += c.imag * c.imag
+        parts.append(find_peaks(torch.from_numpy(inten), **peak_kwargs))
     return Peaks.cat(parts, dim=1)
 
 

@@ -77,6 +77,27 @@ def test_non_hermitian_filter_uses_complex_path_and_matches_numpy(scene):
     np.testing.assert_allclose(planes[0, 0].numpy(), ref, rtol=2e-3, atol=1e-6 * ref.max())
 
 
+@pytest.mark.parametrize("k", [1, 2])
+def test_match_on_a_non_hermitian_bank_equals_correlate_then_find_peaks(scene, k):
+    # the FFTW c2c hot path (SLM-coded filters are not Hermitian): same peaks as the reference planes,
+    # 2 frames x 5 filters in chunks of 2 (a partial last chunk), k = 1 and 2, with a PSR threshold
+    rng = np.random.default_rng(1)
+    base = torch.stack([c.otmach(np.roll(scene, s, axis=0), 1.0, 0.02, 0.0) for s in range(5)])
+    phase = torch.from_numpy(np.exp(0.3j * rng.standard_normal(base.shape[-2:])).astype(np.complex64))
+    bank = prepare_filters(base * phase)
+    assert not bank.hermitian and bank.full.dtype == torch.complex64
+    views = np.stack([shifted(scene, 2.2, -1.4), shifted(scene, -5.1, 3.7)])
+    fast = c.match(views, bank, chunk=2, k=k, psr_threshold=5.0)
+    ref = c.find_peaks(c.correlate(views, bank), k=k, psr_threshold=5.0)
+    assert fast.dx.shape == ref.dx.shape
+    for f in ("row", "col", "valid"):
+        assert torch.equal(getattr(fast, f), getattr(ref, f)), f
+    torch.testing.assert_close(fast.dx, ref.dx, atol=1e-3, rtol=0)
+    torch.testing.assert_close(fast.dy, ref.dy, atol=1e-3, rtol=0)
+    torch.testing.assert_close(fast.psr, ref.psr, rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(fast.peak, ref.peak, rtol=1e-4, atol=0)
+
+
 def test_shapes_and_batching(scene):
     frames = np.stack([scene, scene[::-1].copy()])
     bank = torch.stack([c.otmach(scene, 1, 0, 0)] * 3)
