@@ -220,8 +220,9 @@ def match(
 
 
 def _match_cpu_complex(x_pre: torch.Tensor, bank: PreparedFilters, chunk: int, peak_kwargs: dict) -> Peaks:
-    """CPU path for general complex (non-Hermitian) banks: numpy products into a reused FFTW c2c input
-    buffer, intensity ``|c|^2`` into a reused float32 buffer, then :func:`find_peaks`. Same planes as
+    """CPU path for general complex (non-Hermitian) banks: numpy products into a reused c2c input buffer
+    (:class:`~correlator._fft.FullSpectrumIFFT`, pocketfft), intensity ``|c|^2`` into a float32 array, then
+    :func:`find_peaks`. Same planes as
     :func:`_ideal` to float32 rounding (tested); the 1/(H·W) is folded into the frame spectrum."""
     B, H, W = x_pre.shape
     X = (torch.fft.fft2(x_pre.to(torch.float32)) / (H * W)).to(torch.complex64).numpy()

@@ -501,6 +501,9 @@ class MocProcessor:
             lid = e.spec.landmark_id
             self.ref_px.setdefault(lid, e.spec.ref_px)
             self.r_LN_N.setdefault(lid, e.spec.r_LN_N)
+        self._lm_points = np.array([self.r_LN_N[lid] for lid in self.landmarks], dtype=np.float64).reshape(
+            -1, 3
+        )
         self.hint = None
         self.results: list = []  # (t_exposure_ns, FrameResult, scheduled count)
 
@@ -531,8 +534,7 @@ class MocProcessor:
             sigma_px = math.hypot(sig_m * f / float(h.altitude_m), self.attitude_sigma_rad * f, 1.0)
             if sigma_px <= self.blind_sigma_px:
                 r_BN = np.array([h.east_m, h.north_m, self.site_height_m + float(h.altitude_m)])
-                pts = np.array([self.r_LN_N[lid] for lid in self.landmarks], dtype=np.float64)
-                uv = project(pts, self.intrinsics, r_BN + R_NB @ self.r_CB_B, R_NC)
+                uv = project(self._lm_points, self.intrinsics, r_BN + R_NB @ self.r_CB_B, R_NC)
                 pred = {lid: (float(p[0]), float(p[1])) for lid, p in zip(self.landmarks, uv, strict=True)
                         if np.all(np.isfinite(p))}  # fmt: skip
                 self.predictions += 1
@@ -636,7 +638,7 @@ class Simulation:
         import torch
 
         from edl.bank_plan import terrain_levels
-        from edl.camera import CameraIntrinsics
+        from edl.camera import CameraIntrinsics, terrain_height
         from edl.phases import EdlSequencer
         from edl.world import N_ENGINES, World
         from guidance.law import GuidanceConfig, PoweredDescentGuidance
@@ -656,13 +658,10 @@ class Simulation:
         pin = PinholeCamera(f, f, cu, cv, cam.width, cam.height, R_BCm @ np.diag([1.0, -1.0, -1.0]), r_CB_B)
         from edl.terrain_scene import MARS_RADIUS_M  # noqa: F401  (terrain frame is flat; see docs/sim.md)
 
-        levels_fine = sorted(self.levels, key=lambda lv: lv.spacing_m)
+        coarse_first = sorted(self.levels, key=lambda lv: -lv.spacing_m)
 
         def dem(x: float, y: float) -> float:
-            for lv in levels_fine:
-                if lv.contains(x, y):
-                    return float(lv.height_at(x, y))
-            return float(levels_fine[-1].height_at(x, y))
+            return terrain_height(coarse_first, x, y)
 
         self.dem = dem
         nc = self.nav_cfg
@@ -675,10 +674,7 @@ class Simulation:
         # height error in the noise and the horizontal position Schmidt-considered (a lookup at a position
         # 3 km wrong must not drag the horizontal estimate along the map's slopes).
         if nc.altimeter_terrain == "map":
-            onboard = sorted(
-                (lv for lv in self.levels if lv.spacing_m >= nc.altimeter_map_spacing_m),
-                key=lambda lv: lv.spacing_m,
-            )
+            onboard = [lv for lv in coarse_first if lv.spacing_m >= nc.altimeter_map_spacing_m]
             if not onboard:
                 raise ScenarioError(
                     f"[nav] altimeter_map_spacing_m = {nc.altimeter_map_spacing_m}: no terrain level is that "
@@ -686,16 +682,13 @@ class Simulation:
                 )
 
             def flight_map(x: float, y: float) -> float:
-                for lv in onboard:
-                    if lv.contains(x, y):
-                        return float(lv.height_at(x, y))
-                return float(onboard[-1].height_at(x, y))
+                return terrain_height(onboard, x, y)
 
             alt = RadarAltimeter(
                 [0.0, 0.0, -1.0],
                 nc.altimeter_sigma_m,
                 terrain=flight_map,
-                gradient_step_m=0.5 * onboard[0].spacing_m,
+                gradient_step_m=0.5 * onboard[-1].spacing_m,  # the finest onboard grid
                 map_sigma_m=nc.altimeter_map_sigma_m,
                 consider_horizontal=True,
             )

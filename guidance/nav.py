@@ -22,11 +22,12 @@ Measurements (each an iterated EKF update, Gauss-Newton on the measurement model
   ground, flat (a height) or a callable terrain height ``h(x, y)``; the range solves
   ``r_z + rho d_z = h(r_x + rho d_x, r_y + rho d_y)`` (Newton), Jacobian by implicit differentiation.
   With an onboard map (callable terrain), ``map_sigma_m`` adds the map's height error to the range noise
-  (``sigma_m^2 + (map_sigma_m / cos)^2``), and ``consider_horizontal`` makes the update a Schmidt "consider"
-  update in the horizontal position: the range corrects altitude, velocity, attitude and biases but not
-  x, y, and the horizontal uncertainty enters the innovation covariance instead (``H_xy P_xy H_xy^T``). A
-  range read through a map at a horizontal position kilometres wrong otherwise drags the horizontal
-  estimate along the map's slopes (the terrain is far from linear over the error).
+  (``sigma_m^2 + (map_sigma_m / cos)^2``), and ``consider_horizontal`` zeroes the horizontal-position
+  columns of the range's Jacobian (the map's slopes are not used to correct x, y) and puts the horizontal
+  uncertainty into the innovation covariance instead (``H_xy P_xy H_xy^T``, Schmidt-style). A range read
+  through a map at a horizontal position kilometres wrong otherwise drags the horizontal estimate along the
+  map's slopes (the terrain is far from linear over the error). x, y still move through their correlation
+  with the corrected states (the gain rows are not zeroed: not a strict Schmidt-Kalman filter).
 - MOC landmark fixes: the measured pixel ``(u, v)`` of a landmark whose map position ``r_LN_N`` is known,
   through a pinhole camera (``fx, fy, cx, cy``; camera-to-body rotation ``R_BC``, lever arm ``r_CB_B``),
   with a per-fix 2x2 pixel covariance (from the correlator's PSR).
@@ -172,7 +173,7 @@ class RadarAltimeter:
     max_iterations / tolerance_m: Newton iterations for the ray-terrain intersection.
     min_incidence_cos: the beam must point down with ``-d_z >= min_incidence_cos`` (else no ground return).
     map_sigma_m: height error of the terrain map (m, >= 0), added along the beam to the range noise.
-    consider_horizontal: Schmidt-consider the horizontal position (see the module docstring).
+    consider_horizontal: no map-slope coupling to x, y; their uncertainty in the noise (module docstring).
     """
 
     beam_B: np.ndarray
