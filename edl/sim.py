@@ -137,6 +137,10 @@ class NavSettings(_Table):
     iterations: int = Field(3, ge=1, le=50)
     psr_sigma_c_px: float = Field(10.0, gt=0)
     """Fix pixel sigma = clip(c / PSR, 0.1, 5) px (correlator.tracker)."""
+    acquisition_sigma_px: float = Field(30.0, gt=0)
+    """Fixes predicted more uncertain than this (px) need a consistent set of landmarks (guidance.nav);
+    ``inf`` = gate each fix alone."""
+    acquisition_min_landmarks: int = Field(2, ge=2)
 
 
 class GuidanceSettings(_Table):
@@ -702,6 +706,8 @@ class Simulation:
             gate_probability=nc.gate_probability,
             history_ns=round(nc.history_s * 1e9),
             iterations=nc.iterations,
+            acquisition_sigma_px=nc.acquisition_sigma_px,
+            acquisition_min_landmarks=nc.acquisition_min_landmarks,
         )
         rng = sc.rng("nav_init")
         e_v = rng.standard_normal(3) * nc.initial_velocity_sigma_mps

@@ -35,6 +35,15 @@ Measurements (each an iterated EKF update, Gauss-Newton on the measurement model
 Outliers are gated per measurement by the chi-square test on the normalised innovation squared (NIS)
 against the prior; every rejection is counted by reason in :attr:`NavFilter.counters`.
 
+Acquisition: while the prior is wide (a 3 km initial error is ~380 px at 5 km), the gate cannot tell a
+landmark's true correlation peak from a look-alike elsewhere in the frame, and one accepted false fix
+collapses the covariance onto the wrong place, after which every true fix and every map-based altimeter
+range is rejected. A fix whose predicted pixel 1-σ exceeds ``acquisition_sigma_px`` is therefore accepted
+only together with fixes of other landmarks of the same frame that agree with it on the vehicle's position
+(joint chi-square test at the trial posterior, :meth:`NavFilter._consistent_subset`): a shared offset is
+the prior's error, disagreeing offsets are false peaks. A lone fix is rejected as ``unconfirmed``, fixes
+left out of the largest consistent subset as ``inconsistent``; ``acquisitions`` counts confirmed sets.
+
 Latency: every processed event (IMU sample or measurement) is kept for ``history_ns`` together with the
 filter state after it. A measurement stamped before the filter time (a MOC fix arrives after its exposure
 ``t_exp_ns``) is inserted at its exposure time: the filter restores the state just before it, applies it,
@@ -45,6 +54,7 @@ result equals the one obtained had the fix arrived on time (tested to 1e-9 relat
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -278,6 +288,14 @@ class NavConfig:
     gate_probability: chi-square gate probability in (0, 1); the NIS threshold is ``chi2.ppf(p, dof)``.
     history_ns: how far back (ns) late measurements can be inserted; older ones are rejected as stale.
     iterations: iterated-EKF Gauss-Newton iterations per update (1 = plain EKF).
+    acquisition_sigma_px: a landmark fix whose predicted pixel is more uncertain than this (1-σ along the
+        worst axis of ``H P Hᵀ``, px) cannot be checked by the gate alone: a false correlation peak anywhere
+        within ``~4.3 σ`` passes it. Such *acquisition* fixes are accepted only as a jointly consistent set of
+        at least ``acquisition_min_landmarks`` distinct landmarks of one frame (module docstring,
+        "Acquisition"). ``math.inf`` disables the test (every fix is gated alone). Default 30 px: the gate
+        radius (~130 px) then stays inside the radius over which the bank planner checked each landmark
+        for a stronger look-alike (``edl.bank_plan``: 2.5 patch radii = 160 px).
+    acquisition_min_landmarks: fixes of distinct landmarks needed to confirm an acquisition (>= 2).
     """
 
     imu: ImuNoise
@@ -287,6 +305,8 @@ class NavConfig:
     gate_probability: float = 0.9999
     history_ns: int = 2_000_000_000
     iterations: int = 3
+    acquisition_sigma_px: float = 30.0
+    acquisition_min_landmarks: int = 2
 
     def __post_init__(self) -> None:
         if not isinstance(self.imu, ImuNoise):
@@ -314,6 +334,19 @@ class NavConfig:
         ):
             raise GuidanceInputError(
                 f"NavConfig.iterations must be an int in [1, 50], got {self.iterations!r}"
+            )
+        a = self.acquisition_sigma_px
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not a > 0:  # inf allowed, NaN refused
+            raise GuidanceInputError(
+                f"NavConfig.acquisition_sigma_px must be a positive number of pixels (math.inf disables the "
+                f"acquisition test), got {a!r}"
+            )
+        object.__setattr__(self, "acquisition_sigma_px", float(a))
+        m = self.acquisition_min_landmarks
+        if isinstance(m, bool) or not isinstance(m, int) or m < 2:
+            raise GuidanceInputError(
+                f"NavConfig.acquisition_min_landmarks must be an int >= 2 (one fix cannot confirm itself), "
+                f"got {m!r}"
             )
 
 
@@ -451,6 +484,9 @@ class NavFilter:
                 "landmark_rejected_chi2",
                 "landmark_rejected_behind_camera",
                 "landmark_rejected_outside_image",
+                "landmark_rejected_unconfirmed",
+                "landmark_rejected_inconsistent",
+                "acquisitions",
                 "measurement_rejected_stale",
                 "late_events",
                 "replayed_events",
@@ -628,7 +664,18 @@ class NavFilter:
         self, measure: Callable[[_State], tuple[np.ndarray, np.ndarray] | None], z: np.ndarray, Rm: np.ndarray
     ) -> None:
         """Iterated EKF update of self._x with measurement z ~ h(x) + N(0, Rm). ``measure`` gives (h, H)."""
-        x = self._x
+        out = self._iekf_solve(self._x, measure, z, Rm)
+        if out is not None:
+            self._x = out[0]
+
+    def _iekf_solve(
+        self,
+        x: _State,
+        measure: Callable[[_State], tuple[np.ndarray, np.ndarray] | None],
+        z: np.ndarray,
+        Rm: np.ndarray,
+    ) -> tuple[_State, np.ndarray] | None:
+        """The iterated update of ``x`` (not modified): (posterior state, error-state increment) or None."""
         P = x.P
         e = np.zeros(STATE_DIM)
         K = H = None
@@ -647,7 +694,7 @@ class NavFilter:
             if converged:
                 break
         if K is None:
-            return
+            return None
         IKH = np.eye(STATE_DIM) - K @ H
         Pn = IKH @ P @ IKH.T + K @ Rm @ K.T  # Joseph form
         xn = self._compose(x, e)
@@ -655,7 +702,7 @@ class NavFilter:
         Gr[6:9, 6:9] = _I3 - 0.5 * skew(e[6:9])  # covariance reset for the injected attitude error
         Pn = Gr @ Pn @ Gr.T
         xn.P = 0.5 * (Pn + Pn.T)
-        self._x = xn
+        return xn, e
 
     def _nis(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray) -> float:
         S = H @ self._x.P @ H.T + Rm
@@ -716,10 +763,9 @@ class NavFilter:
             self._apply_fixes(keep)
             return UpdateResult(0, (), ())
         R_NB = dcm_NB(self._x.q)
-        accepted: list[LandmarkFix] = []
-        rejected: list[tuple[int, str]] = []
-        decision: list[bool] = []
+        reasons: list[str | None] = []
         nis_all: list[float] = []
+        sigma_pred = 0.0  # worst predicted-pixel 1-sigma of the fixes that passed their own gate
         for fix in fixes:
             reason = None
             u, v = fix.uv_px
@@ -734,21 +780,79 @@ class NavFilter:
                     nis_all.append(nis)
                     if nis > self._gate[2]:
                         reason = "chi2"
-            if reason is None:
-                accepted.append(fix)
-                decision.append(True)
-            else:
-                self._counters[f"landmark_rejected_{reason}"] += 1
-                rejected.append((fix.landmark_id, reason))
-                decision.append(False)
-        ev.decision = tuple(decision)
+                    else:
+                        HPH = out[1] @ self._x.P @ out[1].T
+                        sigma_pred = max(sigma_pred, math.sqrt(max(float(np.linalg.eigvalsh(HPH)[-1]), 0.0)))
+            reasons.append(reason)
+        cand = [i for i, r in enumerate(reasons) if r is None]
+        if cand and sigma_pred > self.config.acquisition_sigma_px:
+            keep = self._consistent_subset([fixes[i] for i in cand])
+            few = len({tuple(fixes[i].r_LN_N) for i in cand}) < self.config.acquisition_min_landmarks
+            for j, i in enumerate(cand):
+                if j not in keep:
+                    reasons[i] = "unconfirmed" if few else "inconsistent"
+            if keep:
+                self._counters["acquisitions"] += 1
+        accepted = [f for f, r in zip(fixes, reasons, strict=True) if r is None]
+        rejected = []
+        for f, r in zip(fixes, reasons, strict=True):
+            if r is not None:
+                self._counters[f"landmark_rejected_{r}"] += 1
+                rejected.append((f.landmark_id, r))
+        ev.decision = tuple(r is None for r in reasons)
         self._apply_fixes(accepted)
         self._counters["landmark_accepted"] += len(accepted)
         return UpdateResult(len(accepted), tuple(rejected), tuple(nis_all))
 
-    def _apply_fixes(self, fixes: Sequence[LandmarkFix]) -> None:
-        if not fixes:
-            return
+    def _gate_for(self, dof: int) -> float:
+        g = self._gate.get(dof)
+        if g is None:
+            g = self._gate[dof] = float(chi2.ppf(self.config.gate_probability, dof))
+        return g
+
+    def _consistent_subset(self, fixes: Sequence[LandmarkFix]) -> tuple[int, ...]:
+        """Indices of the largest jointly consistent subset of ``fixes`` with enough distinct landmarks.
+
+        Joint test of a subset: the iterated update with all of its fixes is solved on a copy of the state;
+        at the converged point the linearised innovation ``y = z - h(x+) + H e`` (``e`` the increment from
+        the prior) must pass ``y^T (H P H^T + R)^-1 y <= chi2.ppf(p, 2k)``. A shared offset (the prior's
+        position error) is absorbed by ``H P H^T``; fixes pointing at different vehicle positions are not.
+        Subsets are tried from the largest down (all of them up to 8 fixes; beyond, the full set and the
+        leave-one-out sets); among consistent ones of one size the lowest statistic wins. () if none.
+        """
+        n = len(fixes)
+        need = self.config.acquisition_min_landmarks
+        if len({tuple(f.r_LN_N) for f in fixes}) < need:
+            return ()
+        for k in range(n, need - 1, -1):
+            if n > 8 and k < n - 1:
+                break
+            best: tuple[float, tuple[int, ...]] | None = None
+            for sub in itertools.combinations(range(n), k):
+                if len({tuple(fixes[i].r_LN_N) for i in sub}) < need:
+                    continue
+                stat = self._joint_statistic([fixes[i] for i in sub])
+                if stat is not None and stat <= self._gate_for(2 * k) and (best is None or stat < best[0]):
+                    best = (stat, sub)
+            if best is not None:
+                return best[1]
+        return ()
+
+    def _joint_statistic(self, fixes: Sequence[LandmarkFix]) -> float | None:
+        z, Rm, measure = self._fix_model(fixes)
+        solved = self._iekf_solve(self._x, measure, z, Rm)
+        if solved is None:
+            return None
+        post, e = solved
+        out = measure(post)
+        if out is None:
+            return None
+        zh, H = out
+        y = z - zh + H @ e
+        S = H @ self._x.P @ H.T + Rm
+        return float(y @ np.linalg.solve(S, y))
+
+    def _fix_model(self, fixes: Sequence[LandmarkFix]):
         cam = self.config.camera
         if cam is None:
             raise GuidanceError("landmark update without a configured PinholeCamera")
@@ -768,4 +872,10 @@ class NavFilter:
                 Hs.append(out[1])
             return np.concatenate(zs), np.vstack(Hs)
 
+        return z, Rm, measure
+
+    def _apply_fixes(self, fixes: Sequence[LandmarkFix]) -> None:
+        if not fixes:
+            return
+        z, Rm, measure = self._fix_model(fixes)
         self._iekf(measure, z, Rm)

@@ -241,6 +241,76 @@ def test_fixes_outside_image_or_behind_camera_are_counted():
     assert nav.counters["landmark_rejected_behind_camera"] == 1
 
 
+# ------------------------------------------------------------------------------------------ acquisition
+def _wide_prior_filter(cfg, seed=21):
+    """At 5 km under a 3 km horizontal error (P0 2 km per axis): predicted pixels ~380 px uncertain."""
+    rng = np.random.default_rng(seed)
+    truth = simulate_imu_truth(
+        rng, duration_s=1.0, imu_dt_ns=DT_NS, r0=np.array([0.0, 0.0, 5000.0]), v0=np.zeros(3),
+        q0=np.array([1.0, 0, 0, 0]), accel_N=lambda t: np.array([0, 0, 3.711]), omega_B=lambda t: np.zeros(3),
+        imu=IMU, ba0=np.zeros(3), bg0=np.zeros(3),
+    )  # fmt: skip
+    sig0 = SIG0.copy()
+    sig0[0:3] = [2000.0, 2000.0, 20.0]
+    offset = np.zeros(STATE_DIM)
+    offset[0:3] = [-2400.0, 1800.0, 0.0]
+    nav = make_filter(cfg, truth, rng, sig0=sig0, offset=offset)
+    for k, t in enumerate(truth.t_ns):
+        nav.imu(int(t), truth.f_meas[k], truth.w_meas[k])
+    # three landmarks a few hundred metres apart, all inside the true frame
+    lm = np.array([[150.0, 100.0, 0.0], [-250.0, 50.0, 0.0], [60.0, -300.0, 0.0]])
+    fixes = landmark_fixes(rng, nadir_camera(30.0), truth.r[-1], truth.q[-1], lm, 0.5)
+    assert len(fixes) == 3
+    return nav, truth, fixes
+
+
+def _false(fix, shift_px, lid):
+    """The same landmark's fix moved onto a look-alike ``shift_px`` away (a false correlation peak)."""
+    return LandmarkFix(fix.uv_px + np.asarray(shift_px, dtype=float), fix.r_LN_N, fix.cov_px2, lid)
+
+
+def test_acquisition_needs_two_landmarks_that_agree():
+    # Under a 3 km prior the per-fix gate passes anything within ~1600 px: a false peak 200 px off (1 km at
+    # 5 km) gets through it. The joint test must keep the two true fixes, drop the false one, and land
+    # within the fixes' accuracy of the truth (0.5 px ~ 2.7 m per fix at 5 km; 3 sigma of the posterior).
+    cfg = NavConfig(imu=IMU, camera=nadir_camera(30.0))
+    nav, truth, fixes = _wide_prior_filter(cfg)
+    t = int(truth.t_ns[-1])
+    res = nav.landmarks(t, [fixes[0], _false(fixes[1], [-150.0, 130.0], 7), fixes[2]])
+    assert res.accepted == 2 and res.rejected == ((7, "inconsistent"),)
+    assert nav.counters["acquisitions"] == 1 and nav.counters["landmark_rejected_inconsistent"] == 1
+    est = nav.estimate()
+    err = truth.r[-1] - est.r_BN_N
+    assert np.linalg.norm(err[:2]) < 15.0
+    assert np.all(np.abs(err[:2]) <= 3 * est.position_sigma_m[:2])
+    # once converged (predicted pixels ~1 px), a lone fix is gated on its own again
+    before = nav.counters["landmark_accepted"]
+    assert nav.landmarks(t, [fixes[0]]).accepted == 1 and nav.counters["landmark_accepted"] == before + 1
+
+
+def test_acquisition_refuses_a_lone_fix_and_a_disagreeing_pair():
+    cfg = NavConfig(imu=IMU, camera=nadir_camera(30.0))
+    nav, truth, fixes = _wide_prior_filter(cfg)
+    t = int(truth.t_ns[-1])
+    r0 = nav.estimate().r_BN_N
+    # one landmark: nothing to confirm it with (a look-alike 1 km away would pass the gate alone)
+    assert nav.landmarks(t, [_false(fixes[0], [180.0, 60.0], 3)]).rejected == ((3, "unconfirmed"),)
+    # two landmarks that disagree by 200 px: no way to tell which one is right, both refused
+    res = nav.landmarks(t, [fixes[0], _false(fixes[1], [120.0, -160.0], 4)])
+    assert res.accepted == 0 and {r for _, r in res.rejected} == {"inconsistent"}
+    np.testing.assert_array_equal(nav.estimate().r_BN_N[:2], r0[:2])  # nothing was applied
+    # the same lone false fix with the test disabled collapses the filter 1 km off: why the test exists
+    plain, truth2, fixes2 = _wide_prior_filter(NavConfig(imu=IMU, camera=nadir_camera(30.0),
+                                                         acquisition_sigma_px=np.inf))  # fmt: skip
+    assert plain.landmarks(int(truth2.t_ns[-1]), [_false(fixes2[0], [180.0, 60.0], 3)]).accepted == 1
+    est = plain.estimate()
+    assert np.linalg.norm((truth2.r[-1] - est.r_BN_N)[:2]) > 800.0 and est.position_sigma_m[0] < 50.0
+    with pytest.raises(GuidanceInputError, match="acquisition_min_landmarks"):
+        NavConfig(imu=IMU, acquisition_min_landmarks=1)
+    with pytest.raises(GuidanceInputError, match="acquisition_sigma_px"):
+        NavConfig(imu=IMU, acquisition_sigma_px=float("nan"))
+
+
 # ------------------------------------------------------------------------------------------ latency
 def _descent_streams(seed, latency_ns):
     rng = np.random.default_rng(seed)
