@@ -11,14 +11,17 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from edl.scenario import DEFAULT_SCENARIO
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("run", help="run a scenario end to end (the main job)", description=__doc__)
     p.add_argument(
         "scenario",
         nargs="?",
-        default="mars-edl-terminal",
-        help="embedded scenario name or .toml path (default mars-edl-terminal: mars-edl from 2.6 km, MOC in the loop)",
+        default=DEFAULT_SCENARIO,
+        help=f"embedded scenario name or .toml path (default {DEFAULT_SCENARIO}: the full descent from 11.5 km, "
+        "MOC in the loop; its bank is planned on the first run, ~8 min, then cached)",
     )
     p.add_argument("--seed", type=int, default=None, help="replace the scenario's seed")
     p.add_argument("--out", type=Path, default=None, help="report folder (default runs/<scenario>-<seed>)")

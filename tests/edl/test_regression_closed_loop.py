@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import pytest
 
+from edl.scenario import load_scenario
 from edl.sim import run_scenario, scenario_bank
 from tests.edl.sim_cases import terminal_scenario
 
@@ -116,3 +117,27 @@ def test_moc_predicts_landmark_pixels_from_the_hint(terminal, bank):
         assert known.sigma_px == pytest.approx(expected, rel=1e-12)
     finally:
         sim.close()
+
+
+def test_full_mars_edl_descent_imu_only_lands_far_from_the_target():
+    # the whole descent (11.5 km -> ground, ~137 s simulated, ~30 s wall: no camera, no MOC). Measured
+    # 1722 m off at 17.1 m/s (no altitude sensing: a hard touchdown); IMU + altimeter 1781 m at 0.80 m/s.
+    s = run_scenario(load_scenario("mars-edl"), seed=SEED, nav_sensors="imu")
+    assert s.landed and s.landing_error_m >= 100.0
+    assert s.fixes_received == 0
+
+
+@pytest.mark.full_descent
+def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
+    """The issue's bar on the whole scenario: mars-edl from 11.5 km (parachute deploy at 10.3 km, heat shield
+    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 46-filter bank (8 km -> 20 m).
+    Opt in (``-m full_descent``): ~8 min to plan the bank, ~3.5 min to fly on 2 cores.
+
+    Measured (seed 20260412): 0.59 m, touchdown 0.71 m/s; the nav confirms its first landmark set at ~5.5 km
+    (two landmarks agreeing; 92 lone and 58 disagreeing fixes refused before, the 8 km band's look-alike
+    among them). Seeds 1 and 2: 1.09 m and 1.44 m. Before the acquisition test: 1.4 km off at 58 m/s."""
+    sc = load_scenario("mars-edl")
+    s = run_scenario(sc, seed=SEED, nav_sensors="imu+alt+moc", bank=scenario_bank(sc))
+    assert s.landed and s.landing_error_m <= 10.0
+    assert s.touchdown_speed_mps <= 1.5
+    assert s.fixes_used > 0
