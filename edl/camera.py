@@ -353,6 +353,11 @@ class CameraRenderer:
             np.array([self._geom_ids[g] for g in s if g in self._geom_ids]) for s in scene.level_groups
         ]
         self._all_ids = np.array(ids)
+        # level k alone (its full variant), drawn when it provably fills the frame (:meth:`covers_frame`)
+        full = {v.level: self._geom_ids[v.geom] for v in scene.variants if not v.sunk}
+        self._solo = [np.array([full[k]]) if k in full else self._sets[k] for k in range(len(scene.levels))]
+        self._z_lo = [float(np.min(lv.height_m)) for lv in scene.levels]
+        self.solo_frames = 0  # frames drawn with the finest level alone (no parent, no backdrop)
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[:] = 0
         self._opt.geomgroup[SHOWN_GROUP] = 1
@@ -396,11 +401,43 @@ class CameraRenderer:
         if ids.size:
             self.model.geom_group[ids] = SHOWN_GROUP
 
+    def covers_frame(self, level: int, r_CN_N: np.ndarray, R_NC: np.ndarray) -> bool:
+        """True when level ``level`` alone provably fills every pixel, so its parent and the backdrop can be
+        skipped (they would be hidden: the result is the same image, at ~60 % of the cost per frame).
+
+        Every pixel's ray descends from the camera to the plane of the level's lowest height ``z_lo``; the
+        terrain is at or above ``z_lo``, so the ray meets it on the segment from the camera to that plane
+        hit. The hits of all pixels lie in the convex quadrilateral of the four corner rays' hits; if the
+        camera and those four hits are inside the level's grid (shrunk by two cells of the parent, where the
+        sunk parent is not yet lowered), every segment is, and nothing else can be in view.
+        """
+        lv = self.scene.levels[level]
+        intr = self.intrinsics
+        w, h = intr.width, intr.height
+        rays_N = intr.ray_C([(0, 0), (w, 0), (w, h), (0, h)]) @ np.asarray(R_NC, dtype=np.float64).T
+        dz = rays_N[:, 2]
+        if not np.all(dz < -1e-6):
+            return False
+        r = np.asarray(r_CN_N, dtype=np.float64)
+        t = (self._z_lo[level] - r[2]) / dz
+        if not np.all(t > 0):
+            return False
+        pts = np.vstack([r[None, :2], r[:2] + rays_N[:, :2] * t[:, None]])
+        margin = 2.0 * self.scene.levels[max(level - 1, 0)].spacing_m
+        x0, x1, y0, y1 = lv.bounds_m
+        return bool(
+            np.all(pts[:, 0] >= x0 + margin)
+            and np.all(pts[:, 0] <= x1 - margin)
+            and np.all(pts[:, 1] >= y0 + margin)
+            and np.all(pts[:, 1] <= y1 - margin)
+        )
+
     def render(self, data, *, level: int | None = None, geoms: Sequence[str] | None = None) -> CameraFrame:
         """Render the camera's current view.
 
         ``level`` forces the level set (default: :func:`select_level`); ``geoms`` (diagnostics) draws exactly
-        these terrain geoms instead of the level set (clip planes still follow ``level``).
+        these terrain geoms instead of the level set (clip planes still follow ``level``). With neither, the
+        finest level is drawn alone when it fills the frame (:meth:`covers_frame`), else its level set.
         """
         if self._closed:
             raise RenderError("CameraRenderer.render: renderer is closed")
@@ -414,7 +451,12 @@ class CameraRenderer:
                 f"CameraRenderer.render: level must be in [0, {len(levels) - 1}], got {level!r}"
             )
         znear, zfar, h = clip_planes(levels, self.intrinsics, r, R, level)
-        self.show_level(level, geoms)
+        if geoms is None and self.covers_frame(level, r, R):
+            self.model.geom_group[self._all_ids] = HIDDEN_GROUP
+            self.model.geom_group[self._solo[level]] = SHOWN_GROUP
+            self.solo_frames += 1
+        else:
+            self.show_level(level, geoms)
         rd = self._renderer
         rd.update_scene(data, camera=self.camera_id, scene_option=self._opt)
         scn = rd.scene

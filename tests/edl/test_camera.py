@@ -307,6 +307,53 @@ def test_sunk_parent_variant_removes_z_fighting(rig):
     assert np.mean(np.abs(c - b).max(axis=2) > 2) > 0.01
 
 
+def test_finest_level_alone_when_it_fills_the_frame_gives_the_same_image(rig):
+    # CameraRenderer draws the finest level without its sunk parent when covers_frame proves the level fills
+    # every pixel (~60 % of the cost per frame). Over random descent poses (30 m - 50 km, tilt <= 20 deg,
+    # any azimuth, offsets), the frame must equal the one drawn with the whole level set (<= 1 DN, the
+    # rasteriser rounding of test_sunk_parent_variant_removes_z_fighting). Control: one level finer than
+    # the choice does not fill the frame; covers_frame must say so, and that level alone must really leave
+    # part of the frame to its parent (so the comparison can fail).
+    model, data, cam, levels = rig
+    rng = np.random.default_rng(3)
+    solo = needed = 0
+    for _ in range(40):
+        alt = float(np.exp(rng.uniform(np.log(30.0), np.log(50e3))))
+        tilt, az = np.radians(rng.uniform(0, 20)), rng.uniform(0, 2 * np.pi)
+        xy = rng.uniform(-0.05, 0.05, 2) * alt
+        data.mocap_pos[0] = [xy[0], xy[1], terrain_height(levels, *xy) + alt]
+        data.mocap_quat[0] = [math.cos(az / 2) * math.cos(tilt / 2), math.cos(az / 2) * math.sin(tilt / 2),
+                              math.sin(az / 2) * math.sin(tilt / 2), math.sin(az / 2) * math.cos(tilt / 2)]  # fmt: skip
+        mujoco.mj_forward(model, data)
+        before = cam.solo_frames
+        auto = cam.render(data)
+        k = auto.truth.level
+        whole = cam.render(data, level=k, geoms=[g for g in cam.scene.level_set(k) if g in cam._geom_ids])
+        if cam.solo_frames > before:
+            solo += 1
+            assert np.abs(auto.rgb.astype(int) - whole.rgb.astype(int)).max() <= 1, (alt, k)
+        else:
+            np.testing.assert_array_equal(auto.rgb, whole.rgb)
+        f = k + 1
+        if f < len(levels):
+            r, R = cam.pose(data)
+            assert not cam.covers_frame(f, r, R)
+            fine = [g for g in cam.scene.level_set(f) if g in cam._geom_ids]
+            a = cam.render(data, level=f, geoms=[fine[0]]).rgb.astype(int)
+            b = cam.render(data, level=f, geoms=fine).rgb.astype(int)
+            needed += np.mean(np.abs(a - b).max(axis=2) > 2) > 1e-3
+    print(f"level alone in {solo} of 40 poses; a finer level needed its parent in {needed}")
+    assert solo >= 20, solo
+    assert needed >= 10, needed
+    # looking at the horizon the level can never fill the frame
+    side = data.mocap_quat[0].copy()
+    data.mocap_quat[0] = [math.cos(math.radians(40)), math.sin(math.radians(40)), 0, 0]  # 80 deg tilt
+    mujoco.mj_forward(model, data)
+    r, R = cam.pose(data)
+    assert not cam.covers_frame(select_level(levels, cam.intrinsics, r, R), r, R)
+    data.mocap_quat[0] = side
+
+
 def test_flight_camera_does_not_see_the_radar_altimeter_ray(levels):
     # MuJoCo draws rangefinder rays by default; the altimeter's lies on the boresight and put a bright line
     # through the centre of every flight frame (its site sits beside the camera, 0.6 m here). Same frame with
