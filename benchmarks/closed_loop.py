@@ -1,13 +1,13 @@
 """Closed-loop speed: simulated seconds per wall second for mars-edl with the MOC in the loop.
 
-Flies the mars-edl terminal segment (the embedded scenario mars-edl-terminal: 2.6 km under the parachute
-to touchdown) with 8 filters per frame at the camera rate ([link] moc_filter_rate_hz = 8 x camera_rate_hz),
+Flies the full mars-edl descent (11.5 km to touchdown; ``--scenario mars-edl-terminal`` for the segment
+from 2.6 km) with 8 filters per frame at the camera rate ([link] moc_filter_rate_hz = 8 x camera_rate_hz),
 and prints sim s / wall s (target >= 1.0) and the wall-time split per component, next to an IMU + altimeter
 baseline of the same segment in the same process (no camera, no MOC). A third run forces the full budget:
 8 correlations on every MOC frame in one call (``DeviceConfig.fill_budget``: the scheduler offers fewer
 eligible filters; the extra peaks are discarded), the bar's workload.
 
-    .venv/bin/python benchmarks/closed_loop.py [--quick]      # --quick: the first 12 s only
+    .venv/bin/python benchmarks/closed_loop.py [--scenario NAME] [--quick]   # --quick: the first 40 s only
 """
 
 from __future__ import annotations
@@ -37,15 +37,16 @@ def _force_full_budget(device) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--scenario", default="mars-edl", help="embedded scenario (default mars-edl)")
     args = ap.parse_args(argv)
     from edl.scenario import load_scenario
     from edl.sim import Simulation, scenario_bank, scenario_with_overrides
 
-    sc = load_scenario("mars-edl-terminal")
+    sc = load_scenario(args.scenario)
     cam = sc.sim.camera_rate_hz
     sc8 = scenario_with_overrides(sc, {"link": {"moc_filter_rate_hz": 8 * cam}})
     bank = scenario_bank(sc)
-    limit = 12.0 if args.quick else None
+    limit = 40.0 if args.quick else None
     out = {}
     for name, scen, sensors in (
         ("imu+alt (baseline)", sc, "imu+alt"),
@@ -59,6 +60,7 @@ def main(argv=None) -> int:
         sched = [n for _, _, n in sim.processor.results] if sim.processor is not None else []
         corr = sim.processor.device.filters_run / max(len(sched), 1) if sim.processor is not None else 0.0
         out[name] = (s, dict(sim.timing), sched, corr)
+    print(f"scenario {sc.name} seed {sc.seed}")
     base = out["imu+alt (baseline)"][0]
     for name, (s, tm, sched, corr) in out.items():
         ratio = s.sim_s / s.wall_s
