@@ -1,8 +1,8 @@
 """Shared closed-loop segment of the mars-edl scenario for the runner's tests and benchmark.
 
 TERMINAL is the embedded scenario ``mars-edl-terminal`` (scenarios/mars-edl-terminal.toml: mars-edl from
-2.6 km under a freshly deployed parachute to touchdown), the default of ``moc-sim run``. Tests, the benchmark
-and the README's main job fly the same scenario, so they share one planned bank (cached by content hash).
+2.6 km under a freshly deployed parachute to touchdown). The fast closed-loop tests fly it and share one
+planned bank (cached by content hash); ``moc-sim run`` defaults to the full ``mars-edl`` descent.
 """
 
 from edl.scenario import load_scenario

@@ -141,3 +141,13 @@ def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
     assert s.landed and s.landing_error_m <= 10.0
     assert s.touchdown_speed_mps <= 1.5
     assert s.fixes_used > 0
+
+
+@pytest.mark.full_descent
+def test_full_mars_edl_descent_bus_off_200_ms_in_powered_descent_lands_within_20_m():
+    # bus-off at 110-110.2 s (powered descent, ~1.2 km). Measured: 0.95 m, touchdown 0.69 m/s.
+    sc = load_scenario("mars-edl")
+    faults = {"link": {"faults": {"bus_off_windows": [[110_000_000_000, 200_000_000]]}}}
+    s = run_scenario(sc, seed=SEED, overrides=faults, nav_sensors="imu+alt+moc", bank=scenario_bank(sc))
+    assert s.landed and s.landing_error_m <= 20.0
+    assert s.touchdown_speed_mps <= 1.5
