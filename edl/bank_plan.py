@@ -24,15 +24,12 @@ cycles them in flight and hands off from one landmark to the next. This module t
    ``patch_radius_px / 4``), zero if the strongest peak is elsewhere (the patch is ambiguous). The site is
    always taken first when trackable (the seed's target), then the best-scoring candidates at least two
    patch radii apart, ``landmarks_per_band`` in all.
-4. **Training views** (:func:`base_views`, :func:`training_views`) rendered with **pyrender from the maps**
+4. **Training views** (:func:`render_training_views`) rendered with **pyrender from the maps**
    (``edl.pyrender_view``, never the flight camera): camera pointed at the landmark (so it sits at the
-   principal point, the filter's reference pixel) from ``n_scales`` of the band's nominal poses spread over
-   its altitudes, each with its own line of sight (height, nadir angle and azimuth of the camera seen from
-   the landmark, :func:`sight_geometry`: the expected perspective tilt and range), then rotated in the
-   image over the sector. Measured why: under the parachute the camera looks 39–45° off nadir; views
-   tilted by the landmark's off-boresight angle (14°, the earlier rule) were 1.4 times too close and not
-   foreshortened, and the 8 km band's filter locked a look-alike 190 px away in every flight frame (and on
-   pyrender renders of the same poses) while hitting 0.1 px on nadir views. Each view is the grey radiance factor times a soft disk of radius
+   principal point, the filter's reference pixel), at ``n_scales`` altitudes spaced geometrically across the
+   band, ``n_angles`` image rotations evenly over the sector, and the band's expected perspective tilt
+   (the largest off-boresight angle of the landmark over the band's poses) on alternate views, at azimuths
+   cycling round the circle. Each view is the grey radiance factor times a soft disk of radius
    ``patch_radius_px`` (cosine edge of ``patch_taper_px``), filled with the patch mean outside: a landmark
    filter, not a whole-scene template. Validation views: ``n_val`` random poses in the same ranges
    (seeded by ``scenario.rng("bank")``), for the trade-off search.
@@ -204,26 +201,10 @@ class TrajectoryPoint:
 def scene_rotation_deg(R_NC: np.ndarray) -> float:
     """Image-plane rotation of the scene (ccw as displayed) relative to the north-up reference view, deg.
 
-    The angle of north's direction in the image plane: ``-atan2(n·x_C, n·y_C)`` with n the site's north.
-    For a nadir camera this is −ψ, ψ the azimuth of the camera's x axis (ccw from east); for a tilted camera
-    it changes by exactly the roll angle when the camera rolls about its boresight, so a training view
-    rotated in the image by a shows scene rotation a at any tilt. (The azimuth of the x axis, the previous
-    definition, differs from the roll by up to 19° at a 45° tilt: the parachute phase's.)
+    −ψ with ψ the azimuth of the camera's x axis (ccw from east) projected on the horizontal plane.
     """
-    R = np.asarray(R_NC, dtype=np.float64)
-    return float(-math.degrees(math.atan2(R[1, 0], R[1, 1])))
-
-
-def sight_geometry(point_N, pose) -> tuple[float, float, float]:
-    """(height above the point m, nadir angle of the line of sight deg, azimuth of the camera seen from the
-    point deg ccw from east) of a camera pose looking at ``point_N`` (the arguments of :func:`look_at_pose`
-    that reproduce the pose's position)."""
-    d = np.asarray(pose.r_CN_N, dtype=np.float64) - np.asarray(point_N, dtype=np.float64)
-    return (
-        float(d[2]),
-        float(math.degrees(math.atan2(math.hypot(d[0], d[1]), d[2]))),
-        float(math.degrees(math.atan2(d[1], d[0]))),
-    )
+    x = np.asarray(R_NC, dtype=np.float64)[:, 0]
+    return float(-math.degrees(math.atan2(x[1], x[0])))
 
 
 def nominal_trajectory(
@@ -449,6 +430,16 @@ def trackable(points_N, intr, poses: Sequence[TrajectoryPoint], margin_px: float
     return ok
 
 
+def off_axis_deg(point_N, poses: Sequence[TrajectoryPoint]) -> float:
+    """Largest angle between the boresight and the line of sight to ``point_N`` over the poses, deg."""
+    worst = 0.0
+    for p in poses:
+        los = np.asarray(point_N) - p.r_CN_N
+        los /= np.linalg.norm(los)
+        worst = max(worst, math.degrees(math.acos(float(np.clip(los @ -p.R_NC[:, 2], -1, 1)))))
+    return worst
+
+
 def _ground_hit(intr, pose: TrajectoryPoint, uv, levels) -> np.ndarray:
     ray = intr.ray_C([uv])[0] @ pose.R_NC.T
     z = terrain_height(levels, pose.r_CN_N[0], pose.r_CN_N[1])
@@ -502,7 +493,7 @@ def choose_landmarks(
     for j in chosen:
         name = "site" if j == 0 else f"b{band_index}_lm{len(lms)}"
         lms.append(Landmark(name, tuple(float(c) for c in cand[j]), float(scores[j])))
-    tilt = max((sight_geometry(lm.r_LN_N, p)[1] for lm in lms for p in poses), default=0.0)
+    tilt = max((off_axis_deg(np.array(lm.r_LN_N), poses) for lm in lms), default=0.0)
     return BandPlan((float(lo), float(hi)), tuple(idx), tuple(lms), float(tilt), int(ok.sum()))
 
 
@@ -528,12 +519,7 @@ def look_at_pose(
     x_c = x_c - (x_c @ z_c) * z_c
     x_c /= np.linalg.norm(x_c)
     y_c = np.cross(z_c, x_c)
-    R = np.column_stack([x_c, y_c, z_c])
-    # roll about the boresight so that scene_rotation_deg(R) is exactly rotation_deg (a no-op at nadir)
-    rho = math.radians(scene_rotation_deg(R) - rotation_deg)
-    c, s_ = math.cos(rho), math.sin(rho)
-    R = R @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-    return r, R
+    return r, np.column_stack([x_c, y_c, z_c])
 
 
 def nominal_sensor(scenario: Scenario, f_px: float):
@@ -569,32 +555,20 @@ def pyrender_view(levels, intr: CameraIntrinsics):
 
 
 def base_views(
-    renderer, r_LN_N, band_m, cfg: BankPlanConfig, tilt_deg: float, poses: Sequence[TrajectoryPoint] = ()
+    renderer, r_LN_N, band_m, cfg: BankPlanConfig, tilt_deg: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """pyrender views of the landmark at ``n_scales`` altitudes over the band, rotation 0.
+    """pyrender views of the landmark at ``n_scales`` altitudes (geometric over the band), rotation 0.
 
-    With the band's nominal ``poses``: the views are seen from ``n_scales`` of them spread over the band's
-    altitudes, each with its own line of sight to the landmark (:func:`sight_geometry`: height, nadir angle,
-    azimuth; the camera pointed at the landmark, rolled to scene rotation 0). The perspective and the range
-    are then the flight's: under the parachute the camera looks ~45° off nadir, so a landmark near the
-    boresight is seen 1.4 times farther away and foreshortened by cos 45° against a nadir view.
-    Without poses: ``n_scales`` altitudes spaced geometrically across the band, odd-numbered ones with
-    ``tilt_deg`` at azimuths 137.5 deg apart (golden angle). Returns (images (S, H, W) float32 grey radiance
-    factors, heights (S,) m).
+    Odd-numbered altitudes are seen with the band's expected tilt, at azimuths 137.5 deg apart (golden
+    angle). Returns (images (S, H, W) float32 grey radiance factors, altitudes (S,) m).
     """
     lo, hi = band_m
-    if poses:
-        ps = sorted(poses, key=lambda p: p.altitude_m)
-        pick = np.unique(np.round(np.linspace(0, len(ps) - 1, cfg.n_scales)).astype(int))
-        geo = [sight_geometry(r_LN_N, ps[i]) for i in pick]
-    else:
-        hs = np.geomspace(lo, hi, cfg.n_scales) if cfg.n_scales > 1 else np.array([math.sqrt(lo * hi)])
-        geo = [(float(h), tilt_deg if i % 2 else 0.0, (137.5 * i) % 360.0) for i, h in enumerate(hs)]
+    hs = np.geomspace(lo, hi, cfg.n_scales) if cfg.n_scales > 1 else np.array([math.sqrt(lo * hi)])
     imgs = []
-    for h, t, az in geo:
-        r, R = look_at_pose(r_LN_N, h, 0.0, t, az)
+    for i, h in enumerate(hs):
+        r, R = look_at_pose(r_LN_N, float(h), 0.0, tilt_deg if i % 2 else 0.0, (137.5 * i) % 360.0)
         imgs.append(renderer.render(r, R).gray)
-    return np.stack(imgs), np.array([g[0] for g in geo])
+    return np.stack(imgs), hs
 
 
 def sector_angles(sector, cfg: BankPlanConfig) -> np.ndarray:
@@ -626,28 +600,20 @@ def training_views(base: np.ndarray, sector, cfg: BankPlanConfig, mask: np.ndarr
 
 
 def validation_frames(
-    renderer, r_LN_N, band_m, sector, cfg: BankPlanConfig, tilt_deg, rng, intr, sensor=None, poses=()
+    renderer, r_LN_N, band_m, sector, cfg: BankPlanConfig, tilt_deg, rng, intr, sensor=None
 ):
     """``n_val`` full (unmasked) pyrender frames at random poses of the band and sector, with the landmark
     up to ``max_offset_px`` off-centre, through ``sensor`` (an :class:`edl.sensor.SensorModel`, the
-    camera's nominal noise) when given; returns (frames (V, H, W), truth (V, 2) = (dx, dy) from ref_px).
-    With the band's nominal ``poses``, each frame takes the line of sight (height, nadir angle, azimuth) of
-    a random one of them (as :func:`base_views`); without, a random altitude of the band and a random tilt
-    up to ``tilt_deg``."""
+    camera's nominal noise) when given; returns (frames (V, H, W), truth (V, 2) = (dx, dy) from ref_px)."""
     lo, hi = band_m
     s0, s1 = sector
     L = np.asarray(r_LN_N, dtype=np.float64)
     out, truth = [], []
     for _ in range(cfg.n_val):
-        if poses:
-            h, t, az = sight_geometry(L, poses[int(rng.integers(len(poses)))])
-            a = rng.uniform(s0, s1)
-        else:
-            h = math.exp(rng.uniform(math.log(lo), math.log(hi)))
-            a = rng.uniform(s0, s1)
-            t = rng.uniform(0.0, max(tilt_deg, 0.0))
-            az = rng.uniform(0.0, 360.0)
-        r, R = look_at_pose(L, h, a, t, az)
+        h = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        a = rng.uniform(s0, s1)
+        t = rng.uniform(0.0, max(tilt_deg, 0.0))
+        r, R = look_at_pose(L, h, a, t, rng.uniform(0.0, 360.0))
         off = rng.uniform(-cfg.max_offset_px, cfg.max_offset_px, 2) * h / intr.f_px
         r = r + R[:, 0] * off[0] + R[:, 1] * off[1]  # translate the camera in its own image plane
         out.append(renderer.render(r, R).gray)
@@ -805,15 +771,14 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
         for k, (bp, secs) in enumerate(zip(plan.bands, plan.sectors, strict=True)):
             for lm in bp.landmarks:
                 t0 = time.perf_counter()
-                poses = [plan.trajectory[i] for i in bp.pose_indices]
-                base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg, poses)
+                base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg)
                 renders += len(base)
                 t_render += time.perf_counter() - t0
                 for sec in secs:
                     t0 = time.perf_counter()
                     train = training_views(base, sec, cfg, mask)
                     val, truth = validation_frames(
-                        renderer, lm.r_LN_N, bp.band_m, sec, cfg, bp.tilt_deg, rng, intr, sensor, poses
+                        renderer, lm.r_LN_N, bp.band_m, sec, cfg, bp.tilt_deg, rng, intr, sensor
                     )
                     renders += len(val)
                     n_train += len(train)

@@ -8,13 +8,12 @@ pose. Bounds:
   of a blind start cannot be locked; every later frame must be (the site stays near the image centre:
   the profile's horizontal offset shrinks with the altitude, 2.6 deg off nadir). Lower bound (n - 2) / n.
 - fix error: the issue's bars, median <= 0.5 px and p95 <= 2 px, asserted as the bars themselves.
-  MEASURED: NOT MET on this segment. Since the views follow the nominal poses' lines of sight
-  (edl.bank_plan.base_views): blind lock 25 % of 20 frames, median 0.68 px, p95 175 px (before: LOCK
-  fixes ~228 px off); with navigation's pixel predictions at 3 m 1-σ: lock 15 %, median 0.44 px, p95
-  0.66 px (before: 25 %, 4.4 px, 57 px) - the error bars are met there, the lock bar is not. Kept as
+  MEASURED: NOT MET on this segment, blind (lock 25 % of frames, LOCK fixes ~228 px off: the filters hit
+  on pyrender validation frames but lock on false peaks in MuJoCo + nominal-sensor frames) nor with
+  navigation's pixel predictions at 3 m 1-σ (lock 25 % of 20 frames, median 4.4 px, p95 57 px); kept as
   strict xfails so the bar stays as written and each turns red when met (then drop the marker). In the
-  closed loop (mars-edl, 45 filters, GN&C hint) the LOCK fixes after convergence: median 0.33 px, p95
-  1.0 px; docs/bank_planning.md.
+  closed loop on mars-edl-terminal (its 38-filter bank, predictions from the GN&C hint) the LOCK fixes
+  meet p95 (1.5 px) and nearly the median (0.51 px): see docs/sim.md.
 - the schedule tests the in-band filters only: 2 filters (site + one landmark, one sector).
 """
 
