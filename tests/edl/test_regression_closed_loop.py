@@ -43,7 +43,7 @@ def test_imu_only_lands_far_from_the_target(terminal):
 
 def test_moc_aided_lands_within_10_m(terminal, bank):
     s = run_scenario(terminal, seed=SEED, nav_sensors="imu+alt+moc", bank=bank)
-    # measured: 0.92 m, touchdown 0.76 m/s, 179 fixes used, MOC lock 32.9 % of frames, 284 kg of propellant
+    # measured: 1.03 m, touchdown 0.75 m/s, 366 fixes used, MOC lock 46.9 % of frames, 283 kg of propellant
     assert s.landed and s.landing_error_m <= 10.0
     assert s.fixes_used > 0
     # soft: the terminal descent meets the ground at 0.75 m/s; 1.5 m/s is a legged lander's design limit
@@ -138,6 +138,7 @@ def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
     among them). Seeds 1 and 2: 1.09 m and 1.44 m. Before the acquisition test: 1.4 km off at 58 m/s."""
     sc = load_scenario("mars-edl")
     s = run_scenario(sc, seed=SEED, nav_sensors="imu+alt+moc", bank=scenario_bank(sc))
+    print(s.format())
     assert s.landed and s.landing_error_m <= 10.0
     assert s.touchdown_speed_mps <= 1.5
     assert s.fixes_used > 0
@@ -149,5 +150,6 @@ def test_full_mars_edl_descent_bus_off_200_ms_in_powered_descent_lands_within_20
     sc = load_scenario("mars-edl")
     faults = {"link": {"faults": {"bus_off_windows": [[110_000_000_000, 200_000_000]]}}}
     s = run_scenario(sc, seed=SEED, overrides=faults, nav_sensors="imu+alt+moc", bank=scenario_bank(sc))
+    print(s.format())
     assert s.landed and s.landing_error_m <= 20.0
     assert s.touchdown_speed_mps <= 1.5
