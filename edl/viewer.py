@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import threading
 import time
 
 import numpy as np
@@ -165,6 +166,7 @@ def run_viewer(session: ViewerSession, *, realtime: float = 1.0, max_ticks: int 
     w = session.world
     tick_s = session.steps_per_tick * session.scenario.sim.physics_step_s
     synced = 0
+    before = set(threading.enumerate())
     with mujoco.viewer.launch_passive(w.model, w.data) as handle:
         # Follow the lander from a distance that keeps the parachute in view.
         handle.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
@@ -189,6 +191,11 @@ def run_viewer(session: ViewerSession, *, realtime: float = 1.0, max_ticks: int 
                 lag = synced * tick_s / realtime - (time.perf_counter() - t0)
                 if lag > 0:
                     time.sleep(lag)
+    # launch_passive runs the window in a daemon thread and Handle.close() only requests its exit: wait for
+    # it, or the interpreter can finalise while that thread still tears down its GL context (SIGSEGV at
+    # exit after a complete run: seen once under load in CI, exit code -11).
+    for t in set(threading.enumerate()) - before:
+        t.join(timeout=10.0)
     return synced
 
 
