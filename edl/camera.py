@@ -386,9 +386,13 @@ class CameraRenderer:
         R = np.array(data.cam_xmat[self.camera_id], dtype=np.float64).reshape(3, 3)
         return r, R
 
+    def _show_ids(self, ids: np.ndarray) -> None:
+        self.model.geom_group[self._all_ids] = HIDDEN_GROUP
+        if ids.size:
+            self.model.geom_group[ids] = SHOWN_GROUP
+
     def show_level(self, level: int, geoms: Sequence[str] | None = None) -> None:
         """Make level set ``level`` (or exactly the terrain ``geoms``) the drawn terrain (``model.geom_group``)."""
-        self.model.geom_group[self._all_ids] = HIDDEN_GROUP
         if geoms is None:
             ids = self._sets[level]
         else:
@@ -398,8 +402,7 @@ class CameraRenderer:
                     f"CameraRenderer: unknown terrain geoms {unknown}; known: {list(self._geom_ids)}"
                 )
             ids = np.array([self._geom_ids[g] for g in geoms], dtype=int)
-        if ids.size:
-            self.model.geom_group[ids] = SHOWN_GROUP
+        self._show_ids(ids)
 
     def covers_frame(self, level: int, r_CN_N: np.ndarray, R_NC: np.ndarray) -> bool:
         """True when level ``level`` alone provably fills every pixel, so its parent and the backdrop can be
@@ -412,25 +415,21 @@ class CameraRenderer:
         sunk parent is not yet lowered), every segment is, and nothing else can be in view.
         """
         lv = self.scene.levels[level]
-        intr = self.intrinsics
-        w, h = intr.width, intr.height
-        rays_N = intr.ray_C([(0, 0), (w, 0), (w, h), (0, h)]) @ np.asarray(R_NC, dtype=np.float64).T
-        dz = rays_N[:, 2]
-        if not np.all(dz < -1e-6):
-            return False
         r = np.asarray(r_CN_N, dtype=np.float64)
-        t = (self._z_lo[level] - r[2]) / dz
-        if not np.all(t > 0):
-            return False
-        pts = np.vstack([r[None, :2], r[:2] + rays_N[:, :2] * t[:, None]])
+        # a corner ray that does not descend to z_lo gets an infinite hit, which fails the bounds test
+        hits, _ = _corner_hits(
+            self.intrinsics, r, np.asarray(R_NC, dtype=np.float64), self._z_lo[level], math.inf
+        )
+        pts = np.vstack([r[None, :2], hits[:, :2]])
         margin = 2.0 * self.scene.levels[max(level - 1, 0)].spacing_m
         x0, x1, y0, y1 = lv.bounds_m
-        return bool(
-            np.all(pts[:, 0] >= x0 + margin)
-            and np.all(pts[:, 0] <= x1 - margin)
-            and np.all(pts[:, 1] >= y0 + margin)
-            and np.all(pts[:, 1] <= y1 - margin)
-        )
+        with np.errstate(invalid="ignore"):
+            return bool(
+                np.all(pts[:, 0] >= x0 + margin)
+                and np.all(pts[:, 0] <= x1 - margin)
+                and np.all(pts[:, 1] >= y0 + margin)
+                and np.all(pts[:, 1] <= y1 - margin)
+            )
 
     def render(self, data, *, level: int | None = None, geoms: Sequence[str] | None = None) -> CameraFrame:
         """Render the camera's current view.
@@ -452,8 +451,7 @@ class CameraRenderer:
             )
         znear, zfar, h = clip_planes(levels, self.intrinsics, r, R, level)
         if geoms is None and self.covers_frame(level, r, R):
-            self.model.geom_group[self._all_ids] = HIDDEN_GROUP
-            self.model.geom_group[self._solo[level]] = SHOWN_GROUP
+            self._show_ids(self._solo[level])
             self.solo_frames += 1
         else:
             self.show_level(level, geoms)
