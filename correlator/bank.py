@@ -90,6 +90,15 @@ class FilterSpec:
         ref_px: (u, v) = (column, row) of the landmark in the reference training view, px.
         alpha, beta, gamma: OT-MACH weights used when the bank is synthesized with ``tune=False``
             (None: the ``tradeoff`` argument of :func:`synthesize_bank`).
+        ref_altitude_m: the filter was trained at this height above its landmark, m; the device scales
+            each frame by ``(hint altitude − landmark height) / ref_altitude_m`` before correlating
+            (:mod:`correlator.warp`). None: frames as they come (the band's training spans its scales).
+        derotate: the filter was trained north-up; the device rotates each frame by minus the hint's image
+            rotation first, and ``sector_deg`` is the residual rotation (attitude-knowledge error) it
+            was trained over.
+        A filter with either (a *virtual-camera* filter) has its landmark at the principal point:
+        ``ref_px = (W/2, H/2)`` in the camera's pixel-corner coordinates (``correlator.device`` refuses
+        another).
     """
 
     landmark_id: str
@@ -100,6 +109,8 @@ class FilterSpec:
     alpha: float | None = None
     beta: float | None = None
     gamma: float | None = None
+    ref_altitude_m: float | None = None
+    derotate: bool = False
 
     def __post_init__(self):
         if not isinstance(self.landmark_id, str) or not self.landmark_id.strip():
@@ -127,6 +138,21 @@ class FilterSpec:
                 if not (math.isfinite(v) and v >= 0):
                     raise CorrelatorError(f"FilterSpec.{name}={v!r}: OT-MACH weights must be finite and >= 0")
                 object.__setattr__(self, name, v)
+        if self.ref_altitude_m is not None:
+            v = self.ref_altitude_m
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
+                raise CorrelatorError(
+                    f"FilterSpec.ref_altitude_m={v!r}: expected a positive height above the landmark in m, "
+                    f"or None (landmark {self.landmark_id!r})"
+                )
+            object.__setattr__(self, "ref_altitude_m", float(v))
+        if not isinstance(self.derotate, bool):
+            raise CorrelatorError(f"FilterSpec.derotate={self.derotate!r}: expected true or false")
+
+    @property
+    def virtual(self) -> bool:
+        """True when the device warps frames for this filter (:mod:`correlator.warp`)."""
+        return self.derotate or self.ref_altitude_m is not None
 
     @property
     def sector_width_deg(self) -> float:
@@ -138,7 +164,12 @@ class FilterSpec:
         return lo * (1.0 - margin) <= altitude_m <= hi * (1.0 + margin)
 
     def in_sector(self, angle_deg: float, margin_deg: float = 0.0) -> bool:
-        """True if the rotation ``angle_deg`` lies in the sector widened by ``margin_deg`` each side."""
+        """True if the rotation ``angle_deg`` lies in the sector widened by ``margin_deg`` each side.
+
+        A derotated filter sees every frame north-up: the residual rotation is 0 whatever ``angle_deg``.
+        """
+        if self.derotate:
+            angle_deg = 0.0
         width = self.sector_width_deg + 2.0 * margin_deg
         if width >= 360.0:
             return True
@@ -151,6 +182,8 @@ class FilterSpec:
             "band_m": list(self.band_m),
             "sector_deg": list(self.sector_deg),
             "ref_px": list(self.ref_px),
+            **({"ref_altitude_m": self.ref_altitude_m} if self.ref_altitude_m is not None else {}),
+            **({"derotate": True} if self.derotate else {}),
         }
 
 
@@ -222,6 +255,8 @@ class BankEntry:
                 band_m=d["band_m"],
                 sector_deg=d["sector_deg"],
                 ref_px=d["ref_px"],
+                ref_altitude_m=d.get("ref_altitude_m"),
+                derotate=d.get("derotate", False),
             )
             for k in ("alpha", "beta", "gamma"):
                 if not isinstance(d[k], int | float) or isinstance(d[k], bool) or d[k] < 0:

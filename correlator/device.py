@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .bank import FilterBank
@@ -23,6 +24,7 @@ from .correlate import match, prepare_filters
 from .errors import CorrelatorError
 from .schedule import FilterScheduler, NavHint, Schedule
 from .tracker import FrameResult, Tracker, TrackerConfig
+from .warp import hint_warp, warp_frames
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,17 @@ class MocDevice:
             edge_margin_px=self.config.edge_margin_px,
         )
         self.tracker = Tracker(bank, self.frame_shape, tracker_config)
+        H, W = self.frame_shape
+        # the virtual camera's fixed point, array indices (edl.camera's (W/2, H/2) in pixel-corner coordinates)
+        self.principal_point = ((W - 1) / 2.0, (H - 1) / 2.0)
+        for i, s in enumerate(bank.specs):
+            if s.virtual and tuple(s.ref_px) != (W / 2.0, H / 2.0):
+                raise CorrelatorError(
+                    f"bank filter {i} ({s.landmark_id}): a virtual-camera filter (ref_altitude_m / derotate) "
+                    f"must have its landmark at the principal point, ref_px = {(W / 2.0, H / 2.0)} in "
+                    f"pixel-corner coordinates (the frame is warped about it), got {tuple(s.ref_px)}; rebuild "
+                    "the bank"
+                )
         self.last_schedule: Schedule | None = None
         self.filters_run = 0
 
@@ -117,29 +130,89 @@ class MocDevice:
             taken = set(idx)
             rest = [i for i in range(len(self.bank)) if i not in taken] or list(range(len(self.bank)))
             run = idx + [rest[j % len(rest)] for j in range(self.budget - len(idx))]
-        if run:
-            peaks = match(
-                torch.as_tensor(frame)[None] if not isinstance(frame, torch.Tensor) else frame[None],
-                self._filters.select(run),
+        if not run:
+            return self.tracker.update(hint, schedule, _no_peaks())
+        x = torch.as_tensor(frame)
+        if x.ndim != 2:
+            raise CorrelatorError(f"frame: expected one (H, W) frame, got shape {tuple(x.shape)}")
+        # one correlation call per frame warp (correlator.warp): filters without a virtual camera share
+        # the frame as it came; the padding of fill_budget runs on the raw frame
+        warps = [self._warp(i, hint) if j < len(idx) else None for j, i in enumerate(run)]
+        groups: dict = {}
+        for j, w in enumerate(warps):
+            groups.setdefault(None if w is None else (w.zoom, w.rotation_deg), []).append(j)
+        fields_ = {}
+        for js in groups.values():
+            w = warps[js[0]]
+            xin = x[None] if w is None else warp_frames(x, w)
+            pk = match(
+                xin,
+                self._filters.select([run[j] for j in js]),
                 self.optics,
                 chunk=self.config.chunk,
                 generator=self.generator,
                 k=self.config.top_k,
                 psr_threshold=self.tracker.config.psr_threshold,
             )
-            self.filters_run += len(run)
-            if len(run) > len(idx):  # the padding's peaks are discarded
-                peaks = _first_filters(peaks, len(idx)) if idx else None
-        else:
-            peaks = None
-        return self.tracker.update(hint, schedule, peaks if peaks is not None else _no_peaks())
+            for n, j in enumerate(js):
+                fields_[j] = self._to_frame(pk, n, run[j], w)
+        self.filters_run += len(run)
+        n = len(idx)
+        if n == 0:
+            return self.tracker.update(hint, schedule, _no_peaks())
+        peaks = FramePeaks(
+            dx=np.stack([fields_[j][0] for j in range(n)])[None],
+            dy=np.stack([fields_[j][1] for j in range(n)])[None],
+            psr=np.stack([fields_[j][2] for j in range(n)])[None],
+            px_scale=np.array([fields_[j][3] for j in range(n)]),
+        )
+        return self.tracker.update(hint, schedule, peaks)
+
+    def _warp(self, i: int, hint: NavHint):
+        """The frame warp of bank filter ``i`` for ``hint`` (None: the frame as it came)."""
+        s = self.bank.specs[i]
+        if not s.virtual:
+            return None
+        w = hint_warp(
+            hint.altitude_m + hint.ground_height_m,
+            hint.rotation_deg,
+            ref_altitude_m=s.ref_altitude_m,
+            derotate=s.derotate,
+            landmark_height_m=s.r_LN_N[2],  # hint_warp: zoom = (z_camera - z_L) / ref_altitude_m
+            center=self.principal_point,
+        )
+        return None if w.is_identity else w
+
+    def _to_frame(self, pk, n: int, i: int, w):
+        """(dx, dy, psr, px_scale) of filter n of a match call, dx/dy mapped back to frame px from the
+        bank filter ``i``'s reference pixel, arrays (k,)."""
+        dx = pk.dx[0, n].detach().cpu().numpy().astype(np.float64).reshape(-1)
+        dy = pk.dy[0, n].detach().cpu().numpy().astype(np.float64).reshape(-1)
+        psr = pk.psr[0, n].detach().cpu().numpy().astype(np.float64).reshape(-1)
+        if w is None:
+            return dx, dy, psr, 1.0
+        ref = np.asarray(self.bank.specs[i].ref_px, dtype=np.float64)
+        # ref_px + d is in pixel-corner coordinates (the camera's: centre of pixel j at j + 0.5); the warp
+        # works on array indices (centre of pixel j at j)
+        uv = w.to_frame(np.stack([ref[0] + dx, ref[1] + dy], axis=-1) - 0.5) + 0.5
+        return uv[:, 0] - ref[0], uv[:, 1] - ref[1], psr, 1.0 / w.zoom
 
 
-def _first_filters(peaks, n: int):
-    """The peaks of the first ``n`` filters (dimension 1 of every field)."""
-    from dataclasses import fields
+@dataclass(frozen=True)
+class FramePeaks:
+    """The peaks the tracker receives for one frame, in frame pixels.
 
-    return type(peaks)(**{f.name: getattr(peaks, f.name)[:, :n] for f in fields(peaks)})
+    Attributes:
+        dx, dy: (1, K, k) displacement of each candidate from its filter's reference pixel, frame px (a
+            peak found on a virtual frame mapped back through the inverse warp, :mod:`correlator.warp`).
+        psr: (1, K, k) peak-to-sidelobe ratios.
+        px_scale: (K,) frame px per correlation px (1 / zoom of the filter's warp; 1 without one).
+    """
+
+    dx: np.ndarray
+    dy: np.ndarray
+    psr: np.ndarray
+    px_scale: np.ndarray
 
 
 def _no_peaks():

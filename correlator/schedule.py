@@ -81,6 +81,9 @@ class NavHint:
         predicted_px: landmark id -> predicted (u, v) = (column, row) pixel in the frame; None when
             navigation has no pixel prediction (blind acquisition).
         sigma_px: 1-σ uncertainty of each predicted pixel coordinate, px.
+        ground_height_m: height in the site frame N of the ground ``altitude_m`` is measured from (the
+            site's), m: the camera is at z = ground_height_m + altitude_m, and ``that − z_L`` above a
+            landmark at z_L (the virtual camera's zoom, :mod:`correlator.warp`).
     """
 
     t_ns: int
@@ -88,11 +91,12 @@ class NavHint:
     rotation_deg: float = 0.0
     predicted_px: Mapping[str, tuple[float, float]] | None = None
     sigma_px: float = 10.0
+    ground_height_m: float = 0.0
 
     def __post_init__(self):
         if isinstance(self.t_ns, bool) or not isinstance(self.t_ns, int):
             raise CorrelatorError(f"NavHint.t_ns={self.t_ns!r}: expected an integer time in ns")
-        for name in ("altitude_m", "rotation_deg"):
+        for name in ("altitude_m", "rotation_deg", "ground_height_m"):
             if not math.isfinite(float(getattr(self, name))):
                 raise CorrelatorError(f"NavHint.{name}={getattr(self, name)!r}: expected a finite number")
         if not float(self.altitude_m) > 0:
@@ -204,6 +208,8 @@ class FilterScheduler:
         half_log = 0.5 * math.log(hi / lo)
         band = 1.0 - 0.5 * min(1.0, abs(math.log(altitude_m / math.sqrt(lo * hi))) / half_log)
         width = spec.sector_width_deg
+        if spec.derotate:
+            rotation_deg = 0.0  # the device derotates the frame for this filter (correlator.warp)
         if width >= 360.0:
             sector = 1.0
         else:

@@ -26,7 +26,10 @@ prediction is accepted ungated; M-of-N then demands that later hits agree with i
 
 **PSR → pixel covariance.** Each fix carries ``cov = σ² I`` with
 
-    σ = clip(c / PSR, sigma_min_px, sigma_max_px)             (px, per axis)
+    σ = clip(c / PSR, sigma_min_px, sigma_max_px) · s         (px, per axis)
+
+where s is the peaks' ``px_scale`` of the filter (frame px per correlation px: ``1 / zoom`` for a filter
+correlated on a virtual frame, :mod:`correlator.warp`; 1 otherwise).
 
 because the localisation error of a correlation peak scales as its width over its signal-to-noise
 ratio (Cramér–Rao bound for a peak position; Kumar, Mahalanobis & Juday, *Correlation Pattern
@@ -358,6 +361,12 @@ class Tracker:
                 f"hint.t_ns={t}: frames must advance in time (last frame at {self._t_ns} ns)"
             )
         dx, dy, psr = self._peaks_arrays(peaks, len(schedule))
+        scale = getattr(peaks, "px_scale", None)  # frame px per correlation px (correlator.warp), per filter
+        scale = np.ones(len(schedule)) if scale is None else np.asarray(scale, dtype=np.float64).reshape(-1)
+        if scale.shape != (len(schedule),) or not np.all(np.isfinite(scale) & (scale > 0)):
+            raise CorrelatorError(
+                f"peaks.px_scale: expected {len(schedule)} positive scale factors, got {np.shape(scale)}"
+            )
         for j, fi in enumerate(schedule.indices):
             if not (0 <= fi < len(self.specs)):
                 raise CorrelatorError(
@@ -376,7 +385,9 @@ class Tracker:
                 p = psr[j, kk]
                 u, v = s.ref_px[0] + dx[j, kk], s.ref_px[1] + dy[j, kk]
                 if math.isfinite(p) and p >= c.psr_threshold and 0 <= u <= W - 1 and 0 <= v <= H - 1:
-                    lst.append((float(p), float(u), float(v), float(dx[j, kk]), float(dy[j, kk]), int(fi)))
+                    lst.append(
+                        (float(p), float(u), float(v), float(dx[j, kk]), float(dy[j, kk]), int(fi), scale[j])
+                    )
 
         fixes, events = [], []
 
@@ -402,7 +413,7 @@ class Tracker:
             best = None
             for cand in lst:
                 p, u, v = cand[:3]
-                sig2 = self.sigma_px(p) ** 2
+                sig2 = (self.sigma_px(p) * cand[6]) ** 2
                 if z_pred is None:
                     d2 = 0.0
                 else:
@@ -420,7 +431,7 @@ class Tracker:
                     tr.x, tr.P, tr.t_ns = x_pred, P_pred, t
                     self._on_miss(lid, tr, t, move)
                 continue
-            _, (p, u, v, ddx, ddy, fi), sig2 = best
+            _, (p, u, v, ddx, ddy, fi, _), sig2 = best
             R = np.eye(2) * sig2
             if active:
                 Hm = np.zeros((2, 4))

@@ -10,36 +10,44 @@ cycles them in flight and hands off from one landmark to the next. This module t
    always for a prescribed run; after heat-shield separation for a physics descent (the shield fills the
    view before), with the boresight within 60 deg of nadir. Visibility runs from the first such pose down to
    ``min_altitude_m`` (the lowest altitude the bank must cover).
-2. **Altitude bands** (:func:`altitude_bands`): geometric, ``h_hi / h_lo = band_ratio``, from the first
-   visible altitude down to the lowest; the last band is stretched to end exactly there.
+2. **Altitude bands** (:func:`_adaptive_bands`): from the first visible altitude down to the lowest, each
+   band as wide as ``band_ratio`` (h_hi / h_lo) allows while ``landmarks_per_band`` landmarks stay
+   trackable over all its poses, else narrowed (ratios band_ratio^(1/2), ^(1/4), ... to 1.1); a sliver
+   left above ``min_altitude_m`` joins the last band. (Under the parachute the camera swings and drifts: two
+   landmarks stay in view over a ratio of ~1.2 there, over 2 in the powered descent.)
 3. **Landmarks** per band (:func:`choose_landmarks`): candidates are the landing site itself and a grid of
    ground points over the footprint of the band's lowest pose; a candidate is *trackable* in a band when
    its projection (nominal poses, terrain height from the maps) stays ``edge_margin_px`` inside the frame in
    every pose of the band. Trackable candidates are ranked by a **PSR self-test on the shaded map at the
    band's resolution** (:func:`saliency_psr`): the patch of radius ``patch_radius_px`` around the candidate,
-   resampled to the band's central ground sampling ``p_c = h_c / f_px`` and averaged over the band's
-   rotation sector (the azimuthal mean for a full-rotation filter, which is what such a filter can
-   respond to), is correlated (zero-mean, normalised) with the map around it over a region of
-   ``search_factor`` patch radii; the score is the correlation's PSR at the true place (exclusion disk of
-   ``patch_radius_px / 4``), zero if the strongest peak is elsewhere (the patch is ambiguous). The site is
-   always taken first when trackable (the seed's target), then the best-scoring candidates at least two
-   patch radii apart, ``landmarks_per_band`` in all.
-4. **Training views** (:func:`render_training_views`) rendered with **pyrender from the maps**
+   resampled to the band's central ground sampling ``p_c = h_c / f_px`` and averaged over the rotations the
+   filter must accept (±2·``angle_margin_deg`` with the virtual camera; else the band's rotation sector,
+   the azimuthal mean for a full-rotation filter), is correlated (zero-mean, normalised) with the map
+   around it over a region of ``search_factor`` patch radii; the score is the correlation's PSR at the true
+   place (exclusion disk of ``patch_radius_px / 4``), zero if the strongest peak is elsewhere (the patch
+   is ambiguous). The site is taken first when trackable and not ambiguous (the seed's target), then the
+   best-scoring candidates at least two patch radii apart, ``landmarks_per_band`` in all.
+4. **Training views** (:func:`base_views`, :func:`training_views`) rendered with **pyrender from the maps**
    (``edl.pyrender_view``, never the flight camera): camera pointed at the landmark (so it sits at the
-   principal point, the filter's reference pixel), at ``n_scales`` altitudes spaced geometrically across the
-   band, ``n_angles`` image rotations evenly over the sector, and the band's expected perspective tilt
-   (the largest off-boresight angle of the landmark over the band's poses) on alternate views, at azimuths
-   cycling round the circle. Each view is the grey radiance factor times a soft disk of radius
+   principal point, the filter's reference pixel) from ``n_scales`` of the band's nominal poses spread
+   over its altitudes, each with its own line of sight (height, nadir angle and azimuth of the camera seen
+   from the landmark, :func:`sight_geometry`: the flight's perspective tilt and range), rolled north-up.
+   With ``virtual_camera`` (default) each view is then warped as the device warps a flight frame
+   (:mod:`correlator.warp`: scaled by h / h_ref to the band's reference height) and the training rotations
+   span only ±2·``angle_margin_deg`` (the device derotates by the hint's image rotation); without, the
+   rotations span the band's sectors. Each view is the grey radiance factor times a soft disk of radius
    ``patch_radius_px`` (cosine edge of ``patch_taper_px``), filled with the patch mean outside: a landmark
-   filter, not a whole-scene template. Validation views: ``n_val`` random poses in the same ranges
-   (seeded by ``scenario.rng("bank")``), for the trade-off search.
+   filter, not a whole-scene template. Validation views: ``n_val`` full frames from random band poses' lines
+   of sight, at random rotations, through the nominal sensor and the device's warp (seeded by
+   ``scenario.rng("bank")``), for the trade-off search.
 5. :func:`correlator.bank.synthesize_bank` tunes (α, β, γ) per filter on the validation views
    (``tune_levels``), synthesizes OT-MACH, codes it for the scenario's filter SLM (``[bank] slm``, default
    the seed's 8-bit bipolar real SLM) and the bank is written with :meth:`FilterBank.save`.
 
 Rotation convention (as :mod:`correlator.views`): a view at angle ``a`` shows the scene rotated by ``a``
-counter-clockwise as displayed. A nadir camera whose x axis points at azimuth ψ (counter-clockwise from
-east, seen from above) shows the scene rotated by −ψ, so :func:`scene_rotation_deg` = −ψ; the scheduler's
+counter-clockwise as displayed. :func:`scene_rotation_deg` is the angle of north's image direction at the
+principal point: −ψ for a nadir camera whose x axis points at azimuth ψ (counter-clockwise from east, seen
+from above), and it follows a roll about the boresight exactly at any tilt; the MOC's
 ``NavHint.rotation_deg`` uses the same function in flight.
 
 Sectors vs full rotation: measured by :func:`sector_study` (the benchmark prints it; see
@@ -88,11 +96,16 @@ class BankPlanConfig:
         grid_points: candidate grid points per side of the band's lowest footprint.
         search_factor: saliency search region radius / patch radius.
         band_margin: fractional band widening used to collect the band's poses (= the scheduler's).
+        virtual_camera: train each filter north-up at its band's reference height h_ref (the band's
+            geometric centre) and let the device warp every frame to that virtual camera (derotated by the
+            hint's image rotation, scaled by h / h_ref: :mod:`correlator.warp`). One filter per (landmark,
+            band) then serves any rotation, and a band can be wider than the filter's own scale tolerance.
+            False: the frames go in as they come; rotations are covered by sectors, scale by the band.
         max_filters: a plan needing more filters is refused (measured ~33 s and 4 MiB per 512² filter on
             2 CPU cores: tuning ~16 s, MED coding ~13 s, OT-MACH ~2 s).
     """
 
-    band_ratio: float = 1.3
+    band_ratio: float = 2.0
     landmarks_per_band: int = 2
     patch_radius_px: float = 64.0
     patch_taper_px: float = 16.0
@@ -109,6 +122,7 @@ class BankPlanConfig:
     grid_points: int = 7
     search_factor: float = 2.5
     band_margin: float = 0.05
+    virtual_camera: bool = True
     max_filters: int = 64
 
     def __post_init__(self) -> None:
@@ -151,6 +165,8 @@ class BankPlanConfig:
             bad("search_factor", "expected 1.2..6 patch radii")
         if not (0.0 <= self.band_margin < 0.5):
             bad("band_margin", "expected a fraction in [0, 0.5)")
+        if not isinstance(self.virtual_camera, bool):
+            bad("virtual_camera", "expected true or false")
         lv = sorted(float(x) for x in self.tune_levels)
         if not lv or lv[-1] != 1.0 or lv[0] < 0:
             bad("tune_levels", "expected non-negative levels whose largest is 1.0")
@@ -201,10 +217,27 @@ class TrajectoryPoint:
 def scene_rotation_deg(R_NC: np.ndarray) -> float:
     """Image-plane rotation of the scene (ccw as displayed) relative to the north-up reference view, deg.
 
-    −ψ with ψ the azimuth of the camera's x axis (ccw from east) projected on the horizontal plane.
+    The angle of north's direction in the image plane: ``-atan2(n·x_C, n·y_C)`` with n the site's north.
+    For a nadir camera this is −ψ, ψ the azimuth of the camera's x axis (ccw from east); for a tilted camera
+    it changes by exactly the roll angle when the camera rolls about its boresight, so rotating the image by
+    minus this angle gives the north-up image of the same camera at any tilt (the device's derotation,
+    :mod:`correlator.warp`). The azimuth of the x axis, an earlier definition, differs from the roll by up
+    to 19° at a 45° tilt (the parachute phase's).
     """
-    x = np.asarray(R_NC, dtype=np.float64)[:, 0]
-    return float(-math.degrees(math.atan2(x[1], x[0])))
+    R = np.asarray(R_NC, dtype=np.float64)
+    return float(-math.degrees(math.atan2(R[1, 0], R[1, 1])))
+
+
+def sight_geometry(point_N, pose) -> tuple[float, float, float]:
+    """(height above the point m, nadir angle of the line of sight deg, azimuth of the camera seen from the
+    point deg ccw from east) of a camera pose: the arguments of :func:`look_at_pose` that put a camera at
+    the pose's position, pointed at ``point_N``."""
+    d = np.asarray(pose.r_CN_N, dtype=np.float64) - np.asarray(point_N, dtype=np.float64)
+    return (
+        float(d[2]),
+        float(math.degrees(math.atan2(math.hypot(d[0], d[1]), d[2]))),
+        float(math.degrees(math.atan2(d[1], d[0]))),
+    )
 
 
 def nominal_trajectory(
@@ -430,16 +463,6 @@ def trackable(points_N, intr, poses: Sequence[TrajectoryPoint], margin_px: float
     return ok
 
 
-def off_axis_deg(point_N, poses: Sequence[TrajectoryPoint]) -> float:
-    """Largest angle between the boresight and the line of sight to ``point_N`` over the poses, deg."""
-    worst = 0.0
-    for p in poses:
-        los = np.asarray(point_N) - p.r_CN_N
-        los /= np.linalg.norm(los)
-        worst = max(worst, math.degrees(math.acos(float(np.clip(los @ -p.R_NC[:, 2], -1, 1)))))
-    return worst
-
-
 def _ground_hit(intr, pose: TrajectoryPoint, uv, levels) -> np.ndarray:
     ray = intr.ray_C([uv])[0] @ pose.R_NC.T
     z = terrain_height(levels, pose.r_CN_N[0], pose.r_CN_N[1])
@@ -477,10 +500,10 @@ def choose_landmarks(
     for k in np.flatnonzero(ok):
         scores[k] = saliency_psr(
             levels, cand[k, 0], cand[k, 1], p_c, cfg.patch_radius_px,
-            sector_deg=cfg.sector_deg, search_factor=cfg.search_factor,
+            sector_deg=_saliency_sector(cfg), search_factor=cfg.search_factor,
         )  # fmt: skip
     chosen: list[int] = []
-    if ok[0]:
+    if ok[0] and scores[0] > 0:  # the site first, unless its patch is ambiguous at this scale (PSR test 0)
         chosen.append(0)
     order = [k for k in np.argsort(-scores, kind="stable") if ok[k] and k != 0 and scores[k] > 0]
     min_sep = 2.0 * cfg.patch_radius_px * p_c
@@ -493,11 +516,43 @@ def choose_landmarks(
     for j in chosen:
         name = "site" if j == 0 else f"b{band_index}_lm{len(lms)}"
         lms.append(Landmark(name, tuple(float(c) for c in cand[j]), float(scores[j])))
-    tilt = max((off_axis_deg(np.array(lm.r_LN_N), poses) for lm in lms), default=0.0)
+    tilt = max((sight_geometry(lm.r_LN_N, p)[1] for lm in lms for p in poses), default=0.0)
     return BandPlan((float(lo), float(hi)), tuple(idx), tuple(lms), float(tilt), int(ok.sum()))
 
 
 # ------------------------------------------------------------------------------------------- rendering
+
+
+def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPlanConfig) -> list[BandPlan]:
+    """Bands from ``h_max`` down to ``h_min``, each as wide as ``band_ratio`` allows while it keeps
+    ``landmarks_per_band`` landmarks trackable over all its poses; else narrowed (ratios band_ratio^(1/2),
+    ^(1/4), ... down to 1.1), else the widest band with at least one landmark. Under the parachute the
+    camera swings and drifts, so a landmark leaves the frame within a smaller altitude ratio there than in
+    the powered descent: fixed bands would either fail there or waste filters below."""
+    ratios = []
+    k = cfg.band_ratio
+    while k > 1.1 + 1e-9:
+        ratios.append(k)
+        k = math.sqrt(k)
+    ratios.append(min(1.1, cfg.band_ratio))
+    out: list[BandPlan] = []
+    hi = h_max
+    while hi > h_min * (1.0 + 1e-9):
+        fallback = None
+        for k in ratios:
+            lo = hi / k
+            if lo < h_min * 1.15:  # the rest is a thin sliver: close the descent with this band
+                lo = h_min
+            bp = choose_landmarks(levels, intr, span, (lo, hi), cfg, band_index=len(out))
+            if len(bp.landmarks) >= cfg.landmarks_per_band:
+                break
+            if fallback is None and bp.landmarks:
+                fallback = bp
+        else:
+            bp = fallback or bp
+        out.append(bp)
+        hi = bp.band_m[0]
+    return out
 
 
 def look_at_pose(
@@ -519,7 +574,11 @@ def look_at_pose(
     x_c = x_c - (x_c @ z_c) * z_c
     x_c /= np.linalg.norm(x_c)
     y_c = np.cross(z_c, x_c)
-    return r, np.column_stack([x_c, y_c, z_c])
+    R = np.column_stack([x_c, y_c, z_c])
+    # roll about the boresight so that scene_rotation_deg(R) is exactly rotation_deg (a no-op at nadir)
+    rho = math.radians(scene_rotation_deg(R) - rotation_deg)
+    c, s_ = math.cos(rho), math.sin(rho)
+    return r, R @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def nominal_sensor(scenario: Scenario, f_px: float):
@@ -554,21 +613,81 @@ def pyrender_view(levels, intr: CameraIntrinsics):
     return PyrenderView(terrain_mjcf(list(levels), backdrop=Backdrop()), intr)
 
 
-def base_views(
-    renderer, r_LN_N, band_m, cfg: BankPlanConfig, tilt_deg: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """pyrender views of the landmark at ``n_scales`` altitudes (geometric over the band), rotation 0.
+def _center_idx(intr: CameraIntrinsics) -> tuple[float, float]:
+    """The principal point in array-index coordinates (pixel j's centre at j), the warps' fixed point."""
+    return (intr.width / 2.0 - 0.5, intr.height / 2.0 - 0.5)
 
-    Odd-numbered altitudes are seen with the band's expected tilt, at azimuths 137.5 deg apart (golden
-    angle). Returns (images (S, H, W) float32 grey radiance factors, altitudes (S,) m).
+
+def _saliency_sector(cfg: BankPlanConfig) -> float:
+    """The rotation range a landmark patch must be unique over (the device derotates: only the margin)."""
+    return min(360.0, 4.0 * cfg.angle_margin_deg) if cfg.virtual_camera else cfg.sector_deg
+
+
+def reference_height_m(band_m) -> float:
+    """The height above the landmark a virtual-camera filter is trained at: the band's geometric centre."""
+    return math.sqrt(float(band_m[0]) * float(band_m[1]))
+
+
+def virtual_frames(frames: np.ndarray, zooms, rotations, intr: CameraIntrinsics) -> np.ndarray:
+    """The device's virtual-camera warp (:func:`correlator.warp.warp_frames`) of each frame, (N, H, W)."""
+    import torch
+
+    from correlator.warp import FrameWarp, warp_frames
+
+    out = [
+        warp_frames(
+            torch.from_numpy(np.ascontiguousarray(f)), FrameWarp(float(z), float(a), _center_idx(intr))
+        )[0].numpy()
+        for f, z, a in zip(frames, zooms, rotations, strict=True)
+    ]
+    return np.stack(out).astype(np.float32)
+
+
+def base_views(
+    renderer, r_LN_N, band_m, cfg: BankPlanConfig, tilt_deg: float, poses: Sequence[TrajectoryPoint] = ()
+) -> tuple[np.ndarray, np.ndarray]:
+    """pyrender views of the landmark at ``n_scales`` altitudes over the band, scene rotation 0 (north up).
+
+    With the band's nominal ``poses``: seen from ``n_scales`` of them spread over the band's altitudes, each
+    with its own line of sight to the landmark (:func:`sight_geometry`: height, nadir angle, azimuth; the
+    camera pointed at the landmark, rolled north-up). The perspective and the range are then the flight's:
+    under the parachute the camera looks ~45° off nadir, so a landmark near the boresight is seen 1.4 times
+    farther than its height and foreshortened by cos 45°. (Measured why: views tilted by the landmark's
+    off-*boresight* angle, 14° there, gave a filter that hit nadir renders to 0.1 px and locked a look-alike
+    190 px away in every flight frame.) With ``cfg.virtual_camera`` each view is then warped as the device
+    warps a frame, to the band's reference height (:func:`reference_height_m`), so the filter learns the
+    resampled appearance it will be shown.
+    Without poses: ``n_scales`` altitudes spaced geometrically across the band, odd-numbered ones with
+    ``tilt_deg`` at azimuths 137.5 deg apart (golden angle).
+    Returns (images (S, H, W) float32 grey radiance factors, heights above the landmark (S,) m).
     """
     lo, hi = band_m
-    hs = np.geomspace(lo, hi, cfg.n_scales) if cfg.n_scales > 1 else np.array([math.sqrt(lo * hi)])
+    if poses:
+        ps = sorted(poses, key=lambda p: p.altitude_m)
+        pick = np.unique(np.round(np.linspace(0, len(ps) - 1, cfg.n_scales)).astype(int))
+        geo = [sight_geometry(r_LN_N, ps[i]) for i in pick]
+    else:
+        hs = np.geomspace(lo, hi, cfg.n_scales) if cfg.n_scales > 1 else np.array([math.sqrt(lo * hi)])
+        geo = [(float(h), tilt_deg if i % 2 else 0.0, (137.5 * i) % 360.0) for i, h in enumerate(hs)]
     imgs = []
-    for i, h in enumerate(hs):
-        r, R = look_at_pose(r_LN_N, float(h), 0.0, tilt_deg if i % 2 else 0.0, (137.5 * i) % 360.0)
+    for h, t, az in geo:
+        r, R = look_at_pose(r_LN_N, h, 0.0, t, az)
         imgs.append(renderer.render(r, R).gray)
-    return np.stack(imgs), hs
+    imgs = np.stack(imgs)
+    heights = np.array([g[0] for g in geo])
+    if cfg.virtual_camera:
+        imgs = virtual_frames(
+            imgs, heights / reference_height_m(band_m), np.zeros(len(imgs)), renderer_intr(renderer)
+        )
+    return imgs, heights
+
+
+def renderer_intr(renderer) -> CameraIntrinsics:
+    """The intrinsics a renderer draws with."""
+    intr = getattr(renderer, "intr", None) or getattr(renderer, "intrinsics", None)
+    if intr is None:
+        raise ScenarioError("renderer: has no camera intrinsics (expected an edl.pyrender_view.PyrenderView)")
+    return intr
 
 
 def sector_angles(sector, cfg: BankPlanConfig) -> np.ndarray:
@@ -600,31 +719,56 @@ def training_views(base: np.ndarray, sector, cfg: BankPlanConfig, mask: np.ndarr
 
 
 def validation_frames(
-    renderer, r_LN_N, band_m, sector, cfg: BankPlanConfig, tilt_deg, rng, intr, sensor=None
+    renderer, r_LN_N, band_m, sector, cfg: BankPlanConfig, tilt_deg, rng, intr, sensor=None, poses=()
 ):
     """``n_val`` full (unmasked) pyrender frames at random poses of the band and sector, with the landmark
     up to ``max_offset_px`` off-centre, through ``sensor`` (an :class:`edl.sensor.SensorModel`, the
-    camera's nominal noise) when given; returns (frames (V, H, W), truth (V, 2) = (dx, dy) from ref_px)."""
+    camera's nominal noise) when given; returns (frames (V, H, W), truth (V, 2) = (dx, dy) from ref_px).
+
+    With the band's nominal ``poses`` each frame takes the line of sight (height, nadir angle, azimuth) of a
+    random one of them (as :func:`base_views`); without, a random altitude of the band and a random tilt up
+    to ``tilt_deg``. With ``cfg.virtual_camera`` the frame is rendered at a random rotation of the full
+    circle and, after the sensor, warped as the device would with an exact hint (derotated, scaled to the
+    band's reference height); ``truth`` is then in the virtual frame."""
     lo, hi = band_m
     s0, s1 = sector
     L = np.asarray(r_LN_N, dtype=np.float64)
-    out, truth = [], []
+    out, truth, zooms, rots = [], [], [], []
     for _ in range(cfg.n_val):
-        h = math.exp(rng.uniform(math.log(lo), math.log(hi)))
-        a = rng.uniform(s0, s1)
-        t = rng.uniform(0.0, max(tilt_deg, 0.0))
-        r, R = look_at_pose(L, h, a, t, rng.uniform(0.0, 360.0))
+        if poses:
+            h, t, az = sight_geometry(L, poses[int(rng.integers(len(poses)))])
+        else:
+            h = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+            t = rng.uniform(0.0, max(tilt_deg, 0.0))
+            az = rng.uniform(0.0, 360.0)
+        a = rng.uniform(-180.0, 180.0) if cfg.virtual_camera else rng.uniform(s0, s1)
+        r, R = look_at_pose(L, h, a, t, az)
         off = rng.uniform(-cfg.max_offset_px, cfg.max_offset_px, 2) * h / intr.f_px
         r = r + R[:, 0] * off[0] + R[:, 1] * off[1]  # translate the camera in its own image plane
         out.append(renderer.render(r, R).gray)
         truth.append(project(L[None], intr, r, R)[0] - np.asarray(intr.principal_point))
+        zooms.append(h / reference_height_m(band_m))
+        rots.append(scene_rotation_deg(R))
     frames = np.stack(out).astype(np.float32)
+    truth = np.stack(truth)
     if sensor is not None:  # the camera's noise model, as the flight frames will have it
         import torch
 
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         frames = sensor.apply(torch.from_numpy(frames), generator=gen).numpy()
-    return frames, np.stack(truth)
+    if cfg.virtual_camera:
+        from correlator.warp import FrameWarp
+
+        frames = virtual_frames(frames, zooms, rots, intr)
+        c = _center_idx(intr)
+        pp = np.asarray(intr.principal_point)
+        truth = np.stack(
+            [
+                FrameWarp(z, a, c).to_virtual(pp + d - 0.5) + 0.5 - pp
+                for z, a, d in zip(zooms, rots, truth, strict=True)
+            ]
+        )
+    return frames, truth
 
 
 def band_sectors(poses: Sequence[TrajectoryPoint], cfg: BankPlanConfig) -> tuple[tuple[float, float], ...]:
@@ -633,6 +777,8 @@ def band_sectors(poses: Sequence[TrajectoryPoint], cfg: BankPlanConfig) -> tuple
     The nominal image rotation of every pose (:func:`scene_rotation_deg`), widened by ``angle_margin_deg``,
     must fall in a planned sector; a sector no pose reaches is not built. Full rotation: ``(0, 360)``.
     """
+    if cfg.virtual_camera:  # the device derotates: one sector, the residual rotation (attitude error)
+        return ((-cfg.angle_margin_deg, cfg.angle_margin_deg),)
     w = cfg.sector_deg
     if w >= 360.0:
         return ((0.0, 360.0),)
@@ -700,8 +846,7 @@ def plan_bank(
         span = [
             p for p in span if h_min * (1 - cfg.band_margin) <= p.altitude_m <= h_max * (1 + cfg.band_margin)
         ]
-    bands = altitude_bands(h_max, h_min, cfg.band_ratio)
-    plans = tuple(choose_landmarks(levels, intr, span, b, cfg, band_index=k) for k, b in enumerate(bands))
+    plans = tuple(_adaptive_bands(levels, intr, span, h_max, h_min, cfg))
     for k, bp in enumerate(plans):
         if not bp.landmarks:
             raise ScenarioError(
@@ -771,20 +916,25 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
         for k, (bp, secs) in enumerate(zip(plan.bands, plan.sectors, strict=True)):
             for lm in bp.landmarks:
                 t0 = time.perf_counter()
-                base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg)
+                poses = [plan.trajectory[i] for i in bp.pose_indices]
+                base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg, poses)
                 renders += len(base)
                 t_render += time.perf_counter() - t0
                 for sec in secs:
                     t0 = time.perf_counter()
                     train = training_views(base, sec, cfg, mask)
                     val, truth = validation_frames(
-                        renderer, lm.r_LN_N, bp.band_m, sec, cfg, bp.tilt_deg, rng, intr, sensor
+                        renderer, lm.r_LN_N, bp.band_m, sec, cfg, bp.tilt_deg, rng, intr, sensor, poses
                     )
                     renders += len(val)
                     n_train += len(train)
                     t1 = time.perf_counter()
                     t_render += t1 - t0
-                    spec = FilterSpec(lm.landmark_id, lm.r_LN_N, bp.band_m, sec, ref_px)
+                    spec = FilterSpec(
+                        lm.landmark_id, lm.r_LN_N, bp.band_m, sec, ref_px,
+                        ref_altitude_m=reference_height_m(bp.band_m) if cfg.virtual_camera else None,
+                        derotate=cfg.virtual_camera,
+                    )  # fmt: skip
                     one = synthesize_bank(
                         [(spec, train, val, truth)],
                         tune=True,

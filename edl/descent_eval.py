@@ -108,10 +108,10 @@ def run_descent(
     """Fly, render, sense, schedule, correlate and track (module docstring). Returns every frame's record."""
     import mujoco
 
-    from correlator import match, prepare_filters
-    from correlator.schedule import FilterScheduler, NavHint
-    from correlator.tracker import Tracker, TrackerConfig
-    from edl.camera import CameraRenderer
+    from correlator.device import DeviceConfig, MocDevice
+    from correlator.schedule import NavHint
+    from correlator.tracker import TrackerConfig
+    from edl.camera import CameraRenderer, terrain_height
     from edl.sensor import SensorModel
     from edl.world import World
 
@@ -123,12 +123,15 @@ def run_descent(
     renderer = CameraRenderer(world.model, world.terrain_scene, world.CAMERA, depth=False)
     intr = renderer.intrinsics
     sensor = SensorModel(nominal_sensor(scenario, intr.f_px), intr.height, intr.width, generator=tgen)
-    sched = FilterScheduler(
-        bank, (intr.height, intr.width), frame_rate_hz=scenario.sim.camera_rate_hz,
-        filter_rate_hz=cfg.moc_filter_rate_hz, band_margin=bcfg.band_margin,
+    # the MOC as flown (ideal optics, coded filters): scheduler, virtual-camera warps, correlation, tracker
+    device = MocDevice(
+        bank,
+        config=DeviceConfig(
+            frame_rate_hz=scenario.sim.camera_rate_hz, filter_rate_hz=cfg.moc_filter_rate_hz,
+            top_k=cfg.top_k, band_margin=bcfg.band_margin,
+        ),
+        tracker_config=TrackerConfig(band_margin=bcfg.band_margin),
     )  # fmt: skip
-    tracker = Tracker(bank, (intr.height, intr.width), TrackerConfig(band_margin=bcfg.band_margin))
-    prepared = prepare_filters(bank.coded)
     lm_pos = {e.landmark_id: np.array(e.spec.r_LN_N) for e in bank.entries}
     ids = list(lm_pos)
     P = np.stack([lm_pos[k] for k in ids])
@@ -140,9 +143,8 @@ def run_descent(
         for t_ns, _phase, vis in _fly(scenario, world, levels, bcfg.min_altitude_m):
             mujoco.mj_forward(world.model, world.data)
             r, R = world.camera_pose()
-            from edl.camera import terrain_height
-
-            h = float(r[2] - terrain_height(world.terrain_scene.levels, r[0], r[1]))
+            z_ground = terrain_height(world.terrain_scene.levels, r[0], r[1])
+            h = float(r[2] - z_ground)
             if h < bcfg.min_altitude_m:
                 break
             if not vis or (cfg.start_altitude_m is not None and h > cfg.start_altitude_m):
@@ -170,15 +172,12 @@ def run_descent(
                     1.0,
                 )
             hint = NavHint(
-                t_ns=t_ns, altitude_m=alt_hint, rotation_deg=rot_hint, predicted_px=pred, sigma_px=sig_px
-            )
-            s = tracker.schedule(sched, hint)
+                t_ns=t_ns, altitude_m=alt_hint, rotation_deg=rot_hint, predicted_px=pred, sigma_px=sig_px,
+                ground_height_m=float(z_ground),
+            )  # fmt: skip
+            res = device.process(x, hint)
+            s = device.last_schedule
             used.update(s.indices)
-            if len(s):
-                pk = match(x[None], prepared.select(list(s.indices)), k=cfg.top_k)
-            else:
-                pk = _empty_peaks(cfg.top_k)
-            res = tracker.update(hint, s, pk)
             results.append(res)
             uv_true = frame.truth.project(P)
             truth = {k: (float(uv_true[i, 0]), float(uv_true[i, 1])) for i, k in enumerate(ids)}
@@ -203,13 +202,6 @@ def run_descent(
     return DescentResult(
         scenario.name, records, results, bands, used, len(bank), intr.f_px, time.perf_counter() - t0, strip
     )
-
-
-def _empty_peaks(k: int):
-    from correlator import Peaks
-
-    z = torch.zeros((1, 0, k))
-    return Peaks(z, z, z, z, torch.zeros((1, 0, k), dtype=torch.bool), z.long(), z.long())
 
 
 def _pick_strip(cands, records, n):

@@ -402,7 +402,7 @@ def bank_key(scenario: Scenario) -> str:
     code = hashlib.sha256()
     for name in ("bank_plan.py", "pyrender_view.py", "terrain_scene.py", "world.py", "phases.py"):
         code.update((src / name).read_bytes())
-    for name in ("bank.py", "otmach.py", "slm.py", "tuning.py"):
+    for name in ("bank.py", "otmach.py", "slm.py", "tuning.py", "warp.py"):
         code.update((src.parent / "correlator" / name).read_bytes())
     blob = json.dumps({"scenario": data, "code": code.hexdigest()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
@@ -548,6 +548,7 @@ class MocProcessor:
             scene_rotation_deg(R_NC),
             predicted_px=pred,
             sigma_px=sigma_px,
+            ground_height_m=self.site_height_m,
         )
         res = self.device.process(image, hint)
         self.results.append((int(t_exposure_ns), res, self.active_filters()))

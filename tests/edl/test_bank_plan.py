@@ -38,9 +38,59 @@ def test_look_at_pose_puts_the_landmark_on_the_principal_point(rot, tilt, az):
     uv = bp.project(L[None], intr, r, R)[0]
     assert np.allclose(uv, intr.principal_point, atol=1e-9)  # exact by construction (boresight through L)
     assert math.isclose(r[2] - L[2], 3000.0, rel_tol=1e-12)  # altitude above the landmark
-    if tilt == 0.0:
-        # the scheduler's rotation of this pose is the rotation it was asked for (mod 360)
-        assert math.isclose((bp.scene_rotation_deg(R) - rot + 180) % 360 - 180, 0.0, abs_tol=1e-9)
+    # the scheduler's rotation of this pose is the rotation it was asked for (mod 360), tilted or not
+    assert math.isclose((bp.scene_rotation_deg(R) - rot + 180) % 360 - 180, 0.0, abs_tol=1e-9)
+
+
+def test_scene_rotation_follows_the_roll_exactly_at_any_tilt():
+    # A roll rho about the boresight rotates the image by rho, so the rotation the device undoes must change
+    # by rho too, even 45 deg off nadir (the parachute phase); the x-axis azimuth (an earlier definition)
+    # misses by up to 19 deg there. Nadir: equals -psi, the azimuth of x_C.
+    L = np.zeros(3)
+    for tilt, az in ((0.0, 0.0), (30.0, 70.0), (45.0, 200.0)):
+        _, R0 = bp.look_at_pose(L, 5000.0, 0.0, tilt, az)
+        for rho in (-150.0, -20.0, 35.0, 170.0):
+            c, s_ = math.cos(math.radians(rho)), math.sin(math.radians(rho))
+            Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+            d = bp.scene_rotation_deg(R0 @ Rz) - bp.scene_rotation_deg(R0)
+            assert math.isclose(abs((d + 180) % 360 - 180), abs(rho), abs_tol=1e-9)
+    psi = math.radians(25.0)
+    R = np.array([[math.cos(psi), -math.sin(psi), 0], [math.sin(psi), math.cos(psi), 0], [0, 0, 1.0]])
+    assert math.isclose(bp.scene_rotation_deg(R), -25.0, abs_tol=1e-9)
+
+
+def test_sight_geometry_reproduces_the_pose_position():
+    # the training views are rendered from the nominal poses' lines of sight: look_at_pose with the geometry
+    # sight_geometry gives must put the camera exactly where the pose is
+    L = np.array([300.0, -120.0, 40.0])
+
+    class Pose:
+        r_CN_N = np.array([-2500.0, 900.0, 7800.0])
+
+    h, nadir, az = bp.sight_geometry(L, Pose)
+    r, _ = bp.look_at_pose(L, h, 0.0, nadir, az)
+    np.testing.assert_allclose(r, Pose.r_CN_N, atol=1e-6)
+    assert 20.0 < nadir < 30.0  # 2.9 km off at 7.8 km up
+
+
+def test_bands_narrow_only_where_two_landmarks_do_not_stay_in_view(monkeypatch):
+    # A stand-in for choose_landmarks: two landmarks stay in view over a band of ratio <= 1.5 above 4 km
+    # (the parachute's swing), over any band up to the asked ratio below. The planner must take ratio 2
+    # where it can, narrow (2 -> 1.41 -> 1.19 -> 1.1) above 4 km, and end exactly at h_min.
+    def fake(levels, intr, span, band_m, cfg, *, band_index=0):
+        lo, hi = band_m
+        ok = hi / lo <= 1.5 + 1e-9 or hi <= 4000.0
+        lms = (bp.Landmark("a", (0, 0, 0), 1.0), bp.Landmark("b", (9, 9, 0), 1.0)) if ok else ()
+        return bp.BandPlan((lo, hi), (0,), lms, 0.0, len(lms))
+
+    monkeypatch.setattr(bp, "choose_landmarks", fake)
+    cfg = bp.BankPlanConfig(band_ratio=2.0)
+    bands = [b.band_m for b in bp._adaptive_bands(None, None, [], 8000.0, 300.0, cfg)]
+    assert bands[0] == pytest.approx((8000.0 / 2**0.5, 8000.0)) and bands[-1][0] == 300.0
+    assert all(math.isclose(a[0], b[1]) for a, b in itertools.pairwise(bands))
+    for lo, hi in bands:
+        assert hi / lo <= (1.5 if hi > 4000.0 else 2.0) * (1 + 1e-9) or lo == 300.0
+    assert max(hi / lo for lo, hi in bands if hi <= 4000.0) == pytest.approx(2.0)
 
 
 def test_scene_rotation_sign_matches_the_image():

@@ -1,0 +1,119 @@
+"""The virtual camera (correlator.warp) and the device's use of it: derotation and zoom from the hint.
+
+Bounds and why:
+- the warp is the exact inverse of the views' rotation + scale homography (an independent construction in
+  correlator.views): matrices agree to 1e-12;
+- image level: a reference rotated by 50 deg and enlarged 1.25x (correlator.views), then warped back, equals
+  the reference low-passed by a 0.5 px Gaussian (what two bilinear resamplings and the anti-alias leave of
+  its pixel-scale texture; measured 6.0 %, 20 % against the unfiltered reference) to < 8 % mean abs error
+  of its spread over the central disk; unwarped it differs by ~100 % (a wrong sign or centre fails);
+- device: a north-up filter trained at 1000 m locates the landmark in frames rotated 70 deg and taken at
+  1300 m to < 0.5 px in frame coordinates (the issue's median bar), with the fix's sigma scaled by
+  1 / zoom; the same filter without the virtual camera does not find it within 3 px.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.ndimage import gaussian_filter
+
+from correlator.bank import FilterSpec, synthesize_bank
+from correlator.device import DeviceConfig, MocDevice
+from correlator.errors import CorrelatorError
+from correlator.schedule import NavHint
+from correlator.synthetic import mars_scene
+from correlator.tracker import psr_to_sigma_px
+from correlator.views import make_views, training_views, view_homographies
+from correlator.warp import FrameWarp, antialias_sigma, hint_warp, warp_frames
+
+C128 = (63.5, 63.5)  # array-index centre of a 128 px frame (the principal point)
+
+
+@pytest.mark.parametrize("angle,scale", [(50.0, 1.25), (-130.0, 0.8), (0.0, 1.0), (10.0, 2.0)])
+def test_warp_inverts_the_views_rotation_and_scale(angle, scale):
+    hom = view_homographies(128, 128, [angle], [scale], [0.0], [0.0], [(0.0, 0.0)], center=C128)[0]
+    w = FrameWarp(1.0 / scale, angle, C128)
+    M = np.vstack([w.matrix(), [0, 0, 1.0]])
+    np.testing.assert_allclose(M @ hom, np.eye(3), atol=1e-12)
+    uv = np.array([[3.0, 100.0], [63.5, 63.5], [120.0, 7.5]])
+    np.testing.assert_allclose(w.to_frame(w.to_virtual(uv)), uv, atol=1e-12)
+    np.testing.assert_allclose(w.to_virtual([C128])[0], C128, atol=1e-12)  # the principal point is fixed
+
+
+def test_warped_view_is_the_reference_again_and_outside_is_the_mean():
+    ref = mars_scene(256, seed=3)
+    c = (127.5, 127.5)
+    view = make_views(ref, [50.0], [1.25], center=c).images[0]
+    back = warp_frames(view, FrameWarp(1.0 / 1.25, 50.0, c))[0].numpy()
+    yy, xx = np.mgrid[0:256, 0:256]
+    disk = np.hypot(xx - c[0], yy - c[1]) < 80
+    spread = ref[disk].std()
+    err = np.abs(back - gaussian_filter(ref, 0.5))[disk].mean() / spread
+    raw = np.abs(view.numpy() - ref)[disk].mean() / spread
+    assert err < 0.08 and raw > 0.5, (err, raw)
+    # zoom 0.5: the frame shrinks into the centre; the rest is the frame's mean (no artificial edge)
+    small = warp_frames(torch.from_numpy(ref), FrameWarp(0.5, 0.0, c))[0].numpy()
+    assert np.allclose(small[:20, :20], ref.mean(), atol=1e-5)
+    assert antialias_sigma(0.5) == pytest.approx(0.5 * math.sqrt(3.0)) and antialias_sigma(1.2) == 0.0
+    # the identity warp leaves the frame bit-identical
+    x = torch.from_numpy(ref)
+    assert torch.equal(warp_frames(x, FrameWarp(1.0, 360.0, c))[0], x)
+
+
+def test_bad_warps_are_refused():
+    with pytest.raises(CorrelatorError, match="zoom"):
+        FrameWarp(0.0, 0.0, C128)
+    with pytest.raises(CorrelatorError, match="rotation"):
+        FrameWarp(1.0, float("nan"), C128)
+    with pytest.raises(CorrelatorError, match="above the landmark"):
+        hint_warp(10.0, 0.0, ref_altitude_m=100.0, derotate=True, landmark_height_m=20.0, center=C128)
+    with pytest.raises(CorrelatorError, match="ref_altitude_m"):
+        FilterSpec("lm", (0, 0, 0), (1, 2), ref_altitude_m=-5.0)
+
+
+def _bank(virtual: bool):
+    ref = mars_scene(128, seed=4)
+    views = training_views(ref, np.linspace(-4, 4, 5), [0.97, 1.0, 1.03], center=C128)
+    spec = FilterSpec(
+        "lm", (0.0, 0.0, 0.0), (500.0, 2000.0), (-4.0, 4.0) if virtual else (0.0, 360.0), (64.0, 64.0),
+        ref_altitude_m=1000.0 if virtual else None, derotate=virtual,
+    )  # fmt: skip
+    return ref, synthesize_bank(
+        [(spec, views.images)], tune=False, tradeoff=(1.0, 0.1, 0.0), slm="bipolar_real"
+    )
+
+
+def test_device_derotates_and_zooms_with_the_hint_and_maps_fixes_back():
+    ref, bank = _bank(True)
+    _, plain_bank = _bank(False)
+    dev = MocDevice(bank, config=DeviceConfig(frame_rate_hz=500.0))
+    plain = MocDevice(plain_bank, config=DeviceConfig(frame_rate_hz=500.0))
+    errs, plain_errs = [], []
+    for i in range(6):
+        rot, h = 70.0 + 3.0 * i, 1300.0
+        shift = (6.0 - 1.5 * i, -4.0 + i)
+        # the scene rotated by rot and seen from h (scale h_ref / h), landmark shifted in the frame
+        frame = make_views(ref, [rot], [1000.0 / h], shift_px=[shift], center=C128).images[0].numpy()
+        truth = (64.0 + shift[0], 64.0 + shift[1])  # pixel-corner coordinates (ref_px = (64, 64))
+        hint = NavHint(t_ns=i * 2_000_000, altitude_m=h, rotation_deg=rot)
+        r = dev.process(frame, hint)
+        (f,) = r.fixes
+        errs.append(math.hypot(f.u - truth[0], f.v - truth[1]))
+        # sigma in frame px = the PSR's sigma in virtual px / zoom (zoom 1.3: the frame px are coarser...)
+        assert f.cov[0][0] == pytest.approx((psr_to_sigma_px(f.psr) / 1.3) ** 2, rel=1e-9)
+        rp = plain.process(frame, hint)
+        plain_errs += [math.hypot(g.u - truth[0], g.v - truth[1]) for g in rp.fixes]
+    assert max(errs) < 0.5, errs
+    assert not any(e < 3.0 for e in plain_errs), plain_errs
+
+
+def test_a_virtual_filter_off_the_principal_point_is_refused():
+    ref = mars_scene(128, seed=4)
+    spec = FilterSpec(
+        "lm", (0, 0, 0), (500, 2000), (-4, 4), (63.5, 63.5), ref_altitude_m=1000.0, derotate=True
+    )
+    bank = synthesize_bank([(spec, ref[None])], tune=False, tradeoff=(1.0, 0.1, 0.0), slm=None)
+    with pytest.raises(CorrelatorError, match="principal point"):
+        MocDevice(bank)
