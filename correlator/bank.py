@@ -96,6 +96,10 @@ class FilterSpec:
         derotate: the filter was trained north-up; the device rotates each frame by minus the hint's image
             rotation first, and ``sector_deg`` is the residual rotation (attitude-knowledge error) it
             was trained over.
+        trained_lo_m: the lower end of the band the filter was trained for when ``band_m`` reaches below it
+            (a virtual-camera filter *serves* down to ``band_m[0]`` by zooming the frames out; a lock there
+            is not *safe* and is handed off once other locks are: :mod:`correlator.tracker`). None: the
+            filter was trained over all of ``band_m``.
         A filter with either (a *virtual-camera* filter) has its landmark at the principal point:
         ``ref_px = (W/2, H/2)`` in the camera's pixel-corner coordinates (``correlator.device`` refuses
         another).
@@ -111,6 +115,7 @@ class FilterSpec:
     gamma: float | None = None
     ref_altitude_m: float | None = None
     derotate: bool = False
+    trained_lo_m: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.landmark_id, str) or not self.landmark_id.strip():
@@ -148,6 +153,19 @@ class FilterSpec:
             object.__setattr__(self, "ref_altitude_m", float(v))
         if not isinstance(self.derotate, bool):
             raise CorrelatorError(f"FilterSpec.derotate={self.derotate!r}: expected true or false")
+        if self.trained_lo_m is not None:
+            v = self.trained_lo_m
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (lo <= v < hi):
+                raise CorrelatorError(
+                    f"FilterSpec.trained_lo_m={v!r}: expected an altitude in band_m = [{lo}, {hi}) m, or None "
+                    f"(landmark {self.landmark_id!r})"
+                )
+            object.__setattr__(self, "trained_lo_m", float(v))
+
+    @property
+    def trained_band_m(self) -> tuple[float, float]:
+        """The band the filter was trained for (``band_m`` without its zoomed-out extension)."""
+        return (self.band_m[0] if self.trained_lo_m is None else self.trained_lo_m, self.band_m[1])
 
     @property
     def virtual(self) -> bool:
@@ -184,6 +202,7 @@ class FilterSpec:
             "ref_px": list(self.ref_px),
             **({"ref_altitude_m": self.ref_altitude_m} if self.ref_altitude_m is not None else {}),
             **({"derotate": True} if self.derotate else {}),
+            **({"trained_lo_m": self.trained_lo_m} if self.trained_lo_m is not None else {}),
         }
 
 
@@ -257,6 +276,7 @@ class BankEntry:
                 ref_px=d["ref_px"],
                 ref_altitude_m=d.get("ref_altitude_m"),
                 derotate=d.get("derotate", False),
+                trained_lo_m=d.get("trained_lo_m"),
             )
             for k in ("alpha", "beta", "gamma"):
                 if not isinstance(d[k], int | float) or isinstance(d[k], bool) or d[k] < 0:

@@ -45,6 +45,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from .bank import FilterBank, FilterSpec
 from .errors import CorrelatorError
 
@@ -84,6 +86,12 @@ class NavHint:
         ground_height_m: height in the site frame N of the ground ``altitude_m`` is measured from (the
             site's), m: the camera is at z = ground_height_m + altitude_m, and ``that − z_L`` above a
             landmark at z_L (the virtual camera's zoom, :mod:`correlator.warp`).
+        camera_R_NC: optional 3x3 rotation of the camera axes into N from navigation's attitude (columns
+            x_C = image +u, y_C = image −v, z_C = −boresight: the MuJoCo/OpenGL camera). With
+            ``focal_px`` the tracker predicts each track's pixel motion between frames from the camera's
+            rotation (:mod:`correlator.tracker`, attitude-aided prediction); only relative rotations are
+            used, so a constant attitude bias cancels.
+        focal_px: the camera's focal length, px (needed with ``camera_R_NC``).
     """
 
     t_ns: int
@@ -92,8 +100,31 @@ class NavHint:
     predicted_px: Mapping[str, tuple[float, float]] | None = None
     sigma_px: float = 10.0
     ground_height_m: float = 0.0
+    camera_R_NC: tuple[tuple[float, float, float], ...] | None = None
+    focal_px: float | None = None
 
     def __post_init__(self):
+        if (self.camera_R_NC is None) != (self.focal_px is None):
+            raise CorrelatorError(
+                "NavHint: camera_R_NC and focal_px go together (attitude-aided prediction needs both); "
+                f"got camera_R_NC={'set' if self.camera_R_NC is not None else None}, focal_px={self.focal_px!r}"
+            )
+        if self.camera_R_NC is not None:
+            R = np.asarray(self.camera_R_NC, dtype=np.float64)
+            if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+                raise CorrelatorError(
+                    f"NavHint.camera_R_NC: expected a finite 3x3 matrix, got shape {R.shape}"
+                )
+            if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+                raise CorrelatorError(
+                    "NavHint.camera_R_NC: not a rotation (R^T R != I or det < 0); pass the camera-to-site "
+                    "rotation matrix, not a quaternion or an image homography"
+                )
+            object.__setattr__(self, "camera_R_NC", tuple(tuple(float(c) for c in row) for row in R))
+            if not (math.isfinite(float(self.focal_px)) and float(self.focal_px) > 0):
+                raise CorrelatorError(
+                    f"NavHint.focal_px={self.focal_px!r}: expected a positive focal length, px"
+                )
         if isinstance(self.t_ns, bool) or not isinstance(self.t_ns, int):
             raise CorrelatorError(f"NavHint.t_ns={self.t_ns!r}: expected an integer time in ns")
         for name in ("altitude_m", "rotation_deg", "ground_height_m"):

@@ -8,6 +8,7 @@ Per landmark a track runs the state machine
     COAST --no hit for longer than coast_timeout_ns--> LOST
     any active state --estimate within exit_margin_px of the frame edge--> LOST ("left_frame")
     any active state --altitude below every band of the landmark (less band_margin)--> LOST ("out_of_band")
+    any active state --below its trained band (FilterSpec.trained_lo_m), other locks safe--> LOST ("handed_off")
     LOST --valid gated peak--> ACQUIRE (a fresh track)
 
 **Detections.** For each scheduled filter of a landmark, each of its peaks (k >= 1 per filter) is a
@@ -19,6 +20,16 @@ highest PSR (ties: the smaller gate distance); no such candidate is a *miss*.
 (``NavHint.predicted_px``, 1-σ ``NavHint.sigma_px``), otherwise from the track's own constant-velocity
 image-plane Kalman filter (state u, v, du/dt, dv/dt in px and px/s; white-noise acceleration of spectral
 density ``accel_psd`` px²/s³: Q = q [[dt³/3, dt²/2], [dt²/2, dt]] per axis; Bar-Shalom et al. 2001 §6.2).
+
+**Attitude-aided prediction.** When the hint carries the camera attitude (``NavHint.camera_R_NC`` and
+``focal_px``), the camera's rotation between a track's last frame and this one is taken out of the image
+motion exactly: after the CV step the predicted pixel is carried through the infinite homography
+``H = K R_tᵀ R_{t-1} K⁻¹`` (a rotation moves every pixel of a distant scene by H, whatever its depth; the
+residual motion is the translation's, which the CV velocity keeps), the velocity and the covariance through
+H's Jacobian J at that pixel (T = diag(J, J), P ← T P Tᵀ). Under the parachute the camera swings ±10° at
+0.7 Hz (~40 px per 10 Hz frame, reversing): a plain CV model mispredicts by tens of pixels with a 1-px
+covariance; the rotation-aided one by the translation's few. Only R_tᵀ R_{t-1} enters: an attitude bias
+cancels, the gyro's drift over a frame is negligible.
 A candidate with innovation r passes the gate if ``rᵀ S⁻¹ r <= gate_chi2`` (S = prediction covariance +
 measurement covariance; default 13.8: the 99.9 % point of χ² with 2 degrees of freedom) or
 ``|r| <= gate_min_px`` (a floor that protects an over-confident track). A first detection with neither
@@ -44,6 +55,10 @@ edge and the altitude is above ``(1 + band_handoff_frac)`` times the lowest band
 scheduler then adds acquisition candidates. So the next landmark is acquired *before* the current one
 nears the edge, both stay tracked (the overlap) until the old one leaves the frame, and the nav filter
 receives fixes of both meanwhile. :func:`lock_coverage` measures the result (gaps and overlaps).
+Safety and hand-off use the band a filter was *trained* for: a virtual-camera filter may serve below it by
+zooming out (``FilterSpec.trained_lo_m``), 1/zoom times less precise in frame pixels; a lock there is
+never safe, so the next band's landmarks are acquired, and it is dropped ("handed_off") as soon as
+``min_safe_tracks`` (at least one) other locks are safe.
 
 Times are integer ns; pixels (u, v) = (column, row).
 """
@@ -181,6 +196,9 @@ class Fix:
         cov: 2x2 covariance of (u, v), px² (σ² I, σ from PSR; module docstring).
         state: the track state after this fix (navigation should use LOCK fixes).
         r_LN_N: the landmark's map position, m (site ENU frame).
+        px_scale: frame px per correlation px of the peak (``1 / zoom`` on a virtual frame, else 1): the
+            PSR referred to frame pixels, ``psr / px_scale``, gives σ = c / that (what a receiver that only
+            sees the PSR, e.g. GN&C over CAN, must use).
     """
 
     landmark_id: str
@@ -194,6 +212,7 @@ class Fix:
     cov: tuple[tuple[float, float], tuple[float, float]]
     state: TrackState
     r_LN_N: tuple[float, float, float]
+    px_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -230,6 +249,7 @@ class _Track:
     history: deque = field(default_factory=deque)
     misses: int = 0
     reason: str = ""
+    R_NC: np.ndarray | None = None  # camera attitude of the frame the state is expressed in (if known)
 
 
 class Tracker:
@@ -251,15 +271,18 @@ class Tracker:
             raise CorrelatorError(f"config: expected a TrackerConfig, got {type(self.config).__name__}")
         self.tracks: dict[str, _Track] = {}
         self._lowest_band: dict[str, float] = {}
+        self._lowest_trained: dict[str, float] = {}
         self._r_LN_N: dict[str, tuple[float, float, float]] = {}
         for s in self.specs:
             lo = self._lowest_band.get(s.landmark_id, math.inf)
             self._lowest_band[s.landmark_id] = min(lo, s.band_m[0])
+            lo = self._lowest_trained.get(s.landmark_id, math.inf)
+            self._lowest_trained[s.landmark_id] = min(lo, s.trained_band_m[0])
             self._r_LN_N[s.landmark_id] = s.r_LN_N
         self._t_ns: int | None = None
 
     # ---- model -----------------------------------------------------------------------------------------
-    def _predict(self, tr: _Track, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    def _predict(self, tr: _Track, t_ns: int, hint: NavHint | None = None) -> tuple[np.ndarray, np.ndarray]:
         dt = (t_ns - tr.t_ns) * 1e-9
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
@@ -268,14 +291,47 @@ class Tracker:
         Q[0, 0] = Q[1, 1] = q * dt**3 / 3.0
         Q[0, 2] = Q[2, 0] = Q[1, 3] = Q[3, 1] = q * dt**2 / 2.0
         Q[2, 2] = Q[3, 3] = q * dt
-        return F @ tr.x, F @ tr.P @ F.T + Q
+        x, P = F @ tr.x, F @ tr.P @ F.T + Q
+        R_to = _hint_R(hint)
+        if R_to is not None and tr.R_NC is not None:
+            x, P = self._rotate(x, P, tr.R_NC.T @ R_to, float(hint.focal_px))
+        return x, P
 
-    def predict_px(self, t_ns: int) -> dict[str, tuple[float, float]]:
-        """The CV-model pixel prediction of every active track at ``t_ns`` (no state change)."""
+    def _rotate(self, x: np.ndarray, P: np.ndarray, R_rel: np.ndarray, f: float):
+        """Carry state and covariance through the rotation homography (module docstring); ``R_rel`` =
+        R_{t-1}ᵀ R_t, whose transpose maps old camera rays to new ones."""
+        H, W = self.frame_shape
+        cu, cv = W / 2.0, H / 2.0  # pixel-corner coordinates, as the fixes (correlator.bank)
+
+        def h(uv):
+            d = np.array([(uv[0] - cu) / f, -(uv[1] - cv) / f, -1.0]) @ R_rel  # R_relᵀ d
+            if d[2] > -1e-3:  # the ray turned behind the new camera: no prediction from rotation
+                return None
+            return np.array([cu + f * d[0] / -d[2], cv - f * d[1] / -d[2]])
+
+        u0 = h(x[:2])
+        if u0 is None:
+            return x, P
+        J = np.empty((2, 2))
+        e = 0.5
+        for k in range(2):
+            dp = np.zeros(2)
+            dp[k] = e
+            a, b = h(x[:2] + dp), h(x[:2] - dp)
+            if a is None or b is None:
+                return x, P
+            J[:, k] = (a - b) / (2 * e)
+        T = np.zeros((4, 4))
+        T[:2, :2] = T[2:, 2:] = J
+        return np.concatenate([u0, J @ x[2:]]), T @ P @ T.T
+
+    def predict_px(self, t_ns: int, hint: NavHint | None = None) -> dict[str, tuple[float, float]]:
+        """The pixel prediction of every active track at ``t_ns`` (CV model, attitude-aided when ``hint``
+        carries the camera attitude; no state change)."""
         out = {}
         for lid, tr in self.tracks.items():
             if tr.state in ACTIVE:
-                x, _ = self._predict(tr, int(t_ns))
+                x, _ = self._predict(tr, int(t_ns), hint)
                 out[lid] = (float(x[0]), float(x[1]))
         return out
 
@@ -298,7 +354,9 @@ class Tracker:
         for lid, tr in self.tracks.items():
             if tr.state is not TrackState.LOCK or self._edge(tr.x[0], tr.x[1]) <= c.handoff_margin_px:
                 continue
-            if altitude_m is not None and altitude_m <= self._lowest_band[lid] * (1.0 + c.band_handoff_frac):
+            if altitude_m is not None and altitude_m <= self._lowest_trained[lid] * (
+                1.0 + c.band_handoff_frac
+            ):
                 continue
             out.append(lid)
         return tuple(out)
@@ -312,7 +370,7 @@ class Tracker:
         return scheduler.select(
             hint,
             self.states(),
-            track_px=self.predict_px(hint.t_ns),
+            track_px=self.predict_px(hint.t_ns, hint),
             acquire=self.wants_acquisition(hint.altitude_m),
         )
 
@@ -403,7 +461,7 @@ class Tracker:
             active = tr is not None and tr.state in ACTIVE
             nav = hint.predicted_px.get(lid) if hint.predicted_px is not None else None
             if active:
-                x_pred, P_pred = self._predict(tr, t)
+                x_pred, P_pred = self._predict(tr, t, hint)
             if nav is not None:
                 z_pred, S_pred = np.asarray(nav, dtype=np.float64), np.eye(2) * hint.sigma_px**2
             elif active:
@@ -428,10 +486,10 @@ class Tracker:
 
             if best is None:  # miss
                 if active:
-                    tr.x, tr.P, tr.t_ns = x_pred, P_pred, t
+                    tr.x, tr.P, tr.t_ns, tr.R_NC = x_pred, P_pred, t, _hint_R(hint)
                     self._on_miss(lid, tr, t, move)
                 continue
-            _, (p, u, v, ddx, ddy, fi, _), sig2 = best
+            _, (p, u, v, ddx, ddy, fi, px_scale), sig2 = best
             R = np.eye(2) * sig2
             if active:
                 Hm = np.zeros((2, 4))
@@ -441,7 +499,7 @@ class Tracker:
                 tr.x = x_pred + K @ (np.array([u, v]) - x_pred[:2])
                 IKH = np.eye(4) - K @ Hm
                 tr.P = IKH @ P_pred @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive definite
-                tr.t_ns, tr.t_hit_ns = t, t
+                tr.t_ns, tr.t_hit_ns, tr.R_NC = t, t, _hint_R(hint)
                 tr.history.append(True)
                 tr.misses = 0
                 if tr.state is TrackState.ACQUIRE and sum(tr.history) >= c.lock_m:
@@ -452,8 +510,9 @@ class Tracker:
                 P0 = np.diag([sig2, sig2, c.init_vel_sigma_px_s**2, c.init_vel_sigma_px_s**2])
                 old = tr.state if tr is not None else None
                 tr = _Track(
-                    lid, TrackState.ACQUIRE, np.array([u, v, 0.0, 0.0]), P0, t, t, deque(maxlen=c.lock_n)
-                )
+                    lid, TrackState.ACQUIRE, np.array([u, v, 0.0, 0.0]), P0, t, t, deque(maxlen=c.lock_n),
+                    R_NC=_hint_R(hint),
+                )  # fmt: skip
                 tr.history.append(True)
                 self.tracks[lid] = tr
                 events.append((lid, old, TrackState.ACQUIRE, "detected"))
@@ -461,7 +520,20 @@ class Tracker:
                     move(lid, tr, TrackState.LOCK, f"{c.lock_m} of {c.lock_n}")
             s = float(math.sqrt(sig2))
             fixes.append(
-                Fix(lid, fi, t, u, v, ddx, ddy, p, ((s * s, 0.0), (0.0, s * s)), tr.state, self._r_LN_N[lid])
+                Fix(
+                    lid,
+                    fi,
+                    t,
+                    u,
+                    v,
+                    ddx,
+                    ddy,
+                    p,
+                    ((s * s, 0.0), (0.0, s * s)),
+                    tr.state,
+                    self._r_LN_N[lid],
+                    float(px_scale),
+                )
             )
 
         # Tracks not attempted this frame, then frame-exit and band checks for all active tracks.
@@ -469,8 +541,8 @@ class Tracker:
             if tr.state not in ACTIVE:
                 continue
             if lid not in cands and tr.t_ns != t:
-                tr.x, tr.P = self._predict(tr, t)
-                tr.t_ns = t
+                tr.x, tr.P = self._predict(tr, t, hint)
+                tr.t_ns, tr.R_NC = t, _hint_R(hint)
                 if tr.state is TrackState.LOCK:
                     move(lid, tr, TrackState.COAST, "not scheduled")
                 elif tr.state is TrackState.COAST:
@@ -479,6 +551,16 @@ class Tracker:
                 move(lid, tr, TrackState.LOST, "left_frame")
             elif tr.state in ACTIVE and hint.altitude_m < self._lowest_band[lid] * (1.0 - c.band_margin):
                 move(lid, tr, TrackState.LOST, "out_of_band")
+        # hand-off from the served (zoomed-out) extension of a band: once enough other locks are safe
+        below = [
+            lid for lid, tr in self.tracks.items()
+            if tr.state in ACTIVE and hint.altitude_m < self._lowest_trained[lid] * (1.0 - c.band_margin)
+        ]  # fmt: skip
+        if below:
+            safe = set(self.safe_tracks(hint.altitude_m))
+            for lid in below:
+                if len(safe - {lid}) >= max(c.min_safe_tracks, 1):
+                    move(lid, self.tracks[lid], TrackState.LOST, "handed_off")
 
         return FrameResult(
             t_ns=t,
@@ -502,6 +584,13 @@ class Tracker:
     def _coast_timeout(self, lid, tr: _Track, t: int, move) -> None:
         if t - tr.t_hit_ns > self.config.coast_timeout_ns:
             move(lid, tr, TrackState.LOST, "timeout")
+
+
+def _hint_R(hint: NavHint | None) -> np.ndarray | None:
+    """The hint's camera attitude as an array, or None."""
+    if hint is None or hint.camera_R_NC is None:
+        return None
+    return np.asarray(hint.camera_R_NC, dtype=np.float64)
 
 
 def lock_coverage(results: Sequence[FrameResult], *, count_coast: bool = False) -> dict:

@@ -14,7 +14,13 @@ cycles them in flight and hands off from one landmark to the next. This module t
    band as wide as ``band_ratio`` (h_hi / h_lo) allows while ``landmarks_per_band`` landmarks stay
    trackable over all its poses, else narrowed (ratios band_ratio^(1/2), ^(1/4), ... to 1.1); a sliver
    left above ``min_altitude_m`` joins the last band. (Under the parachute the camera swings and drifts: two
-   landmarks stay in view over a ratio of ~1.2 there, over 2 in the powered descent.)
+   landmarks stay in view over a ratio of ~1.2 there, over 2 in the powered descent.) With the virtual
+   camera no band is trained below ``min_reference_altitude_m``: the last band above it *serves* the rest
+   of the descent (``BandPlan.serve_to_m``, the filters' ``band_m`` lower end) by zooming the frames out
+   (the frame fills the middle of the virtual view: no texture is invented; the maps' texels are too
+   smooth at the few-cm ground sampling of the last tens of metres to train a filter on). Every other band
+   serves ``serve_below`` (30 %) below itself the same way: the overlap in which the next band's landmarks
+   are acquired while the old ones are still locked (hand-off without a gap).
 3. **Landmarks** per band (:func:`choose_landmarks`): candidates are the landing site itself and a grid of
    ground points over the footprint of the band's lowest pose; a candidate is *trackable* in a band when
    its projection (nominal poses, terrain height from the maps) stays ``edge_margin_px`` inside the frame in
@@ -62,7 +68,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
@@ -101,6 +107,17 @@ class BankPlanConfig:
             hint's image rotation, scaled by h / h_ref: :mod:`correlator.warp`). One filter per (landmark,
             band) then serves any rotation, and a band can be wider than the filter's own scale tolerance.
             False: the frames go in as they come; rotations are covered by sectors, scale by the band.
+        min_reference_altitude_m: with ``virtual_camera``, no band is trained whose reference height
+            would fall below this: the band above serves down to ``min_altitude_m`` by zooming out.
+            Measured on mars-edl: the 20-45 m band's best filters tuned to metric 7-13 (3 cm/px of
+            0.5 m-texel maps: little texture) and locked 9 % of its frames; the 45-89 m site filter
+            (metric 165) served down to 20 m locks 100 % of them (median 1.4 px = 4 cm).
+        serve_below: with ``virtual_camera``, each band's filters also serve this fraction below the
+            band (``serve_to_m = (1 - serve_below) h_lo``), where the frames zoom out into its virtual
+            view, so the next band's landmarks are acquired while the old ones are still locked (measured
+            on mars-edl: a fresh band's filters first detect ~6 % below its top, zoom 1.35, while the old
+            band's locks hold at PSR 170 at zoom 0.67; without the overlap each band change left a
+            3-frame gap).
         max_filters: a plan needing more filters is refused (measured ~33 s and 4 MiB per 512² filter on
             2 CPU cores: tuning ~16 s, MED coding ~13 s, OT-MACH ~2 s).
     """
@@ -123,6 +140,8 @@ class BankPlanConfig:
     search_factor: float = 2.5
     band_margin: float = 0.05
     virtual_camera: bool = True
+    min_reference_altitude_m: float = 40.0
+    serve_below: float = 0.3
     max_filters: int = 64
 
     def __post_init__(self) -> None:
@@ -167,6 +186,10 @@ class BankPlanConfig:
             bad("band_margin", "expected a fraction in [0, 0.5)")
         if not isinstance(self.virtual_camera, bool):
             bad("virtual_camera", "expected true or false")
+        if not (math.isfinite(self.min_reference_altitude_m) and self.min_reference_altitude_m >= 0):
+            bad("min_reference_altitude_m", "expected an altitude >= 0 m (0: every band is trained)")
+        if not (0.0 <= self.serve_below < 0.9):
+            bad("serve_below", "expected a fraction in [0, 0.9)")
         lv = sorted(float(x) for x in self.tune_levels)
         if not lv or lv[-1] != 1.0 or lv[0] < 0:
             bad("tune_levels", "expected non-negative levels whose largest is 1.0")
@@ -439,6 +462,13 @@ class BandPlan:
     landmarks: tuple[Landmark, ...]
     tilt_deg: float
     candidates: int
+    serve_to_m: float | None = None  # the filters serve down to here (zooming out), below band_m[0]
+
+    @property
+    def served_m(self) -> tuple[float, float]:
+        """The altitudes the band's filters are scheduled over: ``band_m``, extended to ``serve_to_m``."""
+        lo = self.band_m[0] if self.serve_to_m is None else min(self.band_m[0], self.serve_to_m)
+        return (lo, self.band_m[1])
 
 
 def project(points_N: np.ndarray, intr: CameraIntrinsics, r_CN_N: np.ndarray, R_NC: np.ndarray) -> np.ndarray:
@@ -539,6 +569,13 @@ def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPla
     hi = h_max
     while hi > h_min * (1.0 + 1e-9):
         fallback = None
+        if (
+            cfg.virtual_camera
+            and out
+            and math.sqrt(hi * max(h_min, hi / cfg.band_ratio)) < (cfg.min_reference_altitude_m)
+        ):  # too low to train a filter on: the band above serves the rest by zooming out
+            out[-1] = replace(out[-1], serve_to_m=h_min)
+            break
         for k in ratios:
             lo = hi / k
             if lo < h_min * 1.15:  # the rest is a thin sliver: close the descent with this band
@@ -552,6 +589,11 @@ def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPla
             bp = fallback or bp
         out.append(bp)
         hi = bp.band_m[0]
+    if cfg.virtual_camera and cfg.serve_below > 0:
+        for k, b in enumerate(out):
+            lo = max(h_min, (1.0 - cfg.serve_below) * b.band_m[0])
+            if b.serve_to_m is None and lo < b.band_m[0]:
+                out[k] = replace(b, serve_to_m=lo)
     return out
 
 
@@ -814,8 +856,9 @@ class BankPlan:
                 f"{lm.landmark_id}@({lm.r_LN_N[0]:.0f},{lm.r_LN_N[1]:.0f}) psr={lm.saliency:.1f}"
                 for lm in b.landmarks
             )
+            serve = "" if b.serve_to_m is None else f" (serves down to {b.serve_to_m:.0f} m)"
             lines.append(
-                f"band {k}: {b.band_m[0]:.0f}-{b.band_m[1]:.0f} m, {len(b.pose_indices)} poses, tilt "
+                f"band {k}: {b.band_m[0]:.0f}-{b.band_m[1]:.0f} m{serve}, {len(b.pose_indices)} poses, tilt "
                 f"{b.tilt_deg:.1f} deg, {len(secs)} sectors, {b.candidates} trackable candidates: {lms}"
             )
         return lines
@@ -931,9 +974,10 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
                     t1 = time.perf_counter()
                     t_render += t1 - t0
                     spec = FilterSpec(
-                        lm.landmark_id, lm.r_LN_N, bp.band_m, sec, ref_px,
+                        lm.landmark_id, lm.r_LN_N, bp.served_m, sec, ref_px,
                         ref_altitude_m=reference_height_m(bp.band_m) if cfg.virtual_camera else None,
                         derotate=cfg.virtual_camera,
+                        trained_lo_m=bp.band_m[0] if bp.served_m != bp.band_m else None,
                     )  # fmt: skip
                     one = synthesize_bank(
                         [(spec, train, val, truth)],

@@ -173,7 +173,7 @@ def run_descent(
                 )
             hint = NavHint(
                 t_ns=t_ns, altitude_m=alt_hint, rotation_deg=rot_hint, predicted_px=pred, sigma_px=sig_px,
-                ground_height_m=float(z_ground),
+                ground_height_m=float(z_ground), camera_R_NC=R, focal_px=intr.f_px,
             )  # fmt: skip
             res = device.process(x, hint)
             s = device.last_schedule

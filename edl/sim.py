@@ -58,12 +58,14 @@ Models owned here:
   tracking loop has the rest.
 
 The MOC (``correlator.device.MocDevice``) runs inside ``edl.link.MocNode`` as its processor
-(:class:`MocProcessor`): the GN&C state hint (altitude, ``q_BN``) gives ``NavHint.altitude_m`` and
-``NavHint.rotation_deg`` (``edl.bank_plan.scene_rotation_deg`` of the camera attitude); each tracker fix in
-LOCK goes out as a link ``Fix`` with ``landmark_id`` = the index of its landmark in ``bank.landmark_ids``
-and (dx, dy) = its pixel minus the landmark's reference pixel. The GN&C rebuilds the pixel as
-``ref_px + (dx, dy)``, takes ``r_LN_N`` from the bank manifest and the pixel covariance from the PSR
-(``correlator.tracker.psr_to_sigma_px``) and calls ``NavFilter.landmarks`` at the exposure time.
+(:class:`MocProcessor`): the GN&C state hint (altitude, ``q_BN``) gives ``NavHint.altitude_m``,
+``NavHint.rotation_deg`` (``edl.bank_plan.scene_rotation_deg`` of the camera attitude: the virtual camera's
+derotation) and ``NavHint.camera_R_NC`` (the tracker's attitude-aided prediction); each tracker fix goes out
+as a link ``Fix`` with ``landmark_id`` = the index of its landmark in ``bank.landmark_ids``, (dx, dy) = its
+pixel minus the landmark's reference pixel and the *frame-referred* PSR ``psr / px_scale`` (a peak on a
+virtual frame zoomed by z is 1/z times less precise in frame pixels), valid when in LOCK. The GN&C rebuilds
+the pixel as ``ref_px + (dx, dy)``, takes ``r_LN_N`` from the bank manifest and the pixel covariance from
+the PSR (``correlator.tracker.psr_to_sigma_px``) and calls ``NavFilter.landmarks`` at the exposure time.
 
 The filter bank is ``edl.bank_plan.build_bank`` for the *nominal* scenario (the one given to
 :func:`run_scenario` before ``overrides``, with only the ``[bank]``, ``[terrain]`` and ``[camera]``
@@ -135,8 +137,12 @@ class NavSettings(_Table):
     gate_probability: float = Field(0.9999, gt=0, lt=1)
     history_s: float = Field(2.0, gt=0)
     iterations: int = Field(3, ge=1, le=50)
-    psr_sigma_c_px: float = Field(10.0, gt=0)
-    """Fix pixel sigma = clip(c / PSR, 0.1, 5) px (correlator.tracker)."""
+    psr_sigma_c_px: float = Field(50.0, gt=0)
+    """Fix pixel sigma = clip(c / PSR, 0.1, 5) px (correlator.tracker; PSR frame-referred), used by the
+    navigation and the MOC's tracker alike. Calibrated with ``correlator.tracker.fit_psr_sigma_c`` on the
+    LOCK fixes of a mars-edl descent against truth (seed 20260412, 2514 fixes: c = 50; per-axis rms 0.14 /
+    0.39 / 1.0 / 1.5 px at PSR > 200 / 100-200 / 50-100 / 20-50 vs c/PSR 0.18 / 0.33 / 0.63 / 1.4). The old
+    c = 10 made the fixes 5x over-confident: the filter converged 20-30 m off at 8 km with a 5 m sigma."""
     acquisition_sigma_px: float = Field(30.0, gt=0)
     """Fixes predicted more uncertain than this (px) need a consistent set of landmarks (guidance.nav);
     ``inf`` = gate each fix alone."""
@@ -182,6 +188,10 @@ class LinkSettings(_Table):
     """The MOC predicts landmark pixels from the hint's position estimate (gating, scheduling); False = blind."""
     moc_filter_rate_hz: float = Field(1000.0, gt=0)
     """Filter correlations per second of the MOC device (seed: 1000); budget = rate / moc_rate_hz per frame."""
+    moc_min_safe_tracks: int = Field(2, ge=0, le=8)
+    """The MOC schedules acquisition while fewer locks are *safe* (correlator.tracker, hand-off): 2 keeps a
+    second landmark locked beside the first, so a lock lost to a manoeuvre (the powered-descent pitch-over
+    drops one landmark's PSR 167 -> 44 within 0.4 s) or at its band's end leaves no gap."""
 
 
 class SensorSettings(_Table):
@@ -549,6 +559,8 @@ class MocProcessor:
             predicted_px=pred,
             sigma_px=sigma_px,
             ground_height_m=self.site_height_m,
+            camera_R_NC=R_NC if self.intrinsics is not None else None,
+            focal_px=self.intrinsics.f_px if self.intrinsics is not None else None,
         )
         res = self.device.process(image, hint)
         self.results.append((int(t_exposure_ns), res, self.active_filters()))
@@ -560,7 +572,7 @@ class MocProcessor:
                     self.index[f.landmark_id],
                     float(f.u - ref[0]),
                     float(f.v - ref[1]),
-                    float(f.psr),
+                    float(f.psr) / f.px_scale,  # frame-referred PSR: GN&C's σ = c / psr is the fix's σ
                     valid=f.state is self._lock,
                     filter_slot=slot,
                 )
@@ -782,6 +794,7 @@ class Simulation:
         self.processor = None
         if self.use_moc:
             from correlator.device import DeviceConfig, MocDevice
+            from correlator.tracker import TrackerConfig
             from edl.link import FaultConfig, FaultyBus, GncAdapter, GncConfig, MocConfig, MocNode, SimClock
             from edl.link.bus import LinkBusConfig, open_bus
 
@@ -795,6 +808,9 @@ class Simulation:
                     frame_rate_hz=s.moc_rate_hz,
                     filter_rate_hz=self.link_cfg.moc_filter_rate_hz,
                     use_coded=True,
+                ),
+                tracker_config=TrackerConfig(
+                    min_safe_tracks=self.link_cfg.moc_min_safe_tracks, psr_sigma_c=self.nav_cfg.psr_sigma_c_px
                 ),
             )
             self.processor = MocProcessor(

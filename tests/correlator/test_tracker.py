@@ -313,3 +313,102 @@ def test_out_of_band_drops_the_track():
         out.append(tr.update(hint, s, pk))
     assert states(out) == [A, A, L, L, Lo]
     assert out[-1].events == (("a", L, C_, "not scheduled"), ("a", C_, Lo, "out_of_band"))
+
+
+# ---- attitude-aided prediction ---------------------------------------------------------------------------
+
+
+def _rot(axis, deg):
+    a = math.radians(deg)
+    c, s = math.cos(a), math.sin(a)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R = np.eye(3)
+    R[i, i] = R[j, j] = c
+    R[i, j], R[j, i] = -s, s
+    return R
+
+
+F_PX = 256.0 / math.tan(math.radians(15.0))  # the 30-degree, 512-px camera
+
+
+def _high_landmark():
+    specs = [FilterSpec("a", (0.0, 0.0, 0.0), (1000.0, 10000.0), (0.0, 360.0), REF)]
+    return specs, FilterScheduler(specs, FRAME, frame_rate_hz=20)
+
+
+def _look_at(b):
+    """Camera axes looking along unit ``b`` (x_C horizontal, y_C up in the image)."""
+    z = -np.asarray(b, dtype=float) / np.linalg.norm(b)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def _pixel(p_N, r_N, R_NC):
+    """Pinhole projection in the MuJoCo/OpenGL camera (pixel-corner coordinates), independent of the tracker."""
+    d = (np.asarray(p_N) - r_N) @ R_NC
+    return np.array([256.0 + F_PX * d[0] / -d[2], 256.0 - F_PX * d[1] / -d[2]])
+
+
+def test_rotation_aided_prediction_is_the_exact_pure_rotation_homography():
+    # A camera that only rotates (same position): the landmark's pixel in the second frame follows from
+    # the first by the infinite homography, whatever the depth; the tracker's prediction must match the
+    # independent projection to numerical precision (and its zero initial velocity must not move it).
+    specs, sch = _high_landmark()
+    tr = Tracker(specs, FRAME)
+    r = np.array([0.0, 0.0, 8000.0])
+    p = np.array([900.0, -1400.0, 35.0])
+    R1 = _look_at(p - r) @ _rot(0, 3.0) @ _rot(1, -2.0)
+    R2 = R1 @ _rot(0, 4.0) @ _rot(2, 7.0) @ _rot(1, 2.5)
+    u1, u2 = _pixel(p, r, R1), _pixel(p, r, R2)
+    assert np.hypot(*(u2 - u1)) > 60  # a large image motion for one frame
+    h1 = NavHint(0, 8000.0, camera_R_NC=R1, focal_px=F_PX)
+    tr.update(h1, tr.schedule(sch, h1), peaks_of((u1[0], u1[1], 200.0)))
+    h2 = NavHint(PERIOD_NS, 8000.0, camera_R_NC=R2, focal_px=F_PX)
+    np.testing.assert_allclose(tr.predict_px(h2.t_ns, h2)["a"], u2, atol=1e-6)
+    np.testing.assert_allclose(tr.predict_px(h2.t_ns)["a"], u1, atol=1e-9)  # without attitude: CV only
+
+
+def test_swinging_camera_stays_locked_only_with_the_attitude_aid():
+    # The parachute phase of mars-edl: the camera cones +-10 deg at 0.7 Hz, 45 deg off nadir, 8 km up,
+    # 10 Hz frames; the correlator finds the landmark in every frame (0.3 px noise, PSR 100). The CV
+    # model alone loses it on the first reversals (~40 px/frame with a 1-px covariance: gated out);
+    # with the hint's attitude the prediction is exact up to the slow translation and it locks for good.
+    rng = np.random.default_rng(7)
+    p = np.array([8000.0 * math.tan(math.radians(45.0)), 0.0, 0.0])
+    period = 100_000_000
+    for aided in (False, True):
+        specs, sch = _high_landmark()
+        tr = Tracker(specs, FRAME)
+        n_lock, n = 0, 40
+        for i in range(n):
+            t = i * period * 1e-9
+            r = np.array([3.0 * t, 0.0, 8000.0 - 90.0 * t])
+            R = (
+                _look_at(p - np.array([0.0, 0.0, 8000.0]))
+                @ _rot(0, 10.0 * math.sin(2 * math.pi * 0.7 * t))
+                @ _rot(1, 10.0 * math.cos(2 * math.pi * 0.7 * t))
+            )
+            uv = _pixel(p, r, R) + 0.3 * rng.standard_normal(2)
+            assert 0 < uv[0] < 512 and 0 < uv[1] < 512
+            kw = {"camera_R_NC": R, "focal_px": F_PX} if aided else {}
+            h = NavHint(i * period, float(r[2]), **kw)
+            s = tr.schedule(sch, h)  # the CV prediction may leave the frame: then nothing is scheduled
+            pk = peaks_of((uv[0], uv[1], 100.0)) if len(s) else SimpleNamespace(dx=[], dy=[], psr=[])
+            res = tr.update(h, s, pk)
+            n_lock += res.states.get("a") is TrackState.LOCK
+        if aided:
+            assert n_lock == n - 2  # locked from the third frame (M = 3 of N = 5) to the end
+        else:
+            assert n_lock < n // 2
+
+
+def test_hint_attitude_is_validated():
+    with pytest.raises(CorrelatorError, match="go together"):
+        NavHint(0, 100.0, camera_R_NC=np.eye(3))
+    with pytest.raises(CorrelatorError, match="not a rotation"):
+        NavHint(0, 100.0, camera_R_NC=2 * np.eye(3), focal_px=F_PX)
+    with pytest.raises(CorrelatorError, match="3x3"):
+        NavHint(0, 100.0, camera_R_NC=np.eye(4), focal_px=F_PX)
+    with pytest.raises(CorrelatorError, match="focal"):
+        NavHint(0, 100.0, camera_R_NC=np.eye(3), focal_px=-1.0)

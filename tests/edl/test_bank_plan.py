@@ -93,6 +93,29 @@ def test_bands_narrow_only_where_two_landmarks_do_not_stay_in_view(monkeypatch):
     assert max(hi / lo for lo, hi in bands if hi <= 4000.0) == pytest.approx(2.0)
 
 
+def test_no_band_is_trained_below_the_minimum_reference_height(monkeypatch):
+    # From 178.5 m down to 20 m at ratio 2: 89-178 (h_ref 126 m), 45-89 (63 m), then 20-45 would be
+    # trained at h_ref = 30 m < 40 m: instead the 45-89 m band serves down to 20 m (its filters' band_m),
+    # its reference height unchanged (the frames zoom out into the middle of its virtual view).
+    def fake(levels, intr, span, band_m, cfg, *, band_index=0):
+        lms = (bp.Landmark("a", (0, 0, 0), 1.0), bp.Landmark("b", (9, 9, 0), 1.0))
+        return bp.BandPlan(tuple(band_m), (0,), lms, 0.0, 2)
+
+    monkeypatch.setattr(bp, "choose_landmarks", fake)
+    plans = bp._adaptive_bands(None, None, [], 178.5, 20.0, bp.BankPlanConfig())
+    assert [b.band_m for b in plans] == [(89.25, 178.5), (44.625, 89.25)]
+    # every other band serves 30 % below itself (serve_below: the hand-off overlap)
+    assert plans[0].serve_to_m == pytest.approx(0.7 * 89.25) and plans[0].served_m[1] == 178.5
+    assert plans[1].serve_to_m == 20.0 and plans[1].served_m == (20.0, 89.25)
+    assert bp.reference_height_m(plans[1].band_m) == pytest.approx(63.1, abs=0.1)
+    cfg0 = bp.BankPlanConfig(min_reference_altitude_m=0.0, serve_below=0.0)
+    off = bp._adaptive_bands(None, None, [], 178.5, 20.0, cfg0)
+    assert [b.band_m for b in off][-1] == (20.0, 44.625)  # 0: every band trained (the 20-45 m one too)
+    assert all(b.served_m == b.band_m for b in off)
+    with pytest.raises(ScenarioError, match="min_reference_altitude_m"):
+        bp.BankPlanConfig(min_reference_altitude_m=-1.0)
+
+
 def test_scene_rotation_sign_matches_the_image():
     """A point north of the landmark appears rotated counter-clockwise (as displayed) by the rotation."""
     intr = CameraIntrinsics(512, 512, 30.0)

@@ -115,6 +115,10 @@ def test_moc_predicts_landmark_pixels_from_the_hint(terminal, bank):
         assert len(known.predicted_px) == len(proc.landmarks)
         expected = math.hypot(3.0 * f / alt, sim.nav_cfg.initial_attitude_sigma_rad * f, 1.0)
         assert known.sigma_px == pytest.approx(expected, rel=1e-12)
+        # the tracker's attitude-aided prediction gets the camera attitude of the hint (body x mount)
+        for h in (known, blind):
+            np.testing.assert_allclose(np.asarray(h.camera_R_NC), quat_to_mat(q) @ proc.R_BC, atol=1e-12)
+            assert h.focal_px == f
     finally:
         sim.close()
 
