@@ -32,7 +32,10 @@ cycles them in flight and hands off from one landmark to the next. This module t
    around it over a region of ``search_factor`` patch radii; the score is the correlation's PSR at the true
    place (exclusion disk of ``patch_radius_px / 4``), zero if the strongest peak is elsewhere (the patch
    is ambiguous). The site is taken first when trackable and not ambiguous (the seed's target), then the
-   best-scoring candidates at least two patch radii apart, ``landmarks_per_band`` in all.
+   best-scoring candidates at least two patch radii apart, ``landmarks_per_band`` in all. With
+   ``site_every_band`` a band whose nominal poses do not keep the site in view gets it as an *extra*
+   landmark (``BandPlan.extra``, not counted for the band's width): the guided flight converges on the
+   site and pitches over unlike the nominal one.
 4. **Training views** (:func:`base_views`, :func:`training_views`) rendered with **pyrender from the maps**
    (``edl.pyrender_view``, never the flight camera): camera pointed at the landmark (so it sits at the
    principal point, the filter's reference pixel) from ``n_scales`` of the band's nominal poses spread
@@ -118,6 +121,11 @@ class BankPlanConfig:
             on mars-edl: a fresh band's filters first detect ~6 % below its top, zoom 1.35, while the old
             band's locks hold at PSR 170 at zoom 0.67; without the overlap each band change left a
             3-frame gap).
+        site_every_band: add the landing site to every band whose nominal poses do not keep it in view
+            (an extra landmark, not counted as trackable): the guided flight converges on the site and
+            pitches over differently from the nominal (truth-controller) flight the bank is planned on.
+            Measured on mars-edl seed 2: the guided pitch-over at 1.8 km turned every landmark of the
+            1.4-2.9 km band out of the frame for 7 s while the site stayed in view.
         max_filters: a plan needing more filters is refused (measured ~33 s and 4 MiB per 512² filter on
             2 CPU cores: tuning ~16 s, MED coding ~13 s, OT-MACH ~2 s).
     """
@@ -142,6 +150,7 @@ class BankPlanConfig:
     virtual_camera: bool = True
     min_reference_altitude_m: float = 40.0
     serve_below: float = 0.3
+    site_every_band: bool = True
     max_filters: int = 64
 
     def __post_init__(self) -> None:
@@ -186,6 +195,8 @@ class BankPlanConfig:
             bad("band_margin", "expected a fraction in [0, 0.5)")
         if not isinstance(self.virtual_camera, bool):
             bad("virtual_camera", "expected true or false")
+        if not isinstance(self.site_every_band, bool):
+            bad("site_every_band", "expected true or false")
         if not (math.isfinite(self.min_reference_altitude_m) and self.min_reference_altitude_m >= 0):
             bad("min_reference_altitude_m", "expected an altitude >= 0 m (0: every band is trained)")
         if not (0.0 <= self.serve_below < 0.9):
@@ -463,6 +474,7 @@ class BandPlan:
     tilt_deg: float
     candidates: int
     serve_to_m: float | None = None  # the filters serve down to here (zooming out), below band_m[0]
+    extra: int = 0  # landmarks beyond the trackable ones (the site, ``site_every_band``), listed last
 
     @property
     def served_m(self) -> tuple[float, float]:
@@ -547,7 +559,16 @@ def choose_landmarks(
         name = "site" if j == 0 else f"b{band_index}_lm{len(lms)}"
         lms.append(Landmark(name, tuple(float(c) for c in cand[j]), float(scores[j])))
     tilt = max((sight_geometry(lm.r_LN_N, p)[1] for lm in lms for p in poses), default=0.0)
-    return BandPlan((float(lo), float(hi)), tuple(idx), tuple(lms), float(tilt), int(ok.sum()))
+    extra = 0
+    if cfg.site_every_band and 0 not in chosen and lms:
+        s0 = saliency_psr(
+            levels, cand[0, 0], cand[0, 1], p_c, cfg.patch_radius_px,
+            sector_deg=_saliency_sector(cfg), search_factor=cfg.search_factor,
+        )  # fmt: skip
+        if s0 > 0:
+            lms.append(Landmark("site", tuple(float(c) for c in cand[0]), float(s0)))
+            extra = 1
+    return BandPlan((float(lo), float(hi)), tuple(idx), tuple(lms), float(tilt), int(ok.sum()), extra=extra)
 
 
 # ------------------------------------------------------------------------------------------- rendering
@@ -581,9 +602,9 @@ def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPla
             if lo < h_min * 1.15:  # the rest is a thin sliver: close the descent with this band
                 lo = h_min
             bp = choose_landmarks(levels, intr, span, (lo, hi), cfg, band_index=len(out))
-            if len(bp.landmarks) >= cfg.landmarks_per_band:
+            if len(bp.landmarks) - bp.extra >= cfg.landmarks_per_band:
                 break
-            if fallback is None and bp.landmarks:
+            if fallback is None and len(bp.landmarks) > bp.extra:
                 fallback = bp
         else:
             bp = fallback or bp

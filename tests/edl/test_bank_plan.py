@@ -116,6 +116,23 @@ def test_no_band_is_trained_below_the_minimum_reference_height(monkeypatch):
         bp.BankPlanConfig(min_reference_altitude_m=-1.0)
 
 
+def test_an_extra_site_does_not_count_as_a_trackable_landmark(monkeypatch):
+    # site_every_band adds the site to a band whose nominal poses lose it (BandPlan.extra): the band's
+    # width must still be set by the trackable landmarks alone (here two stay in view only over ratio 1.19).
+    def fake(levels, intr, span, band_m, cfg, *, band_index=0):
+        lo, hi = band_m
+        n = 2 if hi / lo <= 1.2 else 1
+        lms = [bp.Landmark(f"l{k}", (k, 0, 0), 1.0) for k in range(n)]
+        lms.append(bp.Landmark("site", (0, 0, 0), 1.0))
+        lms = tuple(lms)
+        return bp.BandPlan((lo, hi), (0,), lms, 0.0, n, extra=1)
+
+    monkeypatch.setattr(bp, "choose_landmarks", fake)
+    plans = bp._adaptive_bands(None, None, [], 8000.0, 5000.0, bp.BankPlanConfig())
+    assert all(b.band_m[1] / b.band_m[0] <= 1.2 or b.band_m[0] == 5000.0 for b in plans)
+    assert all(len(b.landmarks) - b.extra == 2 for b in plans[:-1])
+
+
 def test_scene_rotation_sign_matches_the_image():
     """A point north of the landmark appears rotated counter-clockwise (as displayed) by the rotation."""
     intr = CameraIntrinsics(512, 512, 30.0)

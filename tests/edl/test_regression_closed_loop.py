@@ -134,11 +134,11 @@ def test_full_mars_edl_descent_imu_only_lands_far_from_the_target():
 @pytest.mark.full_descent
 def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
     """The issue's bar on the whole scenario: mars-edl from 11.5 km (parachute deploy at 10.3 km, heat shield
-    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 18-filter virtual-camera bank
+    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 23-filter virtual-camera bank
     (8 km -> 20 m). Opt in (``-m full_descent``): ~3 min to plan the bank, ~2 min to fly on 2 cores.
 
-    Measured (seed 20260412, 2026-12-16): 0.96 m, touchdown 0.67 m/s, 2403 of 2494 fixes used. Seeds 1 and
-    2: 1.13 m and 1.17 m. (The 46-filter sector bank of 2026-12-12: 0.59 m; with the present bank and the
+    Measured (seed 20260412, 2026-12-16): 1.06 m, touchdown 0.69 m/s, 2893 of 2965 fixes used. Seeds 1 and
+    2: 1.51 m and 1.07 m. (The 46-filter sector bank of 2026-12-12: 0.59 m; with the present bank and the
     nav's old PSR calibration c = 10: 298 m, the nav converged off with an over-confident covariance -
     docs/bank_planning.md.)"""
     sc = load_scenario("mars-edl")
