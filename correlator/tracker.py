@@ -431,6 +431,7 @@ class Tracker:
                     f"schedule.indices[{j}]={fi}: not a filter of this bank (K={len(self.specs)})"
                 )
         self._t_ns = t
+        R_hint = _hint_R(hint)  # the frame's camera attitude (shared, read-only), or None
         c = self.config
         H, W = self.frame_shape
 
@@ -486,7 +487,7 @@ class Tracker:
 
             if best is None:  # miss
                 if active:
-                    tr.x, tr.P, tr.t_ns, tr.R_NC = x_pred, P_pred, t, _hint_R(hint)
+                    tr.x, tr.P, tr.t_ns, tr.R_NC = x_pred, P_pred, t, R_hint
                     self._on_miss(lid, tr, t, move)
                 continue
             _, (p, u, v, ddx, ddy, fi, px_scale), sig2 = best
@@ -499,7 +500,7 @@ class Tracker:
                 tr.x = x_pred + K @ (np.array([u, v]) - x_pred[:2])
                 IKH = np.eye(4) - K @ Hm
                 tr.P = IKH @ P_pred @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive definite
-                tr.t_ns, tr.t_hit_ns, tr.R_NC = t, t, _hint_R(hint)
+                tr.t_ns, tr.t_hit_ns, tr.R_NC = t, t, R_hint
                 tr.history.append(True)
                 tr.misses = 0
                 if tr.state is TrackState.ACQUIRE and sum(tr.history) >= c.lock_m:
@@ -511,7 +512,7 @@ class Tracker:
                 old = tr.state if tr is not None else None
                 tr = _Track(
                     lid, TrackState.ACQUIRE, np.array([u, v, 0.0, 0.0]), P0, t, t, deque(maxlen=c.lock_n),
-                    R_NC=_hint_R(hint),
+                    R_NC=R_hint,
                 )  # fmt: skip
                 tr.history.append(True)
                 self.tracks[lid] = tr
@@ -542,7 +543,7 @@ class Tracker:
                 continue
             if lid not in cands and tr.t_ns != t:
                 tr.x, tr.P = self._predict(tr, t, hint)
-                tr.t_ns, tr.R_NC = t, _hint_R(hint)
+                tr.t_ns, tr.R_NC = t, R_hint
                 if tr.state is TrackState.LOCK:
                     move(lid, tr, TrackState.COAST, "not scheduled")
                 elif tr.state is TrackState.COAST:
