@@ -81,6 +81,8 @@ from edl.scenario import Scenario
 
 # ----------------------------------------------------------------------------------------------- config
 
+NOMINAL_FLIGHTS = ("guided", "truth")
+
 
 @dataclass(frozen=True)
 class BankPlanConfig:
@@ -88,7 +90,9 @@ class BankPlanConfig:
 
     Attributes:
         band_ratio: h_hi / h_lo of each altitude band (> 1).
-        landmarks_per_band: landmarks planned per band (>= 1; the bars need 2).
+        landmarks_per_band: landmarks every pose of a band keeps in view (>= 1; the bars need 2).
+        max_landmarks_per_band: a band may plan up to this many landmarks (>= landmarks_per_band) where the
+            camera sweeps across the ground and landmarks must follow each other (:func:`choose_landmarks`).
         patch_radius_px: radius of a landmark patch in the frame, px.
         patch_taper_px: width of the patch's cosine edge, px.
         n_scales: training altitudes per band (geometric across the band).
@@ -126,12 +130,20 @@ class BankPlanConfig:
             pitches over differently from the nominal (truth-controller) flight the bank is planned on.
             Measured on mars-edl seed 2: the guided pitch-over at 1.8 km turned every landmark of the
             1.4-2.9 km band out of the frame for 7 s while the site stayed in view.
+        nominal: the flight the bank is planned on, for a physics descent: ``"guided"`` (default) flies the
+            scenario's own closed loop (``edl.sim.Simulation``: the powered-descent guidance law on the
+            IMU + altimeter navigation, started without a navigation error), ``"truth"`` the truth-state
+            descent controller of ``edl.phases`` (no navigation, no guidance law). Measured on
+            mars-edl-terminal: the guidance law's minimum-fuel divert brakes on its tilt cone (34 deg at
+            1.8 km) where the truth controller tilts 20 deg; a bank planned on the latter lost every landmark
+            for 4.5 s there.
         max_filters: a plan needing more filters is refused (measured ~33 s and 4 MiB per 512² filter on
             2 CPU cores: tuning ~16 s, MED coding ~13 s, OT-MACH ~2 s).
     """
 
     band_ratio: float = 2.0
     landmarks_per_band: int = 2
+    max_landmarks_per_band: int = 4
     patch_radius_px: float = 64.0
     patch_taper_px: float = 16.0
     n_scales: int = 6
@@ -151,6 +163,7 @@ class BankPlanConfig:
     min_reference_altitude_m: float = 40.0
     serve_below: float = 0.3
     site_every_band: bool = True
+    nominal: str = "guided"
     max_filters: int = 64
 
     def __post_init__(self) -> None:
@@ -163,6 +176,12 @@ class BankPlanConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 bad(name, f"expected an integer >= {lo}")
+        m = self.max_landmarks_per_band
+        if isinstance(m, bool) or not isinstance(m, int) or m < self.landmarks_per_band:
+            bad(
+                "max_landmarks_per_band",
+                f"expected an integer >= landmarks_per_band ({self.landmarks_per_band})",
+            )
         if (
             isinstance(self.max_filters, bool)
             or not isinstance(self.max_filters, int)
@@ -197,6 +216,8 @@ class BankPlanConfig:
             bad("virtual_camera", "expected true or false")
         if not isinstance(self.site_every_band, bool):
             bad("site_every_band", "expected true or false")
+        if self.nominal not in NOMINAL_FLIGHTS:
+            bad("nominal", f"expected one of {list(NOMINAL_FLIGHTS)}")
         if not (math.isfinite(self.min_reference_altitude_m) and self.min_reference_altitude_m >= 0):
             bad("min_reference_altitude_m", "expected an altitude >= 0 m (0: every band is trained)")
         if not (0.0 <= self.serve_below < 0.9):
@@ -285,28 +306,72 @@ def nominal_trajectory(
         min_altitude_m: stop below this camera altitude (default: ``[bank] min_altitude_m``).
         max_points: stop after this many poses (tests).
     """
-    from edl.phases import EdlSequencer, Phase, TruthDescentController, advance
+    from edl.phases import EdlSequencer, TruthDescentController, advance
     from edl.world import World
 
     cfg = BankPlanConfig.from_dict(scenario.bank)
     h_stop = cfg.min_altitude_m if min_altitude_m is None else float(min_altitude_m)
+    if cfg.nominal == "guided" and scenario.trajectory.mode == "dynamic":
+        return _guided_trajectory(scenario, levels, h_stop, max_points)
     world = World(scenario)
     seq = EdlSequencer(world, scenario.phases)
     ctrl = TruthDescentController(world, scenario.phases) if world.prescribed is None else None
     every = scenario.sim.steps_per_tick("camera_rate_hz")
     limit_ns = round(scenario.sim.duration_s * 1e9)
-    seen_ground = {Phase.HEATSHIELD_OFF, Phase.FREE_FALL, Phase.POWERED_DESCENT, Phase.PRESCRIBED}
     out: list[TrajectoryPoint] = []
     while world.time_ns <= limit_ns:
         r, R = world.camera_pose()
-        ground = terrain_height(levels, r[0], r[1]) if levels else 0.0
-        h = float(r[2] - ground)
-        down = -R[:, 2]
-        vis = seq.phase in seen_ground and down[2] < -math.cos(math.radians(60.0))
-        out.append(TrajectoryPoint(int(world.time_ns), r, R, h, seq.phase.value, bool(vis)))
+        out.append(_trajectory_point(levels, int(world.time_ns), r, R, seq.phase))
+        h = out[-1].altitude_m
         if h < h_stop or seq.done or (max_points is not None and len(out) >= max_points):
             break
         advance(world, seq, ctrl, every)
+    return out
+
+
+# The nominal's navigation: ideal sensors (no initial error, no IMU bias, noise 1000x below nominal): the
+# planned flight knows where it is, as the MOC-aided flight does after its first fixes (a bank planned on
+# the IMU + altimeter flight, 1 m/s initial velocity error unobserved, put its last bands' footprints 26 m
+# from the target on mars-edl-terminal, wider than the 21 m footprint at 40 m).
+IDEAL_NAV = {
+    "initial_position_error_m": [0.0, 0.0, 0.0],
+    "initial_position_sigma_m": [1.0, 1.0, 1.0],
+    "initial_velocity_sigma_mps": 1e-4,
+    "initial_attitude_sigma_rad": 1e-7,
+    "accel_noise_density": 2e-6,
+    "gyro_noise_density": 1e-7,
+    "accel_bias_sigma_mps2": 0.0,
+    "gyro_bias_sigma_radps": 0.0,
+}
+
+_SEES_GROUND = ("heatshield_off", "free_fall", "powered_descent", "prescribed")
+
+
+def _trajectory_point(levels, t_ns: int, r, R, phase) -> TrajectoryPoint:
+    phase = getattr(phase, "value", phase)
+    ground = terrain_height(levels, r[0], r[1]) if levels else 0.0
+    down = -R[:, 2]
+    vis = phase in _SEES_GROUND and down[2] < -math.cos(math.radians(60.0))
+    return TrajectoryPoint(int(t_ns), r, R, float(r[2] - ground), str(phase), bool(vis))
+
+
+def _guided_trajectory(scenario: Scenario, levels, h_stop: float, max_points: int | None):
+    """``nominal = "guided"``: the scenario's closed loop (IMU + altimeter navigation without an initial
+    error, the powered-descent guidance law) flown to touchdown, its camera poses at every camera tick up to
+    the first below ``h_stop``."""
+    from edl.sim import Simulation, scenario_with_overrides
+
+    sc = scenario_with_overrides(scenario, {"nav": IDEAL_NAV})
+    log: list = []
+    max_s = None
+    if max_points is not None:
+        max_s = max_points / scenario.sim.camera_rate_hz
+    Simulation(sc, nav_sensors="imu+alt", record_frames=False, pose_log=log).run(max_sim_s=max_s)
+    out: list[TrajectoryPoint] = []
+    for t, r, R, phase in log:
+        out.append(_trajectory_point(levels, t, r, R, phase))
+        if out[-1].altitude_m < h_stop or (max_points is not None and len(out) >= max_points):
+            break
     return out
 
 
@@ -475,6 +540,12 @@ class BandPlan:
     candidates: int
     serve_to_m: float | None = None  # the filters serve down to here (zooming out), below band_m[0]
     extra: int = 0  # landmarks beyond the trackable ones (the site, ``site_every_band``), listed last
+    min_cover: int | None = None  # fewest planned landmarks in view in any pose (None: all but the extra)
+
+    @property
+    def cover(self) -> int:
+        """The fewest planned (not extra) landmarks any of the band's nominal poses keeps in view."""
+        return len(self.landmarks) - self.extra if self.min_cover is None else self.min_cover
 
     @property
     def served_m(self) -> tuple[float, float]:
@@ -490,19 +561,24 @@ def project(points_N: np.ndarray, intr: CameraIntrinsics, r_CN_N: np.ndarray, R_
     return uv
 
 
-def trackable(points_N, intr, poses: Sequence[TrajectoryPoint], margin_px: float) -> np.ndarray:
-    """(M,) bool: each point projects at least ``margin_px`` inside the frame in every pose."""
-    ok = np.ones(len(points_N), dtype=bool)
-    for p in poses:
+def in_view(points_N, intr, poses: Sequence[TrajectoryPoint], margin_px: float) -> np.ndarray:
+    """(M, P) bool: point m projects at least ``margin_px`` inside the frame of pose p."""
+    out = np.zeros((len(points_N), len(poses)), dtype=bool)
+    for j, p in enumerate(poses):
         uv = project(points_N, intr, p.r_CN_N, p.R_NC)
-        ok &= (
+        out[:, j] = (
             np.isfinite(uv).all(axis=1)
             & (uv[:, 0] >= margin_px)
             & (uv[:, 0] <= intr.width - margin_px)
             & (uv[:, 1] >= margin_px)
             & (uv[:, 1] <= intr.height - margin_px)
         )
-    return ok
+    return out
+
+
+def trackable(points_N, intr, poses: Sequence[TrajectoryPoint], margin_px: float) -> np.ndarray:
+    """(M,) bool: each point projects at least ``margin_px`` inside the frame in every pose."""
+    return in_view(points_N, intr, poses, margin_px).all(axis=1)
 
 
 def _ground_hit(intr, pose: TrajectoryPoint, uv, levels) -> np.ndarray:
@@ -521,7 +597,13 @@ def choose_landmarks(
     *,
     band_index: int = 0,
 ) -> BandPlan:
-    """Landmarks of one band (module docstring, item 3)."""
+    """Landmarks of one band (module docstring, item 3).
+
+    Greedy cover of the band's poses: each step takes, among the candidates at least two patch radii from
+    those chosen, the ones in view in the most poses that still see fewer than ``landmarks_per_band``
+    chosen landmarks, and of those the best-scoring; up to ``max_landmarks_per_band``. Where two
+    landmarks stay in view over the whole band this is the two best-scoring of them (the site first);
+    where the camera sweeps (the powered-descent pitch-over) landmarks follow each other."""
     lo, hi = band_m
     m = cfg.band_margin
     idx = [i for i, p in enumerate(traj) if lo * (1 - m) <= p.altitude_m <= hi * (1 + m)]
@@ -530,66 +612,103 @@ def choose_landmarks(
         idx = [int(np.argmin([abs(math.log(p.altitude_m / c)) for p in traj]))]
     poses = [traj[i] for i in idx]
     low = min(poses, key=lambda p: p.altitude_m)
-    # candidate grid over the lowest pose's footprint (inset by the edge margin)
+    # candidate grid over the lowest pose's footprint (inset by the edge margin), and over the first and
+    # the middle pose's where the camera points elsewhere (their grid points not already in view at `low`)
     g = np.linspace(cfg.edge_margin_px + 8, intr.width - cfg.edge_margin_px - 8, cfg.grid_points)
-    pts = [_ground_hit(intr, low, (u, v), levels) for v in g for u in g]
     site = np.array([0.0, 0.0, terrain_height(levels, 0.0, 0.0)])
-    cand = np.array([site] + [np.array([q[0], q[1], terrain_height(levels, q[0], q[1])]) for q in pts])
-    ok = trackable(cand, intr, poses, cfg.edge_margin_px)
+
+    def grid(pose):
+        pts = [_ground_hit(intr, pose, (u, v), levels) for v in g for u in g]
+        return [np.array([q[0], q[1], terrain_height(levels, q[0], q[1])]) for q in pts]
+
+    cand = [site, *grid(low)]
+    for extra_pose in (poses[0], poses[len(poses) // 2]):
+        more = np.array(grid(extra_pose))
+        keep = ~in_view(more, intr, [low], cfg.edge_margin_px)[:, 0]
+        cand += list(more[keep])
+    cand = np.array(cand)
+    vis = in_view(cand, intr, poses, cfg.edge_margin_px)
+    ok = vis.all(axis=1)
     h_c = math.sqrt(lo * hi)
     p_c = h_c / intr.f_px
-    scores = np.zeros(len(cand))
-    for k in np.flatnonzero(ok):
-        scores[k] = saliency_psr(
-            levels, cand[k, 0], cand[k, 1], p_c, cfg.patch_radius_px,
-            sector_deg=_saliency_sector(cfg), search_factor=cfg.search_factor,
-        )  # fmt: skip
+    scores: dict[int, float] = {}
+
+    def score(k: int) -> float:
+        if k not in scores:
+            scores[k] = saliency_psr(
+                levels, cand[k, 0], cand[k, 1], p_c, cfg.patch_radius_px,
+                sector_deg=_saliency_sector(cfg), search_factor=cfg.search_factor,
+            )  # fmt: skip
+        return scores[k]
+
+    need = cfg.landmarks_per_band
+    count = np.zeros(len(poses), dtype=int)
     chosen: list[int] = []
-    if ok[0] and scores[0] > 0:  # the site first, unless its patch is ambiguous at this scale (PSR test 0)
+    if ok[0] and score(0) > 0:  # the site first, unless its patch is ambiguous at this scale (PSR test 0)
         chosen.append(0)
-    order = [k for k in np.argsort(-scores, kind="stable") if ok[k] and k != 0 and scores[k] > 0]
+        count += vis[0]
     min_sep = 2.0 * cfg.patch_radius_px * p_c
-    for k in order:
-        if len(chosen) >= cfg.landmarks_per_band:
+    dead: set[int] = set()
+    while len(chosen) < cfg.max_landmarks_per_band and (count < need).any():
+        free = [
+            k for k in range(1, len(cand))
+            if k not in dead and k not in chosen
+            and all(np.hypot(*(cand[k, :2] - cand[j, :2])) >= min_sep for j in chosen)
+        ]  # fmt: skip
+        gain = {k: int((vis[k] & (count < need)).sum()) for k in free}
+        best = max(gain.values(), default=0)
+        if best == 0:
             break
-        if all(np.hypot(*(cand[k, :2] - cand[j, :2])) >= min_sep for j in chosen):
-            chosen.append(int(k))
+        tier = sorted((k for k in free if gain[k] == best), key=lambda k: (-score(k), k))
+        pick = next((k for k in tier if score(k) > 0), None)
+        if pick is None:  # every candidate of this tier is ambiguous at this scale
+            dead.update(tier)
+            continue
+        chosen.append(pick)
+        count += vis[pick]
     lms = []
     for j in chosen:
         name = "site" if j == 0 else f"b{band_index}_lm{len(lms)}"
-        lms.append(Landmark(name, tuple(float(c) for c in cand[j]), float(scores[j])))
+        lms.append(Landmark(name, tuple(float(c) for c in cand[j]), float(score(j))))
     tilt = max((sight_geometry(lm.r_LN_N, p)[1] for lm in lms for p in poses), default=0.0)
     extra = 0
-    if cfg.site_every_band and 0 not in chosen and lms:
-        s0 = saliency_psr(
-            levels, cand[0, 0], cand[0, 1], p_c, cfg.patch_radius_px,
-            sector_deg=_saliency_sector(cfg), search_factor=cfg.search_factor,
-        )  # fmt: skip
-        if s0 > 0:
-            lms.append(Landmark("site", tuple(float(c) for c in cand[0]), float(s0)))
-            extra = 1
-    return BandPlan((float(lo), float(hi)), tuple(idx), tuple(lms), float(tilt), int(ok.sum()), extra=extra)
+    if cfg.site_every_band and 0 not in chosen and lms and score(0) > 0:
+        lms.append(Landmark("site", tuple(float(c) for c in cand[0]), float(score(0))))
+        extra = 1
+    cover = int(count.min()) if len(count) else 0
+    return BandPlan(
+        (float(lo), float(hi)),
+        tuple(idx),
+        tuple(lms),
+        float(tilt),
+        int(ok.sum()),
+        extra=extra,
+        min_cover=cover,
+    )
 
 
 # ------------------------------------------------------------------------------------------- rendering
 
 
 def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPlanConfig) -> list[BandPlan]:
-    """Bands from ``h_max`` down to ``h_min``, each as wide as ``band_ratio`` allows while it keeps
-    ``landmarks_per_band`` landmarks trackable over all its poses; else narrowed (ratios band_ratio^(1/2),
-    ^(1/4), ... down to 1.1), else the widest band with at least one landmark. Under the parachute the
-    camera swings and drifts, so a landmark leaves the frame within a smaller altitude ratio there than in
-    the powered descent: fixed bands would either fail there or waste filters below."""
+    """Bands from ``h_max`` down to ``h_min``. Each band tries the ratios ``band_ratio``, its square root,
+    fourth root, ... down to 1.1, and keeps the one that covers every pose with ``landmarks_per_band``
+    landmarks (``BandPlan.cover``) for the fewest filters per unit of log-altitude (landmarks / ln ratio;
+    the wider on a tie); a ratio whose plan is not complete is not taken while one is; if none is, the
+    widest with the best cover. Under the parachute the camera swings and drifts, so a landmark leaves the
+    frame within a smaller altitude ratio there than in the powered descent: fixed bands would either fail
+    there or waste filters below; in the powered descent's pitch-over the camera sweeps across the ground
+    within a few hundred metres, and a band there needs landmarks that follow each other."""
     ratios = []
     k = cfg.band_ratio
     while k > 1.1 + 1e-9:
         ratios.append(k)
         k = math.sqrt(k)
     ratios.append(min(1.1, cfg.band_ratio))
+    need = cfg.landmarks_per_band
     out: list[BandPlan] = []
     hi = h_max
     while hi > h_min * (1.0 + 1e-9):
-        fallback = None
         if (
             cfg.virtual_camera
             and out
@@ -597,17 +716,21 @@ def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPla
         ):  # too low to train a filter on: the band above serves the rest by zooming out
             out[-1] = replace(out[-1], serve_to_m=h_min)
             break
+        best, best_cost, fallback = None, math.inf, None
         for k in ratios:
             lo = hi / k
             if lo < h_min * 1.15:  # the rest is a thin sliver: close the descent with this band
                 lo = h_min
+            w = math.log(hi / lo)
+            if best is not None and need / w >= best_cost:
+                break  # a narrower band cannot do better (it needs at least `need` landmarks)
             bp = choose_landmarks(levels, intr, span, (lo, hi), cfg, band_index=len(out))
-            if len(bp.landmarks) - bp.extra >= cfg.landmarks_per_band:
-                break
-            if fallback is None and len(bp.landmarks) > bp.extra:
+            n = len(bp.landmarks) - bp.extra
+            if bp.cover >= need and n / w < best_cost - 1e-12:
+                best, best_cost = bp, n / w
+            if fallback is None or bp.cover > fallback.cover:
                 fallback = bp
-        else:
-            bp = fallback or bp
+        bp = best or fallback
         out.append(bp)
         hi = bp.band_m[0]
     if cfg.virtual_camera and cfg.serve_below > 0:

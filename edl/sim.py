@@ -403,17 +403,41 @@ def bank_scenario(base: Scenario, overrides: Mapping | None) -> Scenario:
 
 
 def bank_key(scenario: Scenario) -> str:
-    """Content hash of everything the bank planner reads (nominal flight, terrain, camera, bank, seed)."""
+    """Content hash of everything the bank planner reads (nominal flight, terrain, camera, bank, seed).
+
+    With the guided nominal (``[bank] nominal = "guided"``, a physics descent) that includes the
+    ``[guidance]`` table, the ``[nav]`` table less what the nominal does not use (its initial error is
+    zeroed; the landmark-fix settings act only with the MOC) and the closed loop's code."""
+    from edl.bank_plan import BankPlanConfig
+
     data = scenario.model_dump(mode="json")
-    for k in ("nav", "guidance", "link", "sensor"):
+    guided = (
+        BankPlanConfig.from_dict(scenario.bank).nominal == "guided" and scenario.trajectory.mode == "dynamic"
+    )
+    drop = ("link", "sensor") if guided else ("nav", "guidance", "link", "sensor")
+    for k in drop:
         data.pop(k, None)
+    if guided and isinstance(data.get("nav"), dict):
+        for k in (
+            "initial_position_error_m",
+            "psr_sigma_c_px",
+            "acquisition_sigma_px",
+            "acquisition_min_landmarks",
+        ):
+            data["nav"].pop(k, None)
     data["scenario"].pop("description", None)
     src = Path(__file__).resolve().parent
     code = hashlib.sha256()
-    for name in ("bank_plan.py", "pyrender_view.py", "terrain_scene.py", "world.py", "phases.py"):
+    names = ["bank_plan.py", "pyrender_view.py", "terrain_scene.py", "world.py", "phases.py"]
+    if guided:
+        names += ["sim.py", "camera.py", "environment.py"]
+    for name in names:
         code.update((src / name).read_bytes())
     for name in ("bank.py", "otmach.py", "slm.py", "tuning.py", "warp.py"):
         code.update((src.parent / "correlator" / name).read_bytes())
+    if guided:
+        for name in ("law.py", "nav.py", "rotation.py"):
+            code.update((src.parent / "guidance" / name).read_bytes())
     blob = json.dumps({"scenario": data, "code": code.hexdigest()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
@@ -593,6 +617,9 @@ class Simulation:
         bank: the MOC's FilterBank (required with ``"moc"``; see :func:`scenario_bank`).
         record_frames: keep MOC frame thumbnails in the telemetry.
         progress: show a tqdm progress bar (simulated seconds).
+        pose_log: if a list, every camera tick appends ``(t_ns, r_CN_N, R_NC, phase)`` of the true camera
+            (whether or not a frame is rendered): the guided nominal the bank is planned on
+            (``edl.bank_plan.nominal_trajectory``).
     """
 
     def __init__(
@@ -603,6 +630,7 @@ class Simulation:
         bank=None,
         record_frames: bool = True,
         progress: bool = False,
+        pose_log: list | None = None,
     ) -> None:
         if nav_sensors not in NAV_SENSORS:
             raise ScenarioError(f"nav_sensors = {nav_sensors!r}: expected one of {list(NAV_SENSORS)}")
@@ -619,6 +647,7 @@ class Simulation:
             raise MocSimError("Simulation: nav_sensors includes 'moc' but no filter bank was given")
         self.progress = progress
         self.record_frames = record_frames
+        self.pose_log = pose_log
         st = settings_of(sc)
         self.nav_cfg: NavSettings = st["nav"]
         self.gd_cfg: GuidanceSettings = st["guidance"]
@@ -1010,6 +1039,9 @@ class Simulation:
                     rec.state(t, w, est, self.seq.phase.value, throttles, cmd)
                     tm["nav"] += pc() - c0
                 # ---- camera / MOC frame
+                if self.pose_log is not None and k % every["camera"] == 0:
+                    r_c, R_c = w.camera_pose()
+                    self.pose_log.append((int(t), r_c, R_c, self.seq.phase.value))
                 if (
                     self.use_moc
                     and k % every["camera"] == 0

@@ -133,6 +133,57 @@ def test_an_extra_site_does_not_count_as_a_trackable_landmark(monkeypatch):
     assert all(len(b.landmarks) - b.extra == 2 for b in plans[:-1])
 
 
+def test_a_band_takes_the_ratio_with_the_fewest_filters_per_log_altitude(monkeypatch):
+    # A stand-in where ratio 2 needs 3 landmarks to keep two in view in every pose (a sweep: they follow
+    # each other) and ratio 1.41 needs 2: 3 / ln 2 = 4.3 filters per unit of log-altitude beats
+    # 2 / ln 1.41 = 5.8, so the planner must take the wide band with 3; a plan whose cover is short of 2
+    # (ratio 2 with only 2 landmarks here) is never taken while a complete one exists.
+    def fake(levels, intr, span, band_m, cfg, *, band_index=0):
+        lo, hi = band_m
+        wide = hi / lo > 1.5
+        n = 3 if wide else 2
+        lms = tuple(bp.Landmark(f"l{k}", (9.0 * k, 0, 0), 1.0) for k in range(n))
+        return bp.BandPlan((lo, hi), (0,), lms, 0.0, 0 if wide else 2, min_cover=2)
+
+    monkeypatch.setattr(bp, "choose_landmarks", fake)
+    plans = bp._adaptive_bands(None, None, [], 8000.0, 1000.0, bp.BankPlanConfig(serve_below=0.0))
+    assert [b.band_m for b in plans] == [(4000.0, 8000.0), (2000.0, 4000.0), (1000.0, 2000.0)]
+    assert all(len(b.landmarks) == 3 for b in plans)
+
+    def short(levels, intr, span, band_m, cfg, *, band_index=0):
+        lo, hi = band_m
+        lms = (bp.Landmark("a", (0, 0, 0), 1.0), bp.Landmark("b", (9, 9, 0), 1.0))
+        return bp.BandPlan((lo, hi), (0,), lms, 0.0, 0, min_cover=1 if hi / lo > 1.5 else 2)
+
+    monkeypatch.setattr(bp, "choose_landmarks", short)
+    plans = bp._adaptive_bands(None, None, [], 8000.0, 4000.0, bp.BankPlanConfig(serve_below=0.0))
+    assert all(b.band_m[1] / b.band_m[0] < 1.5 and b.cover == 2 for b in plans)
+
+
+def test_a_sweeping_camera_gets_landmarks_that_follow_each_other():
+    """The powered-descent pitch-over: over the band the boresight sweeps 28 deg across the ground (the
+    30 deg frame), so no ground point stays in view in every pose; the planner must chain landmarks so that
+    every pose still sees two of them (checked here by projecting them into every pose)."""
+    rng = np.random.default_rng(5)
+    noise = (0.3 + 0.05 * rng.standard_normal((512, 512))).astype(np.float32)
+    levels = [_level(noise)]  # 2 km of white-noise texture, 4 m texels, flat at z = 0
+    intr = CameraIntrinsics(512, 512, 30.0)
+    poses = []
+    for k, th in enumerate(np.linspace(-14.0, 14.0, 29)):
+        h = 1100.0 - 100.0 * k / 28
+        _, R = bp.look_at_pose(np.zeros(3), h, 0.0)
+        t = math.radians(th)  # tilt the boresight about the north axis, camera kept at (0, 0, h)
+        Ry = np.array([[math.cos(t), 0.0, math.sin(t)], [0.0, 1.0, 0.0], [-math.sin(t), 0.0, math.cos(t)]])
+        poses.append(bp.TrajectoryPoint(k, np.array([0.0, 0.0, h]), Ry @ R, h, "powered_descent", True))
+    cfg = bp.BankPlanConfig(site_every_band=False)
+    band = bp.choose_landmarks(levels, intr, poses, (1000.0, 1100.0), cfg)
+    assert band.candidates == 0  # no candidate stays in view over the whole sweep
+    pts = np.array([lm.r_LN_N for lm in band.landmarks])
+    seen = bp.in_view(pts, intr, poses, cfg.edge_margin_px).sum(axis=0)
+    assert seen.min() >= 2 and band.cover == seen.min()
+    assert 3 <= len(band.landmarks) <= cfg.max_landmarks_per_band
+
+
 def test_scene_rotation_sign_matches_the_image():
     """A point north of the landmark appears rotated counter-clockwise (as displayed) by the rotation."""
     intr = CameraIntrinsics(512, 512, 30.0)
@@ -174,6 +225,10 @@ def test_config_refuses_unknown_keys_and_bad_values():
         bp.BankPlanConfig.from_dict({"sector_deg": 50.0})  # does not divide 360
     with pytest.raises(ScenarioError, match="band_ratio"):
         bp.BankPlanConfig.from_dict({"band_ratio": 1.0})
+    with pytest.raises(ScenarioError, match=r"max_landmarks_per_band.*landmarks_per_band \(3\)"):
+        bp.BankPlanConfig.from_dict({"landmarks_per_band": 3, "max_landmarks_per_band": 2})
+    with pytest.raises(ScenarioError, match=r"nominal = 'guidance'.*\['guided', 'truth'\]"):
+        bp.BankPlanConfig.from_dict({"nominal": "guidance"})
 
 
 @pytest.fixture(scope="module")
@@ -226,3 +281,28 @@ def test_a_plan_beyond_max_filters_is_refused_with_the_count(tiny):
     levels = bp.terrain_levels(sc)
     with pytest.raises(ScenarioError, match=r"2 filters needed .* max_filters = 1"):
         bp.plan_bank(sc, levels, altitude_range_m=(H_LO, H_HI))
+
+
+@pytest.mark.slow
+def test_the_guided_nominal_pitches_over_like_the_guidance_law_and_ends_on_the_target():
+    """mars-edl-terminal planned on its own closed loop (``nominal = "guided"``, ideal navigation) against
+    the truth-state controller: the minimum-fuel divert of the guidance law brakes on its tilt cone
+    (tilt_max 40 deg), the truth controller on its 20 deg limit. Measured 2026-12-16 at 1.7 km: guided
+    33.2 deg, the flown MOC-aided descent 34.0 deg, truth 19.2 deg. The guided nominal's ideal navigation
+    must bring the last pose over the target (measured 0.6 m at 20 m; an IMU + altimeter nominal with the
+    nominal 1 m/s velocity error ended 26 m off, wider than the 21 m footprint at 40 m)."""
+    from edl.scenario import load_scenario
+
+    sc = load_scenario("mars-edl-terminal")
+    levels = bp.terrain_levels(sc)
+    tilts = {}
+    for mode in ("guided", "truth"):
+        s = sc.with_overrides(bank={**sc.bank, "nominal": mode})
+        traj = bp.nominal_trajectory(s, levels=levels)
+        hs = np.array([p.altitude_m for p in traj])
+        p = traj[int(np.argmin(abs(hs - 1700.0)))]
+        tilts[mode] = math.degrees(math.acos(p.R_NC[2, 2]))  # boresight -z_C
+        if mode == "guided":
+            assert traj[-1].altitude_m < 20.0 and np.hypot(*traj[-1].r_CN_N[:2]) < 3.0
+            assert traj[0].phase == "entry" and any(q.phase == "powered_descent" for q in traj)
+    assert tilts["guided"] > 30.0 and tilts["truth"] < 21.0
