@@ -131,9 +131,9 @@ class BankPlanConfig:
             Measured on mars-edl seed 2: the guided pitch-over at 1.8 km turned every landmark of the
             1.4-2.9 km band out of the frame for 7 s while the site stayed in view.
         nominal: the flight the bank is planned on, for a physics descent: ``"guided"`` (default) flies the
-            scenario's own closed loop (``edl.sim.Simulation``: the powered-descent guidance law on the
-            IMU + altimeter navigation, started without a navigation error), ``"truth"`` the truth-state
-            descent controller of ``edl.phases`` (no navigation, no guidance law). Measured on
+            scenario's own closed loop (``edl.sim.Simulation``: the powered-descent guidance law and the
+            attitude control on the true state), ``"truth"`` the truth-state descent controller of
+            ``edl.phases`` (no guidance law). Measured on
             mars-edl-terminal: the guidance law's minimum-fuel divert brakes on its tilt cone (34 deg at
             1.8 km) where the truth controller tilts 20 deg; a bank planned on the latter lost every landmark
             for 4.5 s there.
@@ -329,21 +329,6 @@ def nominal_trajectory(
     return out
 
 
-# The nominal's navigation: ideal sensors (no initial error, no IMU bias, noise 1000x below nominal): the
-# planned flight knows where it is, as the MOC-aided flight does after its first fixes (a bank planned on
-# the IMU + altimeter flight, 1 m/s initial velocity error unobserved, put its last bands' footprints 26 m
-# from the target on mars-edl-terminal, wider than the 21 m footprint at 40 m).
-IDEAL_NAV = {
-    "initial_position_error_m": [0.0, 0.0, 0.0],
-    "initial_position_sigma_m": [1.0, 1.0, 1.0],
-    "initial_velocity_sigma_mps": 1e-4,
-    "initial_attitude_sigma_rad": 1e-7,
-    "accel_noise_density": 2e-6,
-    "gyro_noise_density": 1e-7,
-    "accel_bias_sigma_mps2": 0.0,
-    "gyro_bias_sigma_radps": 0.0,
-}
-
 _SEES_GROUND = ("heatshield_off", "free_fall", "powered_descent", "prescribed")
 
 
@@ -356,17 +341,18 @@ def _trajectory_point(levels, t_ns: int, r, R, phase) -> TrajectoryPoint:
 
 
 def _guided_trajectory(scenario: Scenario, levels, h_stop: float, max_points: int | None):
-    """``nominal = "guided"``: the scenario's closed loop (IMU + altimeter navigation without an initial
-    error, the powered-descent guidance law) flown to touchdown, its camera poses at every camera tick up to
-    the first below ``h_stop``."""
-    from edl.sim import Simulation, scenario_with_overrides
+    """``nominal = "guided"``: the scenario's closed loop (the powered-descent guidance law and attitude
+    control on the true state: ``edl.sim.TruthNavigation``) flown to touchdown, its camera poses at every
+    camera tick up to the first below ``h_stop``."""
+    from edl.sim import Simulation
 
-    sc = scenario_with_overrides(scenario, {"nav": IDEAL_NAV})
     log: list = []
     max_s = None
     if max_points is not None:
         max_s = max_points / scenario.sim.camera_rate_hz
-    Simulation(sc, nav_sensors="imu+alt", record_frames=False, pose_log=log).run(max_sim_s=max_s)
+    Simulation(scenario, nav_sensors="imu", record_frames=False, pose_log=log, truth_nav=True).run(
+        max_sim_s=max_s
+    )
     out: list[TrajectoryPoint] = []
     for t, r, R, phase in log:
         out.append(_trajectory_point(levels, t, r, R, phase))

@@ -406,8 +406,8 @@ def bank_key(scenario: Scenario) -> str:
     """Content hash of everything the bank planner reads (nominal flight, terrain, camera, bank, seed).
 
     With the guided nominal (``[bank] nominal = "guided"``, a physics descent) that includes the
-    ``[guidance]`` table, the ``[nav]`` table less what the nominal does not use (its initial error is
-    zeroed; the landmark-fix settings act only with the MOC) and the closed loop's code."""
+    ``[guidance]`` table and the closed loop's code (the nominal flies on the true state: ``[nav]`` is not
+    read)."""
     from edl.bank_plan import BankPlanConfig
 
     data = scenario.model_dump(mode="json")
@@ -487,6 +487,39 @@ def scenario_bank(scenario: Scenario, *, cache: Path | None = None, log=None):
     shutil.rmtree(path, ignore_errors=True)
     tmp.rename(path)
     return FilterBank.load(path)
+
+
+class TruthNavigation:
+    """Perfect navigation, for the planned nominal flight (``Simulation(truth_nav=True)``,
+    ``edl.bank_plan``): the calls the closed loop makes on ``guidance.nav.NavFilter``, with the estimate
+    the world's true state (zero biases and covariance); sensor updates are ignored. Measured why: the
+    IMU + altimeter flight with ideal sensors (no bias, 1000x less noise, no initial error) still landed
+    44 m off on mars-edl (130 s of strapdown integration under the 2.5 rev/s spin), so its low bands'
+    footprints missed the target."""
+
+    def __init__(self, world, counters) -> None:
+        self.world = world
+        self.counters = counters
+
+    @property
+    def t_ns(self) -> int:
+        return int(self.world.time_ns)
+
+    def imu(self, t_ns, f_meas, omega_meas) -> None:
+        pass
+
+    def altimeter(self, t_ns, rho) -> None:
+        pass
+
+    def landmarks(self, t_ns, fixes):
+        raise MocSimError("TruthNavigation: landmark fixes are not used by the truth-state nominal")
+
+    def estimate(self, t_ns: int | None = None):
+        from guidance.nav import NavEstimate
+
+        w = self.world
+        z = np.zeros(3)
+        return NavEstimate(int(w.time_ns), w.r_BN_N, w.v_BN_N, w.q_BN, z, z.copy(), np.zeros((15, 15)))
 
 
 # ------------------------------------------------------------------------------------------ the MOC
@@ -620,6 +653,9 @@ class Simulation:
         pose_log: if a list, every camera tick appends ``(t_ns, r_CN_N, R_NC, phase)`` of the true camera
             (whether or not a frame is rendered): the guided nominal the bank is planned on
             (``edl.bank_plan.nominal_trajectory``).
+        truth_nav: guidance and attitude control read the true state instead of the navigation filter's
+            (:class:`TruthNavigation`): the planned nominal flight. Refused with the MOC (it would not be
+            used).
     """
 
     def __init__(
@@ -631,6 +667,7 @@ class Simulation:
         record_frames: bool = True,
         progress: bool = False,
         pose_log: list | None = None,
+        truth_nav: bool = False,
     ) -> None:
         if nav_sensors not in NAV_SENSORS:
             raise ScenarioError(f"nav_sensors = {nav_sensors!r}: expected one of {list(NAV_SENSORS)}")
@@ -648,6 +685,12 @@ class Simulation:
         self.progress = progress
         self.record_frames = record_frames
         self.pose_log = pose_log
+        self.truth_nav = bool(truth_nav)
+        if self.truth_nav and self.use_moc:
+            raise ScenarioError(
+                "Simulation: truth_nav flies guidance on the true state; the MOC's fixes would be ignored "
+                "(use nav_sensors 'imu' or 'imu+alt' with truth_nav, or drop truth_nav)"
+            )
         st = settings_of(sc)
         self.nav_cfg: NavSettings = st["nav"]
         self.gd_cfg: GuidanceSettings = st["guidance"]
@@ -774,6 +817,8 @@ class Simulation:
             q_est,
             np.diag(sig0**2),
         )
+        if self.truth_nav:
+            self.nav = TruthNavigation(w, self.nav.counters)
         # IMU truth errors
         self.imu_rng = sc.rng("imu")
         self.b_a = self.imu_rng.standard_normal(3) * nc.accel_bias_sigma_mps2
@@ -1219,6 +1264,7 @@ __all__ = [
     "RunSummary",
     "SensorSettings",
     "Simulation",
+    "TruthNavigation",
     "bank_key",
     "bank_scenario",
     "run_scenario",

@@ -285,12 +285,13 @@ def test_a_plan_beyond_max_filters_is_refused_with_the_count(tiny):
 
 @pytest.mark.slow
 def test_the_guided_nominal_pitches_over_like_the_guidance_law_and_ends_on_the_target():
-    """mars-edl-terminal planned on its own closed loop (``nominal = "guided"``, ideal navigation) against
-    the truth-state controller: the minimum-fuel divert of the guidance law brakes on its tilt cone
-    (tilt_max 40 deg), the truth controller on its 20 deg limit. Measured 2026-12-16 at 1.7 km: guided
-    33.2 deg, the flown MOC-aided descent 34.0 deg, truth 19.2 deg. The guided nominal's ideal navigation
-    must bring the last pose over the target (measured 0.6 m at 20 m; an IMU + altimeter nominal with the
-    nominal 1 m/s velocity error ended 26 m off, wider than the 21 m footprint at 40 m)."""
+    """mars-edl-terminal planned on its own closed loop (``nominal = "guided"``: guidance and attitude
+    control on the true state) against the truth-state controller: the minimum-fuel divert of the
+    guidance law brakes on its tilt cone (tilt_max 40 deg), the truth controller on its 20 deg limit.
+    Measured 2026-12-16 at 1.7 km: guided 33 deg, the flown MOC-aided descent 34.0 deg, truth 19.2 deg.
+    On the true state the last pose must be over the target (measured 0.6 m at 20 m; the IMU + altimeter
+    flight with ideal sensors ended 26 m off here and 44 m off on mars-edl, wider than the 21 m footprint
+    at 40 m)."""
     from edl.scenario import load_scenario
 
     sc = load_scenario("mars-edl-terminal")
