@@ -4,17 +4,21 @@ Seed §3.3: composite filters are pre-synthesized from the site maps along the p
 cycles them in flight and hands off from one landmark to the next. This module turns a scenario into a
 :class:`correlator.bank.FilterBank`:
 
-1. **Nominal trajectory** (:func:`nominal_trajectory`): the scenario's camera poses at the camera rate,
-   from MuJoCo (``edl.world``) on a flat datum: the prescribed mocap profile, or the physics descent flown
-   by ``edl.phases`` (sequencer + truth descent controller). A pose is *visible* when the ground is in view:
-   always for a prescribed run; after heat-shield separation for a physics descent (the shield fills the
-   view before), with the boresight within 60 deg of nadir. Visibility runs from the first such pose down to
+1. **Nominal trajectory** (:func:`nominal_trajectory`): the scenario's camera poses at the camera rate.
+   A prescribed scenario: its mocap profile. A physics descent (``nominal = "guided"``, default): the
+   scenario's own closed loop, ``edl.sim.Simulation`` with guidance and attitude control on the true state
+   (``edl.sim.TruthNavigation``), so the powered-descent pitch-over is the guidance law's (measured on
+   mars-edl-terminal at 1.7 km: nominal 33°, flown 34°; the truth-state controller of ``edl.phases``,
+   ``nominal = "truth"``, tilts 19°). A pose is *visible* when the ground is in view: always for a
+   prescribed run; after heat-shield separation for a physics descent (the shield fills the view before),
+   with the boresight within 60 deg of nadir. Visibility runs from the first such pose down to
    ``min_altitude_m`` (the lowest altitude the bank must cover).
-2. **Altitude bands** (:func:`_adaptive_bands`): from the first visible altitude down to the lowest, each
-   band as wide as ``band_ratio`` (h_hi / h_lo) allows while ``landmarks_per_band`` landmarks stay
-   trackable over all its poses, else narrowed (ratios band_ratio^(1/2), ^(1/4), ... to 1.1); a sliver
-   left above ``min_altitude_m`` joins the last band. (Under the parachute the camera swings and drifts: two
-   landmarks stay in view over a ratio of ~1.2 there, over 2 in the powered descent.) With the virtual
+2. **Altitude bands** (:func:`_adaptive_bands`): from the first visible altitude down to the lowest; each
+   band tries the ratios ``band_ratio`` (h_hi / h_lo), its square root, fourth root, ... down to 1.1 and
+   keeps the one whose landmarks keep ``landmarks_per_band`` of them in view in every pose for the fewest
+   filters per unit of log-altitude (n / ln ratio); a sliver left above ``min_altitude_m`` joins the last
+   band. (Under the parachute the camera swings and drifts: two landmarks stay in view over a ratio of
+   ~1.2 there, over 2 in the powered descent.) With the virtual
    camera no band is trained below ``min_reference_altitude_m``: the last band above it *serves* the rest
    of the descent (``BandPlan.serve_to_m``, the filters' ``band_m`` lower end) by zooming the frames out
    (the frame fills the middle of the virtual view: no texture is invented; the maps' texels are too
@@ -22,20 +26,24 @@ cycles them in flight and hands off from one landmark to the next. This module t
    serves ``serve_below`` (30 %) below itself the same way: the overlap in which the next band's landmarks
    are acquired while the old ones are still locked (hand-off without a gap).
 3. **Landmarks** per band (:func:`choose_landmarks`): candidates are the landing site itself and a grid of
-   ground points over the footprint of the band's lowest pose; a candidate is *trackable* in a band when
-   its projection (nominal poses, terrain height from the maps) stays ``edge_margin_px`` inside the frame in
-   every pose of the band. Trackable candidates are ranked by a **PSR self-test on the shaded map at the
+   ground points over the footprint of the band's lowest pose (and of its first and middle poses where the
+   camera points elsewhere); a candidate is *in view* in a pose when its projection (terrain height from
+   the maps) is ``edge_margin_px`` inside the frame, *trackable* when it is in view in every pose of the
+   band. Candidates are ranked by a **PSR self-test on the shaded map at the
    band's resolution** (:func:`saliency_psr`): the patch of radius ``patch_radius_px`` around the candidate,
    resampled to the band's central ground sampling ``p_c = h_c / f_px`` and averaged over the rotations the
    filter must accept (±2·``angle_margin_deg`` with the virtual camera; else the band's rotation sector,
    the azimuthal mean for a full-rotation filter), is correlated (zero-mean, normalised) with the map
    around it over a region of ``search_factor`` patch radii; the score is the correlation's PSR at the true
    place (exclusion disk of ``patch_radius_px / 4``), zero if the strongest peak is elsewhere (the patch
-   is ambiguous). The site is taken first when trackable and not ambiguous (the seed's target), then the
-   best-scoring candidates at least two patch radii apart, ``landmarks_per_band`` in all. With
-   ``site_every_band`` a band whose nominal poses do not keep the site in view gets it as an *extra*
-   landmark (``BandPlan.extra``, not counted for the band's width): the guided flight converges on the
-   site and pitches over unlike the nominal one.
+   is ambiguous). The site is taken first when trackable and not ambiguous (the seed's target); then a
+   greedy cover: each step takes, of the candidates at least two patch radii from those chosen, the ones in
+   view in the most poses that still see fewer than ``landmarks_per_band`` chosen landmarks, and of those
+   the best-scoring, up to ``max_landmarks_per_band``. Where landmarks stay in view over the whole band
+   that is the best-scoring trackable ones; through the powered-descent pitch-over (the camera sweeps
+   ~20° in 1.5 s) landmarks follow each other. With ``site_every_band`` a band whose plan does not
+   include the site gets it as an *extra* landmark (``BandPlan.extra``, not counted for the band's
+   cover): the guidance converges on the site.
 4. **Training views** (:func:`base_views`, :func:`training_views`) rendered with **pyrender from the maps**
    (``edl.pyrender_view``, never the flight camera): camera pointed at the landmark (so it sits at the
    principal point, the filter's reference pixel) from ``n_scales`` of the band's nominal poses spread

@@ -402,6 +402,25 @@ def bank_scenario(base: Scenario, overrides: Mapping | None) -> Scenario:
     return scenario_with_overrides(base, keep) if keep else base
 
 
+def _code_digest(path: Path) -> bytes:
+    """SHA-256 of a module's code without its docstrings and comments (its AST): editing the prose of a
+    planner module does not invalidate the cached banks, any change to what it computes does."""
+    import ast
+
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (
+            isinstance(body, list)
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
+            node.body = body[1:] or [ast.Pass()]
+    return hashlib.sha256(ast.dump(tree).encode()).digest()
+
+
 def bank_key(scenario: Scenario) -> str:
     """Content hash of everything the bank planner reads (nominal flight, terrain, camera, bank, seed).
 
@@ -414,30 +433,23 @@ def bank_key(scenario: Scenario) -> str:
     guided = (
         BankPlanConfig.from_dict(scenario.bank).nominal == "guided" and scenario.trajectory.mode == "dynamic"
     )
-    drop = ("link", "sensor") if guided else ("nav", "guidance", "link", "sensor")
-    for k in drop:
+    for k in ("nav", "link", "sensor") if guided else ("nav", "guidance", "link", "sensor"):
         data.pop(k, None)
-    if guided and isinstance(data.get("nav"), dict):
-        for k in (
-            "initial_position_error_m",
-            "psr_sigma_c_px",
-            "acquisition_sigma_px",
-            "acquisition_min_landmarks",
-        ):
-            data["nav"].pop(k, None)
     data["scenario"].pop("description", None)
+    data.pop("source", None)  # where it was read from, not what it says
     src = Path(__file__).resolve().parent
     code = hashlib.sha256()
     names = ["bank_plan.py", "pyrender_view.py", "terrain_scene.py", "world.py", "phases.py"]
     if guided:
         names += ["sim.py", "camera.py", "environment.py"]
-    for name in names:
-        code.update((src / name).read_bytes())
-    for name in ("bank.py", "otmach.py", "slm.py", "tuning.py", "warp.py"):
-        code.update((src.parent / "correlator" / name).read_bytes())
+    paths = [src / n for n in names]
+    paths += [
+        src.parent / "correlator" / n for n in ("bank.py", "otmach.py", "slm.py", "tuning.py", "warp.py")
+    ]
     if guided:
-        for name in ("law.py", "nav.py", "rotation.py"):
-            code.update((src.parent / "guidance" / name).read_bytes())
+        paths += [src.parent / "guidance" / n for n in ("law.py", "nav.py", "rotation.py")]
+    for path in paths:
+        code.update(_code_digest(path))
     blob = json.dumps({"scenario": data, "code": code.hexdigest()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
