@@ -541,8 +541,14 @@ class MocProcessor:
     Args:
         device: ``correlator.device.MocDevice``.
         R_BC: flight camera axes in the body frame (MuJoCo convention), for the hint's image rotation.
-        intrinsics / r_CB_B / site_height_m: the flight camera's pinhole and lever arm and the site's ground
-            height; with them the MOC predicts every landmark's pixel from the hint's position estimate
+        site_height_m: height in N of the point the hint's altitude is measured from (the target: the
+            vehicle's centre of mass at touchdown, ``FOOTPAD_DEPTH_M`` above the ground).
+        ground_height_m: the terrain's height at the site (None: ``site_height_m``). The MOC's own hint
+            (``NavHint``) gives the *camera's* height above it: the vehicle's altitude + ``site_height_m`` +
+            the mount's lever arm − ``ground_height_m``, the height the bands are planned in (camera above
+            the terrain) and the virtual camera's zoom needs (measured on mars-edl: the vehicle's altitude
+            put the zoom 2.5 % off at 20 m and the bands 0.85 m high, which cut the last filter at 21 m).
+        intrinsics / r_CB_B: the flight camera's pinhole and lever arm; with them the MOC predicts every landmark's pixel from the hint's position estimate
             (``NavHint.predicted_px``): the scheduler drops filters whose landmark is predicted outside the
             frame, and the tracker gates peaks around the prediction with
             ``sigma_px = hypot(pos_sigma / gsd, attitude_sigma_rad * f, 1 px)`` (``gsd = altitude / f``).
@@ -561,6 +567,7 @@ class MocProcessor:
         intrinsics=None,
         r_CB_B=None,
         site_height_m: float = 0.0,
+        ground_height_m: float | None = None,
         attitude_sigma_rad: float = 2e-3,
         blind_sigma_px: float = 128.0,
     ) -> None:
@@ -570,6 +577,7 @@ class MocProcessor:
         self.intrinsics = intrinsics
         self.r_CB_B = np.zeros(3) if r_CB_B is None else np.asarray(r_CB_B, dtype=np.float64)
         self.site_height_m = float(site_height_m)
+        self.ground_height_m = self.site_height_m if ground_height_m is None else float(ground_height_m)
         self.attitude_sigma_rad = float(attitude_sigma_rad)
         self.blind_sigma_px = float(blind_sigma_px)
         self.predictions = 0  # frames processed with pixel predictions (the rest blind)
@@ -608,13 +616,18 @@ class MocProcessor:
             return []
         R_NB = quat_to_mat(np.asarray(h.q_BN, dtype=np.float64))
         R_NC = R_NB @ self.R_BC
+        # the hint's altitude is the vehicle's above the target; the MOC's is the camera's above the ground
+        z_cam = self.site_height_m + float(h.altitude_m) + float((R_NB @ self.r_CB_B)[2])
+        alt_cam = z_cam - self.ground_height_m
+        if not alt_cam > 0:
+            return []
         pred, sigma_px = None, 10.0
         sig_m = float(getattr(h, "pos_sigma_m", math.inf))
         if self.intrinsics is not None and math.isfinite(sig_m):
             from edl.bank_plan import project
 
             f = self.intrinsics.f_px
-            sigma_px = math.hypot(sig_m * f / float(h.altitude_m), self.attitude_sigma_rad * f, 1.0)
+            sigma_px = math.hypot(sig_m * f / alt_cam, self.attitude_sigma_rad * f, 1.0)
             if sigma_px <= self.blind_sigma_px:
                 r_BN = np.array([h.east_m, h.north_m, self.site_height_m + float(h.altitude_m)])
                 uv = project(self._lm_points, self.intrinsics, r_BN + R_NB @ self.r_CB_B, R_NC)
@@ -623,11 +636,11 @@ class MocProcessor:
                 self.predictions += 1
         hint = NavHint(
             int(t_exposure_ns),
-            float(h.altitude_m),
+            alt_cam,
             scene_rotation_deg(R_NC),
             predicted_px=pred,
             sigma_px=sigma_px,
-            ground_height_m=self.site_height_m,
+            ground_height_m=self.ground_height_m,
             camera_R_NC=R_NC if self.intrinsics is not None else None,
             focal_px=self.intrinsics.f_px if self.intrinsics is not None else None,
         )
@@ -905,6 +918,7 @@ class Simulation:
                 intrinsics=self.intrinsics if self.link_cfg.predict_pixels else None,
                 r_CB_B=r_CB_B,
                 site_height_m=float(self.target_N[2]),
+                ground_height_m=float(dem(gx, gy)),
                 attitude_sigma_rad=self.nav_cfg.initial_attitude_sigma_rad,
             )
             self.clock = SimClock(0)

@@ -113,8 +113,19 @@ def test_moc_predicts_landmark_pixels_from_the_hint(terminal, bank):
             assert ref is not None
             np.testing.assert_allclose(uv, ref[0], atol=1e-6)
         assert len(known.predicted_px) == len(proc.landmarks)
-        expected = math.hypot(3.0 * f / alt, sim.nav_cfg.initial_attitude_sigma_rad * f, 1.0)
+        # the MOC's altitude is the camera's above the terrain at the site (what the bands are planned in
+        # and the virtual camera's zoom needs), not the vehicle's above the target: the camera as the
+        # navigation filter's model mounts it, the terrain from the maps
+        from edl.camera import terrain_height
+
+        r_CN = r_BN + quat_to_mat(q) @ np.asarray(cam.r_CB_B)
+        ground = terrain_height(sim.levels, sim.gd_cfg.target_east_m, sim.gd_cfg.target_north_m)
+        expected = math.hypot(3.0 * f / (r_CN[2] - ground), sim.nav_cfg.initial_attitude_sigma_rad * f, 1.0)
         assert known.sigma_px == pytest.approx(expected, rel=1e-12)
+        for h in (known, blind):
+            assert h.altitude_m == pytest.approx(r_CN[2] - ground, abs=1e-9)
+            assert h.ground_height_m == pytest.approx(ground, abs=1e-9)
+            assert abs(h.altitude_m - alt) > 0.5  # the footpad depth and the lever arm: 0.85 m here
         # the tracker's attitude-aided prediction gets the camera attitude of the hint (body x mount)
         for h in (known, blind):
             np.testing.assert_allclose(np.asarray(h.camera_R_NC), quat_to_mat(q) @ proc.R_BC, atol=1e-12)
