@@ -14,6 +14,7 @@ This is the device as a whole, independent of how frames arrive or fixes leave (
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +25,7 @@ from .correlate import match, prepare_filters
 from .errors import CorrelatorError
 from .schedule import FilterScheduler, NavHint, Schedule
 from .tracker import FrameResult, Tracker, TrackerConfig
-from .warp import hint_warp, warp_frames
+from .warp import ZOOM_RANGE, FrameWarp, hint_warp, warp_frames
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,16 @@ class DeviceConfig:
             fixed rate whether or not they are wanted): the scheduled filters first, then other bank
             filters in index order, in one correlation call; only the scheduled filters' peaks reach the
             tracker. For workload measurements (benchmarks/closed_loop.py); results are unchanged.
+        zoom_sigma_m: 1-σ error of the hint's height above a landmark that the virtual camera brackets, m
+            (0: off). A relative height error ε zooms the frame ε off the filter's scale, and the peak of a
+            mis-scaled patch moves by ~ε times the offset of the patch's texture from its centre, / zoom in
+            frame px (measured open loop at 20-60 m over the site: median 0.1-0.2 px with exact heights,
+            0.6-0.9 px with a 3 % height error; the closed loop's nav is 0.4-1 m off at 20 m). Where
+            ``δ = zoom_sigma_m / h`` is at least ``zoom_bracket_min``, each virtual group is correlated at
+            zooms ``z e^{-δ}``, ``z``, ``z e^{+δ}``; the vertex of the parabola through the three PSRs
+            (log-zoom) gives the zoom of a fourth correlation, whose peaks are the group's (3 extra
+            correlations per group, within the frame's filter budget; groups beyond it are not bracketed).
+        zoom_bracket_min: smallest relative bracket δ worth the extra correlations.
     """
 
     frame_rate_hz: float = 20.0
@@ -53,6 +64,8 @@ class DeviceConfig:
     angle_margin_deg: float = 5.0
     edge_margin_px: float = 0.0
     fill_budget: bool = False
+    zoom_sigma_m: float = 0.0
+    zoom_bracket_min: float = 0.01
 
     def __post_init__(self):
         if not (self.frame_rate_hz > 0 and self.filter_rate_hz >= self.frame_rate_hz):
@@ -62,6 +75,10 @@ class DeviceConfig:
             )
         if isinstance(self.top_k, bool) or not isinstance(self.top_k, int) or self.top_k < 1:
             raise CorrelatorError(f"DeviceConfig.top_k={self.top_k!r}: expected an integer >= 1")
+        for name in ("zoom_sigma_m", "zoom_bracket_min"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise CorrelatorError(f"DeviceConfig.{name}={v!r}: expected a finite number >= 0")
 
 
 class MocDevice:
@@ -142,18 +159,17 @@ class MocDevice:
         for j, w in enumerate(warps):
             groups.setdefault(None if w is None else (w.zoom, w.rotation_deg), []).append(j)
         fields_ = {}
+        spare = self.budget - len(run)
         for js in groups.values():
             w = warps[js[0]]
-            xin = x[None] if w is None else warp_frames(x, w)
-            pk = match(
-                xin,
-                self._filters.select([run[j] for j in js]),
-                self.optics,
-                chunk=self.config.chunk,
-                generator=self.generator,
-                k=self.config.top_k,
-                psr_threshold=self.tracker.config.psr_threshold,
-            )
+            filters = self._filters.select([run[j] for j in js])
+            delta = self._bracket(run[js[0]], hint, w)
+            if delta > 0 and spare >= 3 * len(js):
+                spare -= 3 * len(js)
+                self.filters_run += 3 * len(js)
+                w, pk = self._bracketed(x, filters, w, delta)
+            else:
+                pk = self._match(x[None] if w is None else warp_frames(x, w), filters)
             for n, j in enumerate(js):
                 fields_[j] = self._to_frame(pk, n, run[j], w)
         self.filters_run += len(run)
@@ -167,6 +183,44 @@ class MocDevice:
             px_scale=np.array([fields_[j][3] for j in range(n)]),
         )
         return self.tracker.update(hint, schedule, peaks)
+
+    def _match(self, xin, filters):
+        return match(
+            xin,
+            filters,
+            self.optics,
+            chunk=self.config.chunk,
+            generator=self.generator,
+            k=self.config.top_k,
+            psr_threshold=self.tracker.config.psr_threshold,
+        )
+
+    def _bracket(self, i: int, hint: NavHint, w) -> float:
+        """The relative zoom bracket δ of bank filter ``i`` for ``hint`` (0: none; see DeviceConfig)."""
+        c = self.config
+        if w is None or c.zoom_sigma_m <= 0 or self.bank.specs[i].ref_altitude_m is None:
+            return 0.0
+        h = hint.altitude_m + hint.ground_height_m - self.bank.specs[i].r_LN_N[2]
+        delta = c.zoom_sigma_m / h
+        return delta if delta >= c.zoom_bracket_min else 0.0
+
+    def _bracketed(self, x, filters, w: FrameWarp, delta: float):
+        """(warp, peaks) of the group at the zoom of best PSR near ``w.zoom`` (DeviceConfig.zoom_sigma_m)."""
+        lo, hi = ZOOM_RANGE
+        zs = [min(hi, max(lo, w.zoom * math.exp(t))) for t in (-delta, 0.0, delta)]
+        ws = [FrameWarp(z, w.rotation_deg, w.center) for z in zs]
+        pks = [self._match(warp_frames(x, v), filters) for v in ws]
+        p = [float(pk.psr[0].reshape(pk.psr.shape[1], -1)[:, 0].sum()) for pk in pks]  # top peak per filter
+        curv = p[0] - 2.0 * p[1] + p[2]
+        if curv < 0:  # concave: the vertex, within the bracket
+            t = max(-delta, min(delta, 0.5 * delta * (p[0] - p[2]) / curv))
+        else:  # no maximum inside: the best end
+            t = (-delta, 0.0, delta)[int(np.argmax(p))]
+        if t in (-delta, 0.0, delta):
+            k = (-delta, 0.0, delta).index(t)
+            return ws[k], pks[k]
+        best = FrameWarp(min(hi, max(lo, w.zoom * math.exp(t))), w.rotation_deg, w.center)
+        return best, self._match(warp_frames(x, best), filters)
 
     def _warp(self, i: int, hint: NavHint):
         """The frame warp of bank filter ``i`` for ``hint`` (None: the frame as it came)."""

@@ -192,6 +192,10 @@ class LinkSettings(_Table):
     """The MOC schedules acquisition while fewer locks are *safe* (correlator.tracker, hand-off): 2 keeps a
     second landmark locked beside the first, so a lock lost to a manoeuvre (the powered-descent pitch-over
     drops one landmark's PSR 167 -> 44 within 0.4 s) or at its band's end leaves no gap."""
+    moc_zoom_sigma_m: float = Field(1.0, ge=0)
+    """Height error of the hint the MOC's virtual camera brackets (correlator.device.DeviceConfig.zoom_sigma_m;
+    0 = off): at 20 m the nav's height is 0.4-1 m off, a 2-5 % zoom error that moved the site's fixes by
+    0.9-1.8 px (median, mars-edl 20-50 m)."""
 
 
 class SensorSettings(_Table):
@@ -907,6 +911,7 @@ class Simulation:
                     frame_rate_hz=s.moc_rate_hz,
                     filter_rate_hz=self.link_cfg.moc_filter_rate_hz,
                     use_coded=True,
+                    zoom_sigma_m=self.link_cfg.moc_zoom_sigma_m,
                 ),
                 tracker_config=TrackerConfig(
                     min_safe_tracks=self.link_cfg.moc_min_safe_tracks, psr_sigma_c=self.nav_cfg.psr_sigma_c_px

@@ -109,6 +109,37 @@ def test_device_derotates_and_zooms_with_the_hint_and_maps_fixes_back():
     assert not any(e < 3.0 for e in plain_errs), plain_errs
 
 
+def test_the_zoom_bracket_recovers_a_height_error_of_the_hint():
+    """A hint 6 % low in height (the closed loop's nav is 0.4-1 m off at 20 m) zooms the frame 6 % off the
+    filter's scale: the peak of the mis-scaled patch moves (measured 0.30-0.39 px here, 0.6-0.9 px at
+    20-60 m over the mars-edl site). With DeviceConfig.zoom_sigma_m the device correlates at z e^{±δ}
+    and at the PSR parabola's vertex: back to the exact-height error (0.04-0.07 px measured; bound
+    0.15 px), for 4 correlations per filter within the frame's budget, none when δ < zoom_bracket_min."""
+    ref, bank = _bank(True)
+    out = {}
+    for sigma in (0.0, 52.0):  # 52 m at 1300 m: δ = 4 %
+        dev = MocDevice(bank, config=DeviceConfig(frame_rate_hz=100.0, zoom_sigma_m=sigma))
+        errs = []
+        for i in range(6):
+            rot, h = 70.0 + 3.0 * i, 1300.0
+            shift = (6.0 - 1.5 * i, -4.0 + i)
+            frame = make_views(ref, [rot], [1000.0 / h], shift_px=[shift], center=C128).images[0].numpy()
+            truth = (64.0 + shift[0], 64.0 + shift[1])
+            hint = NavHint(t_ns=i * 10_000_000, altitude_m=0.94 * h, rotation_deg=rot)
+            (f,) = dev.process(frame, hint).fixes
+            errs.append(math.hypot(f.u - truth[0], f.v - truth[1]))
+        out[sigma] = (np.median(errs), max(errs), dev.filters_run)
+    assert out[0.0][0] > 0.25 and out[0.0][2] == 6
+    assert out[52.0][1] < 0.15 and out[52.0][2] == 24
+    # below the minimum bracket no extra correlation: 1 m at 1300 m is 0.08 %
+    dev = MocDevice(bank, config=DeviceConfig(frame_rate_hz=100.0, zoom_sigma_m=1.0))
+    frame = make_views(ref, [0.0], [1000.0 / 1300.0], center=C128).images[0].numpy()
+    dev.process(frame, NavHint(t_ns=0, altitude_m=1300.0))
+    assert dev.filters_run == 1
+    with pytest.raises(CorrelatorError, match="zoom_sigma_m"):
+        DeviceConfig(zoom_sigma_m=-1.0)
+
+
 def test_a_virtual_filter_off_the_principal_point_is_refused():
     ref = mars_scene(128, seed=4)
     spec = FilterSpec(
