@@ -12,6 +12,9 @@
   512 px: 104, 50, 10, 1 m/px at 100, 50, 10, 1 km) extended with the *measured* MOC fix error: for each
   height bin, the number of fixes and the median pixel error and metre error (pixel error x footprint)
   against the true projection of the landmark;
+- ``tracking.md`` / ``tracking.json`` (runs with the MOC): the issue-6 tracking bars from the telemetry
+  (:func:`tracking_summary`): lock held, gaps, LOCK fix error median / p95 overall and per height band
+  beside the band top's ground sampling;
 - ``camera.mp4`` (imageio-ffmpeg; ``camera.gif`` if no ffmpeg): the MOC frame thumbnails, upscaled 2x,
   annotated with the tracker's fixes (crosses: red in LOCK, yellow otherwise) and the landmarks' true
   pixels (green squares).
@@ -22,6 +25,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Sequence
@@ -105,6 +109,139 @@ def format_table1(rows: Sequence[dict]) -> str:
             f"{f(r['median_error_px'], '.2f')} | {f(r['median_error_m'], '.2f')} |"
         )
     return "\n".join(lines)
+
+
+TRACKING_BANDS_M = (math.inf, 6200.0, 4000.0, 2000.0, 1000.0, 500.0, 200.0, 100.0, 50.0, 20.0)
+"""Height band edges of :func:`tracking_summary` (camera above the ground), m."""
+
+
+def tracking_summary(
+    tel, *, min_height_m: float = 20.0, correct_px: float = 3.0, fov_deg: float = 30.0, n_px: int = 512
+) -> dict:
+    """The MOC tracking bars of a closed-loop run, from its telemetry (issue 6).
+
+    Covered frames: every MOC frame from the first one with a scheduled filter (first visibility of a
+    planned landmark) while the camera is at least ``min_height_m`` above the ground (the bank's lowest
+    altitude). A frame is *locked* when a fix at its exposure time is in LOCK, *correct* when such a fix is
+    within ``correct_px`` of the truth (the landmark projected with the true pose). Gaps are runs of covered
+    frames without a lock (``start_gap`` is the run before the first lock: the tracker's M-of-N
+    confirmation; the others are hand-off or loss gaps). Fix errors: every LOCK fix of the covered frames,
+    px and m (px x the ground sampling at the camera's height), overall and per band of
+    :data:`TRACKING_BANDS_M`, each with the ground sampling ``p = 2 h tan(f/2) / N`` at its top.
+    """
+    mf, fr = tel.groups.get("moc_fixes", {}), tel.groups.get("moc_frames", {})
+    t_fr = np.asarray(fr.get("t_ns", []), dtype=np.int64)
+    if not len(t_fr):
+        return {"covered_frames": 0}
+    h_fr = np.asarray(fr["height_m"], dtype=np.float64)
+    sched = np.asarray(fr["scheduled"])
+    first = int(np.argmax(sched > 0)) if (sched > 0).any() else len(t_fr)
+    cov = (np.arange(len(t_fr)) >= first) & (h_fr >= min_height_m)
+    t_fx = np.asarray(mf.get("t_ns", []), dtype=np.int64)
+    lock = np.asarray(mf.get("state", []), dtype=np.int64) == TRACK_STATES.index("lock")
+    err = np.hypot(
+        np.asarray(mf.get("u_px", []), dtype=np.float64)
+        - np.asarray(mf.get("u_true_px", []), dtype=np.float64),
+        np.asarray(mf.get("v_px", []), dtype=np.float64)
+        - np.asarray(mf.get("v_true_px", []), dtype=np.float64),
+    )
+    err_m = np.asarray(mf.get("error_m", []), dtype=np.float64)
+    locked = np.isin(t_fr, t_fx[lock])
+    correct = np.isin(t_fr, t_fx[lock & (err <= correct_px)])
+    ci = np.flatnonzero(cov)
+    gaps, run = [], None
+    for k in ci:
+        if not locked[k]:
+            run = [k, k] if run is None or k != run[1] + 1 else [run[0], k]
+            if gaps and gaps[-1][0] == run[0]:
+                gaps[-1] = run
+            else:
+                gaps.append(run)
+        else:
+            run = None
+    first_lock = next((k for k in ci if locked[k]), None)
+    gap_rows = [
+        {
+            "frames": int(b - a + 1),
+            "t_s": (float(t_fr[a] * 1e-9), float(t_fr[b] * 1e-9)),
+            "height_m": (float(h_fr[a]), float(h_fr[b])),
+            "start_gap": first_lock is None or b < first_lock,
+        }
+        for a, b in gaps
+    ]
+    fx = lock & np.isin(t_fx, t_fr[cov])
+
+    def stats(sel):
+        e = err[sel]
+        return {
+            "fixes": int(sel.sum()),
+            "median_px": float(np.median(e)) if e.size else None,
+            "p95_px": float(np.percentile(e, 95)) if e.size else None,
+            "median_m": float(np.median(err_m[sel])) if e.size else None,
+        }
+
+    bands = []
+    for hi, lo in itertools.pairwise(TRACKING_BANDS_M):
+        fsel = cov & (h_fr >= lo) & (h_fr < hi)
+        if not fsel.any():
+            continue
+        top = float(h_fr[fsel].max())
+        bands.append(
+            {
+                "band_m": (lo, hi),
+                "frames": int(fsel.sum()),
+                "locked": float(locked[fsel].mean()),
+                "correct": float(correct[fsel].mean()),
+                "gsd_top_m_per_px": pixel_resolution_m(top, fov_deg, n_px),
+                **stats(fx & np.isin(t_fx, t_fr[fsel])),
+            }
+        )
+    n = int(cov.sum())
+    return {
+        "covered_frames": n,
+        "locked": float(locked[cov].mean()) if n else 0.0,
+        "correct": float(correct[cov].mean()) if n else 0.0,
+        "gaps": gap_rows,
+        "handoff_gap_frames": int(sum(g["frames"] for g in gap_rows if not g["start_gap"])),
+        **stats(fx),
+        "bands": bands,
+    }
+
+
+def format_tracking(s: dict) -> str:
+    """Markdown of :func:`tracking_summary`."""
+    if not s.get("covered_frames"):
+        return "No MOC frames in this run.\n"
+
+    def f(v, fmt):
+        return "—" if v is None else format(v, fmt)
+
+    lines = [
+        f"Covered frames (first scheduled frame down to the bank's lowest height): {s['covered_frames']}",
+        f"Lock held: {s['locked']:.1%} (a LOCK fix within 3 px: {s['correct']:.1%}); hand-off / loss gaps: "
+        f"{s['handoff_gap_frames']} frames",
+        f"LOCK fix error: median {f(s['median_px'], '.2f')} px, p95 {f(s['p95_px'], '.2f')} px "
+        f"(median {f(s['median_m'], '.3f')} m) over {s['fixes']} fixes",
+        "",
+        "| height band | frames | locked | LOCK fixes | median (px) | p95 (px) | median (m) | p at band top (m/px) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for b in s["bands"]:
+        lo, hi = b["band_m"]
+        name = f"> {lo:.0f} m" if not math.isfinite(hi) else f"{lo:.0f}–{hi:.0f} m"
+        lines.append(
+            f"| {name} | {b['frames']} | {b['locked']:.1%} | {b['fixes']} | {f(b['median_px'], '.2f')} | "
+            f"{f(b['p95_px'], '.2f')} | {f(b['median_m'], '.3f')} | {b['gsd_top_m_per_px']:.3g} |"
+        )
+    if s["gaps"]:
+        lines += ["", "Gaps (covered frames without a lock):", ""]
+        for g in s["gaps"]:
+            kind = "M-of-N start" if g["start_gap"] else "gap"
+            lines.append(
+                f"- {g['t_s'][0]:.1f}–{g['t_s'][1]:.1f} s, {g['frames']} frames, "
+                f"{g['height_m'][0]:.0f} → {g['height_m'][1]:.0f} m ({kind})"
+            )
+    return "\n".join(lines) + "\n"
 
 
 def _events(tel):
@@ -194,6 +331,19 @@ def write_report(telemetry, out_dir, *, summary=None, video: bool = True) -> dic
         for r in rows:
             fh.write(",".join("" if r[k] is None else f"{r[k]:.6g}" for k in r) + "\n")
     files["table1"] = out / "table1.md"
+    if len(tel.groups.get("moc_frames", {}).get("t_ns", [])):
+        bank_min = float(scen.get("bank", {}).get("min_altitude_m", 20.0))
+        ts = tracking_summary(
+            tel,
+            min_height_m=bank_min,
+            fov_deg=float(cam.get("fovy_deg", 30.0)),
+            n_px=int(cam.get("height", 512)),
+        )
+        (out / "tracking.md").write_text(
+            "MOC tracking against truth (issue 6 bars)\n\n" + format_tracking(ts)
+        )
+        (out / "tracking.json").write_text(json.dumps(ts, indent=2, default=float) + "\n")
+        files["tracking"] = out / "tracking.md"
     if video:
         path = write_video(tel, out)
         if path is not None:

@@ -509,9 +509,9 @@ class TruthNavigation:
     """Perfect navigation, for the planned nominal flight (``Simulation(truth_nav=True)``,
     ``edl.bank_plan``): the calls the closed loop makes on ``guidance.nav.NavFilter``, with the estimate
     the world's true state (zero biases and covariance); sensor updates are ignored. Measured why: the
-    IMU + altimeter flight with ideal sensors (no bias, 1000x less noise, no initial error) still landed
-    44 m off on mars-edl (130 s of strapdown integration under the 2.5 rev/s spin), so its low bands'
-    footprints missed the target."""
+    IMU + altimeter flight with ideal sensors (no bias, 1000x less noise, no initial error) still ended
+    44 m off on mars-edl (130 s of dead reckoning horizontally; the cause of that drift was not
+    investigated), so its low bands' footprints missed the target."""
 
     def __init__(self, world, counters) -> None:
         self.world = world

@@ -3,7 +3,7 @@
 Segment flown by every case: the embedded scenario mars-edl-terminal (mars-edl from 2.6 km under the parachute,
 heat-shield separation at 1 s, backshell separation at 2 km, powered descent from ~1.9 km to touchdown,
 ~62 s simulated), with the scenario's 3 km initial navigation error ([nav] initial_position_error_m =
-(2400, -1800, 0) m, truth minus estimate), winds, IMU errors and the planned bank (down to 80 m).
+(2400, -1800, 0) m, truth minus estimate), winds, IMU errors and the planned bank (down to 20 m).
 
 Bars (never loosened): MOC-aided landing error <= 10 m (the Mars 2020 LVS brought 3.2 km to ~5 m, seed
 goal: pinpoint landing); IMU-only >= 100 m (the 3 km error is unobservable without map-relative fixes, so
@@ -29,7 +29,7 @@ def terminal():
 
 @pytest.fixture(scope="module")
 def bank(terminal):
-    return scenario_bank(terminal)  # cached on disk by content hash (first build ~2.5 min)
+    return scenario_bank(terminal)  # cached on disk by content hash (first build ~4 min, 19 filters)
 
 
 def test_imu_only_lands_far_from_the_target(terminal):
@@ -41,14 +41,29 @@ def test_imu_only_lands_far_from_the_target(terminal):
     assert s.fixes_received == 0
 
 
-def test_moc_aided_lands_within_10_m(terminal, bank):
-    s = run_scenario(terminal, seed=SEED, nav_sensors="imu+alt+moc", bank=bank)
-    # measured: 1.03 m, touchdown 0.75 m/s, 366 fixes used, MOC lock 46.9 % of frames, 283 kg of propellant
+def test_moc_aided_lands_within_10_m_and_meets_the_tracking_bars(terminal, bank, tmp_path):
+    """The landing bar, and issue 6's tracking bars on this rendered closed-loop descent (nominal sensor
+    noise, the vehicle spinning under the parachute, the guided pitch-over), from the telemetry against
+    the true pose (edl.report.tracking_summary): lock held in >= 99 % of the frames from first visibility
+    down to the bank's lowest height, no gap after the first lock (every hand-off without a gap), LOCK fix
+    error median <= 0.5 px and p95 <= 2 px. Measured 2026-12-16 (19-filter bank planned on the guided
+    nominal, zoom bracket on): landing 1.76 m at 0.66 m/s, 874 fixes used; 376 covered frames, lock held
+    99.5 % (the only gap: 2 frames of M-of-N start at 2.5 km), LOCK fixes median 0.19 px, p95 1.35 px.
+    (Planned on the truth-controller nominal the lock was 82 %: a 4.5 s gap in the pitch-over.)"""
+    from edl.report import tracking_summary
+    from edl.telemetry import read_telemetry
+
+    s = run_scenario(terminal, seed=SEED, nav_sensors="imu+alt+moc", bank=bank, telemetry=tmp_path / "t.h5")
     assert s.landed and s.landing_error_m <= 10.0
     assert s.fixes_used > 0
     # soft: the terminal descent meets the ground at 0.75 m/s; 1.5 m/s is a legged lander's design limit
     # class (before the propellant-depletion and onboard-map fixes this run touched down at 11.8 m/s)
     assert s.touchdown_speed_mps <= 1.5
+    tr = tracking_summary(read_telemetry(tmp_path / "t.h5"), min_height_m=terminal.bank["min_altitude_m"])
+    assert tr["covered_frames"] > 300
+    assert tr["locked"] >= 0.99
+    assert tr["handoff_gap_frames"] == 0
+    assert tr["median_px"] <= 0.5 and tr["p95_px"] <= 2.0
 
 
 @pytest.mark.slow
@@ -145,11 +160,13 @@ def test_full_mars_edl_descent_imu_only_lands_far_from_the_target():
 @pytest.mark.full_descent
 def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
     """The issue's bar on the whole scenario: mars-edl from 11.5 km (parachute deploy at 10.3 km, heat shield
-    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 23-filter virtual-camera bank
-    (8 km -> 20 m). Opt in (``-m full_descent``): ~3 min to plan the bank, ~2 min to fly on 2 cores.
+    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 24-filter virtual-camera bank
+    planned on the guided nominal (8 km -> 20 m). Opt in (``-m full_descent``): ~6 min to plan the bank,
+    ~2.5 min to fly on 2 cores.
 
-    Measured (seed 20260412, 2026-12-16): 1.06 m, touchdown 0.69 m/s, 2893 of 2965 fixes used. Seeds 1 and
-    2: 1.51 m and 1.07 m. (The 46-filter sector bank of 2026-12-12: 0.59 m; with the present bank and the
+    Measured (seed 20260412, 2026-12-16, zoom bracket on): 0.91 m, touchdown 0.70 m/s; lock 99.8 %, LOCK
+    fixes median 0.19 px, p95 1.06 px. Seeds 1 and 2: 0.45 m and 1.02 m. (23-filter bank on the truth
+    nominal: 1.06 / 1.51 / 1.07 m.) (The 46-filter sector bank of 2026-12-12: 0.59 m; with the present bank and the
     nav's old PSR calibration c = 10: 298 m, the nav converged off with an over-confident covariance -
     docs/bank_planning.md.)"""
     sc = load_scenario("mars-edl")
@@ -162,8 +179,9 @@ def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
 
 @pytest.mark.full_descent
 def test_full_mars_edl_descent_bus_off_200_ms_in_powered_descent_lands_within_20_m():
-    # bus-off at 110-110.2 s (powered descent, ~1.2 km). Measured (2026-12-16, 23-filter bank): 1.13 m,
-    # touchdown 0.69 m/s (0.95 m with the 2026-12-12 bank).
+    # bus-off at 110-110.2 s (powered descent, ~1.2 km). Measured with the 23-filter bank of 2026-12-16
+    # (truth nominal): 1.13 m, touchdown 0.69 m/s (0.95 m with the 2026-12-12 bank); not re-run with the
+    # 24-filter bank.
     sc = load_scenario("mars-edl")
     faults = {"link": {"faults": {"bus_off_windows": [[110_000_000_000, 200_000_000]]}}}
     s = run_scenario(sc, seed=SEED, overrides=faults, nav_sensors="imu+alt+moc", bank=scenario_bank(sc))

@@ -81,3 +81,55 @@ def test_comparison(tmp_path):
     files = write_comparison([mk("imu", 2900.0), mk("imu+alt", 2950.0), mk("imu+alt+moc", 2.0)], tmp_path)
     text = files["table"].read_text()
     assert "| imu+alt+moc | True | 2.00 |" in text and files["plot"].is_file()
+
+
+def test_tracking_summary_counts_locks_gaps_and_lock_fix_errors(tmp_path):
+    """Ten MOC frames of a synthetic descent (1000 -> 955 m) with known fix states and pixel offsets:
+    acquire, acquire (the M-of-N start), lock 0.5 px x 2, nothing (a 1-frame gap), lock 5 px, lock 0.3 px
+    x 4. By hand: locked 7/10, correct (<= 3 px) 6/10, one start gap of 2 frames and one other gap of 1;
+    LOCK fixes 0.3 x 4, 0.5 x 2, 5: median 0.3 px, p95 = the 95th percentile of those 7 (numpy's linear
+    interpolation: 0.5 + 0.7 x 4.5 = 3.65 px)."""
+    from types import SimpleNamespace as NS
+
+    from edl.camera import CameraIntrinsics, CameraTruth
+    from edl.report import format_tracking, tracking_summary
+    from edl.scenario import load_scenario
+    from edl.telemetry import TelemetryWriter
+
+    wr = TelemetryWriter(load_scenario("mars-edl"), "imu+alt+moc", (0.0, 0.0, 1.35))
+    intr = CameraIntrinsics(512, 512, 30.0)
+    r_L = np.array([20.0, -10.0, 0.0])
+    plan = [("acquire", 0.5), ("acquire", 0.5), ("lock", 0.5), ("lock", 0.5), (None, 0.0), ("lock", 5.0)]
+    plan += [("lock", 0.3)] * 4
+    truths = {}
+    for i, (state, off) in enumerate(plan):
+        t = i * 100_000_000
+        z = 1000.0 - 5.0 * i
+        truth = CameraTruth(np.array([0.0, 0.0, z]), np.eye(3), intr, 3, 1.0, 1e4, z)
+        truths[t] = truth
+        fixes = ()
+        if state is not None:
+            uv = truth.project(r_L[None])[0]
+            fixes = (
+                NS(
+                    landmark_id="site",
+                    u=uv[0] + off,
+                    v=uv[1],
+                    psr=50.0,
+                    state=NS(value=state),
+                    r_LN_N=tuple(r_L),
+                ),
+            )
+        wr.moc_frame(t, NS(fixes=fixes, locked=("site",) if state == "lock" else ()), 2, truths)
+    wr.finish(counters={})
+    wr.write(tmp_path / "t.h5")
+    s = tracking_summary(read_telemetry(tmp_path / "t.h5"))
+    assert s["covered_frames"] == 10
+    assert s["locked"] == pytest.approx(0.7) and s["correct"] == pytest.approx(0.6)
+    assert [(g["frames"], g["start_gap"]) for g in s["gaps"]] == [(2, True), (1, False)]
+    assert s["handoff_gap_frames"] == 1
+    assert s["fixes"] == 7 and s["median_px"] == pytest.approx(0.3)
+    assert s["p95_px"] == pytest.approx(3.65)
+    # 1000 m itself opens the band above (bands are [lo, hi))
+    assert [(b["band_m"], b["frames"]) for b in s["bands"]] == [((1000.0, 2000.0), 1), ((500.0, 1000.0), 9)]
+    assert "M-of-N start" in format_tracking(s) and "| 500–1000 m | 9 |" in format_tracking(s)
