@@ -21,7 +21,7 @@ def register(subparsers) -> None:
         nargs="?",
         default=DEFAULT_SCENARIO,
         help=f"embedded scenario name or .toml path (default {DEFAULT_SCENARIO}: the full descent from 11.5 km, "
-        "MOC in the loop; its bank is planned on the first run, ~8 min, then cached)",
+        "MOC in the loop; its bank is planned on the first run, ~6 min, then cached)",
     )
     p.add_argument("--seed", type=int, default=None, help="replace the scenario's seed")
     p.add_argument("--out", type=Path, default=None, help="report folder (default runs/<scenario>-<seed>)")
