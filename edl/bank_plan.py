@@ -337,6 +337,7 @@ def nominal_trajectory(
     return out
 
 
+# edl.phases.Phase values of the phases that see the ground (edl.phases is not imported here: MuJoCo)
 _SEES_GROUND = ("heatshield_off", "free_fall", "powered_descent", "prescribed")
 
 
