@@ -1099,6 +1099,13 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
             for lm in bp.landmarks:
                 t0 = time.perf_counter()
                 poses = [plan.trajectory[i] for i in bp.pose_indices]
+                if k == len(plan.bands) - 1 and bp.served_m[0] < bp.band_m[0]:
+                    # the last band serves the rest of the descent by zooming out (to ~0.3): its views and
+                    # validation frames come from those poses too, so the filter learns the zoomed-out,
+                    # near-nadir frames of the last tens of metres
+                    lo_s, hi_s = bp.served_m
+                    mg = cfg.band_margin
+                    poses = [p for p in plan.trajectory if lo_s * (1 - mg) <= p.altitude_m <= hi_s * (1 + mg)]
                 base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg, poses)
                 renders += len(base)
                 t_render += time.perf_counter() - t0
