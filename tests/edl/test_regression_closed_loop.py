@@ -47,8 +47,8 @@ def test_moc_aided_lands_within_10_m_and_meets_the_tracking_bars(terminal, bank,
     the true pose (edl.report.tracking_summary): lock held in >= 99 % of the frames from first visibility
     down to the bank's lowest height, no gap after the first lock (every hand-off without a gap), LOCK fix
     error median <= 0.5 px and p95 <= 2 px. Measured 2026-12-16 (19-filter bank planned on the guided
-    nominal, zoom bracket on): landing 1.76 m at 0.66 m/s, 874 fixes used; 376 covered frames, lock held
-    99.5 % (the only gap: 2 frames of M-of-N start at 2.5 km), LOCK fixes median 0.19 px, p95 1.35 px.
+    nominal, zoom bracket on): landing 1.82 m at 0.66 m/s, 873 fixes used; 375 covered frames, lock held
+    99.5 % (the only gap: 2 frames of M-of-N start at 2.5 km), LOCK fixes median 0.19 px, p95 0.97 px.
     (Planned on the truth-controller nominal the lock was 82 %: a 4.5 s gap in the pitch-over.)"""
     from edl.report import tracking_summary
     from edl.telemetry import read_telemetry
