@@ -42,7 +42,8 @@ class DeviceConfig:
         fill_budget: correlate the full budget on every frame (an optical correlator tests filters at its
             fixed rate whether or not they are wanted): the scheduled filters first, then other bank
             filters in index order, in one correlation call; only the scheduled filters' peaks reach the
-            tracker. For workload measurements (benchmarks/closed_loop.py); results are unchanged.
+            tracker. For workload measurements (benchmarks/closed_loop.py); results are unchanged, except
+            that the padding takes the spare budget a zoom bracket (``zoom_sigma_m``) would use.
         zoom_sigma_m: 1-σ error of the hint's height above a landmark that the virtual camera brackets, m
             (0: off). A relative height error ε zooms the frame ε off the filter's scale, and the peak of a
             mis-scaled patch moves by ~ε times the offset of the patch's texture from its centre, / zoom in
