@@ -164,7 +164,7 @@ class MocDevice:
         for js in groups.values():
             w = warps[js[0]]
             filters = self._filters.select([run[j] for j in js])
-            delta = self._bracket(run[js[0]], hint, w)
+            delta = self._bracket(run[js[0]], w)
             if delta > 0 and spare >= 3 * len(js):
                 spare -= 3 * len(js)
                 self.filters_run += 3 * len(js)
@@ -196,13 +196,13 @@ class MocDevice:
             psr_threshold=self.tracker.config.psr_threshold,
         )
 
-    def _bracket(self, i: int, hint: NavHint, w) -> float:
-        """The relative zoom bracket δ of bank filter ``i`` for ``hint`` (0: none; see DeviceConfig)."""
+    def _bracket(self, i: int, w) -> float:
+        """The relative zoom bracket δ of bank filter ``i`` under warp ``w`` (0: none; see DeviceConfig)."""
         c = self.config
-        if w is None or c.zoom_sigma_m <= 0 or self.bank.specs[i].ref_altitude_m is None:
+        ref = self.bank.specs[i].ref_altitude_m
+        if w is None or c.zoom_sigma_m <= 0 or ref is None:
             return 0.0
-        h = hint.altitude_m + hint.ground_height_m - self.bank.specs[i].r_LN_N[2]
-        delta = c.zoom_sigma_m / h
+        delta = c.zoom_sigma_m / (w.zoom * ref)  # the warp's zoom is the height above the landmark / ref
         return delta if delta >= c.zoom_bracket_min else 0.0
 
     def _bracketed(self, x, filters, w: FrameWarp, delta: float):

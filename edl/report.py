@@ -55,6 +55,13 @@ def pixel_resolution_m(h_m: float, fov_deg: float = 30.0, n_px: int = 512) -> fl
     return 2.0 * h_m * math.tan(math.radians(fov_deg) / 2.0) / n_px
 
 
+def _fix_errors(mf) -> tuple[np.ndarray, np.ndarray]:
+    """(pixel error, metre error) of every MOC fix row against its true pixel."""
+    a = {k: np.asarray(mf.get(k, []), dtype=np.float64) for k in ("u_px", "u_true_px", "v_px", "v_true_px")}
+    err_px = np.hypot(a["u_px"] - a["u_true_px"], a["v_px"] - a["v_true_px"])
+    return err_px, np.asarray(mf.get("error_m", []), dtype=np.float64)
+
+
 def table1_rows(tel, fov_deg: float, n_px: int) -> list[dict]:
     """Table 1 rows: height, p (formula), the seed's p, fixes in the bin, median error px / m.
 
@@ -63,13 +70,7 @@ def table1_rows(tel, fov_deg: float, n_px: int) -> list[dict]:
     hs = np.array(TABLE1_HEIGHTS_M)
     mf = tel.groups.get("moc_fixes", {})
     h = np.asarray(mf.get("height_m", []), dtype=np.float64)
-    err_px = np.hypot(
-        np.asarray(mf.get("u_px", []), dtype=np.float64)
-        - np.asarray(mf.get("u_true_px", []), dtype=np.float64),
-        np.asarray(mf.get("v_px", []), dtype=np.float64)
-        - np.asarray(mf.get("v_true_px", []), dtype=np.float64),
-    )
-    err_m = np.asarray(mf.get("error_m", []), dtype=np.float64)
+    err_px, err_m = _fix_errors(mf)
     ok = np.isfinite(h) & (h > 0) & np.isfinite(err_px)
     idx = (
         np.argmin(np.abs(np.log(h[ok, None]) - np.log(hs[None, :])), axis=1)
@@ -139,13 +140,7 @@ def tracking_summary(
     cov = (np.arange(len(t_fr)) >= first) & (h_fr >= min_height_m)
     t_fx = np.asarray(mf.get("t_ns", []), dtype=np.int64)
     lock = np.asarray(mf.get("state", []), dtype=np.int64) == TRACK_STATES.index("lock")
-    err = np.hypot(
-        np.asarray(mf.get("u_px", []), dtype=np.float64)
-        - np.asarray(mf.get("u_true_px", []), dtype=np.float64),
-        np.asarray(mf.get("v_px", []), dtype=np.float64)
-        - np.asarray(mf.get("v_true_px", []), dtype=np.float64),
-    )
-    err_m = np.asarray(mf.get("error_m", []), dtype=np.float64)
+    err, err_m = _fix_errors(mf)
     locked = np.isin(t_fr, t_fx[lock])
     correct = np.isin(t_fr, t_fx[lock & (err <= correct_px)])
     ci = np.flatnonzero(cov)

@@ -552,7 +552,8 @@ class MocProcessor:
             the mount's lever arm − ``ground_height_m``, the height the bands are planned in (camera above
             the terrain) and the virtual camera's zoom needs (measured on mars-edl: the vehicle's altitude
             put the zoom 2.5 % off at 20 m and the bands 0.85 m high, which cut the last filter at 21 m).
-        intrinsics / r_CB_B: the flight camera's pinhole and lever arm; with them the MOC predicts every landmark's pixel from the hint's position estimate
+        intrinsics / r_CB_B: the flight camera's pinhole and lever arm; with them the MOC predicts every
+            landmark's pixel from the hint's position estimate
             (``NavHint.predicted_px``): the scheduler drops filters whose landmark is predicted outside the
             frame, and the tracker gates peaks around the prediction with
             ``sigma_px = hypot(pos_sigma / gsd, attitude_sigma_rad * f, 1 px)`` (``gsd = altitude / f``).
