@@ -15,7 +15,7 @@ This is the device as a whole, independent of how frames arrive or fixes leave (
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -154,11 +154,17 @@ class MocDevice:
         if x.ndim != 2:
             raise CorrelatorError(f"frame: expected one (H, W) frame, got shape {tuple(x.shape)}")
         # one correlation call per frame warp (correlator.warp): filters without a virtual camera share
-        # the frame as it came; the padding of fill_budget runs on the raw frame
-        warps = [self._warp(i, hint) if j < len(idx) else None for j, i in enumerate(run)]
+        # the frame as it came; the padding of fill_budget runs on the raw frame. The virtual camera points
+        # at the landmark's predicted pixel (the scheduler's: the hint's, else the track's), as the filter's
+        # training views point at it (FrameWarp.anchor)
+        pred = {**self.tracker.predict_px(hint.t_ns, hint), **(hint.predicted_px or {})}
+        warps = [
+            self._warp(i, hint, pred.get(self.bank.specs[i].landmark_id)) if j < len(idx) else None
+            for j, i in enumerate(run)
+        ]
         groups: dict = {}
         for j, w in enumerate(warps):
-            groups.setdefault(None if w is None else (w.zoom, w.rotation_deg), []).append(j)
+            groups.setdefault(None if w is None else (w.zoom, w.rotation_deg, w.origin), []).append(j)
         fields_ = {}
         spare = self.budget - len(run)
         for js in groups.values():
@@ -209,7 +215,7 @@ class MocDevice:
         """(warp, peaks) of the group at the zoom of best PSR near ``w.zoom`` (DeviceConfig.zoom_sigma_m)."""
         lo, hi = ZOOM_RANGE
         zs = [min(hi, max(lo, w.zoom * math.exp(t))) for t in (-delta, 0.0, delta)]
-        ws = [FrameWarp(z, w.rotation_deg, w.center) for z in zs]
+        ws = [replace(w, zoom=z) for z in zs]
         pks = [self._match(warp_frames(x, v), filters) for v in ws]
         p = [float(pk.psr[0].reshape(pk.psr.shape[1], -1)[:, 0].sum()) for pk in pks]  # top peak per filter
         curv = p[0] - 2.0 * p[1] + p[2]
@@ -220,11 +226,13 @@ class MocDevice:
         if t in (-delta, 0.0, delta):
             k = (-delta, 0.0, delta).index(t)
             return ws[k], pks[k]
-        best = FrameWarp(min(hi, max(lo, w.zoom * math.exp(t))), w.rotation_deg, w.center)
+        best = replace(w, zoom=min(hi, max(lo, w.zoom * math.exp(t))))
         return best, self._match(warp_frames(x, best), filters)
 
-    def _warp(self, i: int, hint: NavHint):
-        """The frame warp of bank filter ``i`` for ``hint`` (None: the frame as it came)."""
+    def _warp(self, i: int, hint: NavHint, uv=None):
+        """The frame warp of bank filter ``i`` for ``hint`` (None: the frame as it came), pointed at the
+        landmark's predicted pixel ``uv`` ((u, v) in the camera's pixel-corner coordinates; None: not
+        pointed, the principal point)."""
         s = self.bank.specs[i]
         if not s.virtual:
             return None
@@ -235,6 +243,7 @@ class MocDevice:
             derotate=s.derotate,
             landmark_height_m=s.r_LN_N[2],  # hint_warp: zoom = (z_camera - z_L) / ref_altitude_m
             center=self.principal_point,
+            anchor=None if uv is None else (float(uv[0]) - 0.5, float(uv[1]) - 0.5),  # array indices
         )
         return None if w.is_identity else w
 

@@ -17,10 +17,20 @@ So a filter trained north-up at ``h_ref`` serves every rotation and a band of al
 its composite training is the perspective (tilt) and the terrain's relief, not the spin and the scale.
 This replaces rotation sectors and narrow altitude bands by one warp per frame and filter group
 (``correlator.device``). The warp is a 2-D similarity
-``x_v = c + zoom · Rot(−θ) · (x − c)`` (c the principal point; Rot the counter-clockwise-as-displayed
-rotation of :mod:`correlator.views`); a peak found at ``x_v`` maps back to the frame exactly by the inverse,
-and its pixel uncertainty scales by ``1 / zoom``. Pixels of the virtual frame that fall outside the frame are
-filled with the frame's mean (zero after the correlator's zero-mean preprocessing: no artificial edge).
+``x_v = c + zoom · Rot(−θ) · (x − a)`` (c the principal point; Rot the counter-clockwise-as-displayed
+rotation of :mod:`correlator.views`; ``a`` the *anchor*, c by default); a peak found at ``x_v`` maps back
+to the frame exactly by the inverse, and its pixel uncertainty scales by ``1 / zoom``. Pixels of the
+virtual frame that fall outside the frame are filled with the frame's mean (zero after the correlator's
+zero-mean preprocessing: no artificial edge).
+
+**Anchor** (the virtual camera pointed at the landmark): with the landmark's predicted pixel as ``a`` the
+virtual frame is centred on it, as the filter's training views are (camera pointed at the landmark). The
+correlation is shift-invariant, so the anchor changes no peak, only which part of the frame the virtual
+view keeps: at zoom z > 1 the virtual view holds only the frame's central 1/z, and a landmark ``r`` px off
+the principal point sits ``z r`` px off it there, its patch cut by the virtual frame's edge (measured on
+mars-edl-terminal: a fresh band's filters at zoom 1.31 found nothing for 7 frames while their landmarks
+were 180 px off-centre, then locked at PSR 119 once ``1.27 r`` + the patch radius fitted). Anchored, the
+patch stays whole while the landmark's patch is inside the real frame.
 """
 
 from __future__ import annotations
@@ -45,12 +55,15 @@ class FrameWarp:
     Attributes:
         zoom: scale factor (> 0); ``h / h_ref`` for a frame taken ``h`` above the landmark.
         rotation_deg: the scene's image rotation to undo (ccw as displayed), deg.
-        center: (cx, cy) the principal point, px.
+        center: (cx, cy) the principal point, px (array indices).
+        anchor: (ax, ay) the frame pixel the virtual view is centred on (array indices; None: ``center``).
+            The map is ``x_v = center + A (x − anchor)``.
     """
 
     zoom: float
     rotation_deg: float
     center: tuple[float, float]
+    anchor: tuple[float, float] | None = None
 
     def __post_init__(self):
         z, r = float(self.zoom), float(self.rotation_deg)
@@ -68,10 +81,25 @@ class FrameWarp:
         object.__setattr__(self, "zoom", z)
         object.__setattr__(self, "rotation_deg", r)
         object.__setattr__(self, "center", (cx, cy))
+        if self.anchor is not None:
+            try:
+                ax, ay = (float(c) for c in self.anchor)
+            except (TypeError, ValueError) as exc:
+                raise CorrelatorError(
+                    f"FrameWarp.anchor={self.anchor!r}: expected (ax, ay) px or None"
+                ) from exc
+            if not (math.isfinite(ax) and math.isfinite(ay)):
+                raise CorrelatorError(f"FrameWarp.anchor={self.anchor!r}: expected finite px")
+            object.__setattr__(self, "anchor", (ax, ay))
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        """The frame pixel that maps onto ``center``: the anchor, else the centre itself."""
+        return self.center if self.anchor is None else self.anchor
 
     @property
     def is_identity(self) -> bool:
-        return self.zoom == 1.0 and self.rotation_deg % 360.0 == 0.0
+        return self.zoom == 1.0 and self.rotation_deg % 360.0 == 0.0 and self.origin == self.center
 
     def linear(self) -> np.ndarray:
         """(2, 2) linear part A of x_v - c = A (x - c): zoom times the rotation by −rotation_deg."""
@@ -83,20 +111,20 @@ class FrameWarp:
     def matrix(self) -> np.ndarray:
         """(2, 3) affine matrix frame px -> virtual px (kornia's ``warp_affine`` convention)."""
         A = self.linear()
-        c = np.asarray(self.center)
-        return np.hstack([A, (c - A @ c)[:, None]])
+        c, a = np.asarray(self.center), np.asarray(self.origin)
+        return np.hstack([A, (c - A @ a)[:, None]])
 
     def to_frame(self, uv_virtual) -> np.ndarray:
         """Virtual pixel(s) (..., 2) -> frame pixel(s), exact inverse of the warp."""
         uv = np.asarray(uv_virtual, dtype=np.float64)
-        c = np.asarray(self.center)
-        return c + (uv - c) @ np.linalg.inv(self.linear()).T
+        c, a = np.asarray(self.center), np.asarray(self.origin)
+        return a + (uv - c) @ np.linalg.inv(self.linear()).T
 
     def to_virtual(self, uv_frame) -> np.ndarray:
         """Frame pixel(s) (..., 2) -> virtual pixel(s)."""
         uv = np.asarray(uv_frame, dtype=np.float64)
-        c = np.asarray(self.center)
-        return c + (uv - c) @ self.linear().T
+        c, a = np.asarray(self.center), np.asarray(self.origin)
+        return c + (uv - a) @ self.linear().T
 
 
 def antialias_sigma(zoom: float) -> float:
@@ -145,9 +173,11 @@ def hint_warp(
     derotate: bool,
     landmark_height_m: float,
     center: tuple[float, float],
+    anchor: tuple[float, float] | None = None,
 ) -> FrameWarp:
     """The warp for one filter and one hint: zoom = (altitude − landmark height) / ref_altitude_m (1 when
-    the filter has no reference altitude), rotation = the hint's (0 when the filter is not derotated)."""
+    the filter has no reference altitude), rotation = the hint's (0 when the filter is not derotated),
+    centred on ``anchor`` (the landmark's predicted pixel, array indices; None: the principal point)."""
     zoom = 1.0
     if ref_altitude_m is not None:
         h = float(altitude_m) - float(landmark_height_m)
@@ -156,7 +186,7 @@ def hint_warp(
                 f"hint altitude {altitude_m} m is not above the landmark ({landmark_height_m} m): no virtual view"
             )
         zoom = h / float(ref_altitude_m)
-    return FrameWarp(zoom, float(rotation_deg) if derotate else 0.0, center)
+    return FrameWarp(zoom, float(rotation_deg) if derotate else 0.0, center, anchor)
 
 
 __all__ = ["ZOOM_RANGE", "FrameWarp", "antialias_sigma", "hint_warp", "warp_frames"]

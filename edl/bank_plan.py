@@ -21,8 +21,8 @@ cycles them in flight and hands off from one landmark to the next. This module t
    ~1.2 there, over 2 in the powered descent.) With the virtual
    camera no band is trained below ``min_reference_altitude_m``: the last band above it *serves* the rest
    of the descent (``BandPlan.serve_to_m``, the filters' ``band_m`` lower end) by zooming the frames out
-   (the frame fills the middle of the virtual view: no texture is invented; the maps' texels are too
-   smooth at the few-cm ground sampling of the last tens of metres to train a filter on). Every other band
+   (the frame fills the middle of the virtual view: no texture is invented; a map whose texels span many
+   camera pixels there is too smooth to train a filter on, ``min_reference_altitude_m``). Every other band
    serves ``serve_below`` (30 %) below itself the same way: the overlap in which the next band's landmarks
    are acquired while the old ones are still locked (hand-off without a gap).
 3. **Landmarks** per band (:func:`choose_landmarks`): candidates are the landing site itself and a grid of
@@ -124,9 +124,12 @@ class BankPlanConfig:
             False: the frames go in as they come; rotations are covered by sectors, scale by the band.
         min_reference_altitude_m: with ``virtual_camera``, no band is trained whose reference height
             would fall below this: the band above serves down to ``min_altitude_m`` by zooming out.
-            Measured on mars-edl: the 20-45 m band's best filters tuned to metric 7-13 (3 cm/px of
-            0.5 m-texel maps: little texture) and locked 9 % of its frames; the 45-89 m site filter
-            (metric 165) served down to 20 m locks 100 % of them (median 1.4 px = 4 cm).
+            What sets it is the finest map's texel in camera pixels at the reference height. Measured on
+            0.5 m-texel maps (four terrain levels): the 20-45 m band's best filters tuned to metric 7-13
+            (3 cm/px: ~20 px a texel, little texture) and locked 9-15 % of its frames, while the band
+            above served down to 20 m locked all of them, 0.6-0.8 px (2 cm) in 20-50 m. The mars-edl
+            scenarios map the site at 0.125 m/texel (five levels) and set 30 m: a 28-55 m band (ref 39 m,
+            ~3 px a texel) then locks every frame, 0.37 px median in 20-50 m (mars-edl-terminal).
         serve_below: with ``virtual_camera``, each band's filters also serve this fraction below the
             band (``serve_to_m = (1 - serve_below) h_lo``), where the frames zoom out into its virtual
             view, so the next band's landmarks are acquired while the old ones are still locked (measured
@@ -583,6 +586,13 @@ def _ground_hit(intr, pose: TrajectoryPoint, uv, levels) -> np.ndarray:
     return pose.r_CN_N + t * ray
 
 
+def band_pose_indices(traj: Sequence[TrajectoryPoint], band_m, margin: float) -> list[int]:
+    """Indices of the poses of ``traj`` whose altitude lies in ``band_m`` = (lo, hi) widened by the fraction
+    ``margin`` on each side, ``lo (1 - margin) <= h <= hi (1 + margin)`` (the scheduler's band test)."""
+    lo, hi = band_m
+    return [i for i, p in enumerate(traj) if lo * (1 - margin) <= p.altitude_m <= hi * (1 + margin)]
+
+
 def choose_landmarks(
     levels,
     intr: CameraIntrinsics,
@@ -600,8 +610,7 @@ def choose_landmarks(
     landmarks stay in view over the whole band this is the two best-scoring of them (the site first);
     where the camera sweeps (the powered-descent pitch-over) landmarks follow each other."""
     lo, hi = band_m
-    m = cfg.band_margin
-    idx = [i for i, p in enumerate(traj) if lo * (1 - m) <= p.altitude_m <= hi * (1 + m)]
+    idx = band_pose_indices(traj, band_m, cfg.band_margin)
     if not idx:  # a band thinner than one frame step: use the nearest pose
         c = math.sqrt(lo * hi)
         idx = [int(np.argmin([abs(math.log(p.altitude_m / c)) for p in traj]))]
@@ -809,17 +818,19 @@ def reference_height_m(band_m) -> float:
     return math.sqrt(float(band_m[0]) * float(band_m[1]))
 
 
-def virtual_frames(frames: np.ndarray, zooms, rotations, intr: CameraIntrinsics) -> np.ndarray:
-    """The device's virtual-camera warp (:func:`correlator.warp.warp_frames`) of each frame, (N, H, W)."""
+def virtual_frames(frames: np.ndarray, zooms, rotations, intr: CameraIntrinsics, anchors=None) -> np.ndarray:
+    """The device's virtual-camera warp (:func:`correlator.warp.warp_frames`) of each frame, (N, H, W);
+    ``anchors`` (N, 2): the frame pixel (array indices) each virtual view is centred on (None: the
+    principal point, :class:`correlator.warp.FrameWarp`)."""
     import torch
 
     from correlator.warp import FrameWarp, warp_frames
 
+    c = _center_idx(intr)
+    anchors = [None] * len(frames) if anchors is None else [tuple(map(float, a)) for a in anchors]
     out = [
-        warp_frames(
-            torch.from_numpy(np.ascontiguousarray(f)), FrameWarp(float(z), float(a), _center_idx(intr))
-        )[0].numpy()
-        for f, z, a in zip(frames, zooms, rotations, strict=True)
+        warp_frames(torch.from_numpy(np.ascontiguousarray(f)), FrameWarp(float(z), float(a), c, p))[0].numpy()
+        for f, z, a, p in zip(frames, zooms, rotations, anchors, strict=True)
     ]
     return np.stack(out).astype(np.float32)
 
@@ -910,7 +921,8 @@ def validation_frames(
     random one of them (as :func:`base_views`); without, a random altitude of the band and a random tilt up
     to ``tilt_deg``. With ``cfg.virtual_camera`` the frame is rendered at a random rotation of the full
     circle and, after the sensor, warped as the device would with an exact hint (derotated, scaled to the
-    band's reference height); ``truth`` is then in the virtual frame."""
+    band's reference height, centred on the landmark's true pixel as the device centres its virtual view
+    on the predicted one); ``truth`` is then in the virtual frame."""
     lo, hi = band_m
     s0, s1 = sector
     L = np.asarray(r_LN_N, dtype=np.float64)
@@ -940,13 +952,14 @@ def validation_frames(
     if cfg.virtual_camera:
         from correlator.warp import FrameWarp
 
-        frames = virtual_frames(frames, zooms, rots, intr)
         c = _center_idx(intr)
         pp = np.asarray(intr.principal_point)
+        anchors = pp + truth - 0.5  # the landmark's pixel, array indices
+        frames = virtual_frames(frames, zooms, rots, intr, anchors)
         truth = np.stack(
             [
-                FrameWarp(z, a, c).to_virtual(pp + d - 0.5) + 0.5 - pp
-                for z, a, d in zip(zooms, rots, truth, strict=True)
+                FrameWarp(z, a, c, tuple(q)).to_virtual(q) + 0.5 - pp
+                for z, a, q in zip(zooms, rots, anchors, strict=True)
             ]
         )
     return frames, truth
@@ -1025,9 +1038,7 @@ def plan_bank(
     h_min = max(cfg.min_altitude_m, min(p.altitude_m for p in span))
     if altitude_range_m is not None:
         h_min, h_max = max(h_min, altitude_range_m[0]), min(h_max, altitude_range_m[1])
-        span = [
-            p for p in span if h_min * (1 - cfg.band_margin) <= p.altitude_m <= h_max * (1 + cfg.band_margin)
-        ]
+        span = [span[i] for i in band_pose_indices(span, (h_min, h_max), cfg.band_margin)]
     plans = tuple(_adaptive_bands(levels, intr, span, h_max, h_min, cfg))
     for k, bp in enumerate(plans):
         if not bp.landmarks:
@@ -1103,9 +1114,8 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
                     # the last band serves the rest of the descent by zooming out (to ~0.3): its views and
                     # validation frames come from those poses too, so the filter learns the zoomed-out,
                     # near-nadir frames of the last tens of metres
-                    lo_s, hi_s = bp.served_m
-                    mg = cfg.band_margin
-                    poses = [p for p in plan.trajectory if lo_s * (1 - mg) <= p.altitude_m <= hi_s * (1 + mg)]
+                    served = band_pose_indices(plan.trajectory, bp.served_m, cfg.band_margin)
+                    poses = [plan.trajectory[i] for i in served]
                 base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg, poses)
                 renders += len(base)
                 t_render += time.perf_counter() - t0

@@ -42,6 +42,26 @@ def test_warp_inverts_the_views_rotation_and_scale(angle, scale):
     np.testing.assert_allclose(w.to_virtual([C128])[0], C128, atol=1e-12)  # the principal point is fixed
 
 
+def test_an_anchored_warp_centres_its_anchor_and_inverts_exactly():
+    anchor = (100.0, 30.0)
+    w = FrameWarp(1.3, 40.0, C128, anchor)
+    np.testing.assert_allclose(w.to_virtual([anchor])[0], C128, atol=1e-12)  # the anchor maps to the centre
+    uv = np.array([[3.0, 100.0], [63.5, 63.5], [120.0, 7.5]])
+    np.testing.assert_allclose(w.to_frame(w.to_virtual(uv)), uv, atol=1e-12)
+    M = w.matrix()  # the matrix kornia applies is the same map
+    np.testing.assert_allclose(uv @ M[:, :2].T + M[:, 2], w.to_virtual(uv), atol=1e-12)
+    # image level: a Gaussian blob at the anchor lands on the centre of the virtual frame
+    yy, xx = np.mgrid[0:128, 0:128].astype(np.float64)
+    blob = np.exp(-0.5 * ((xx - anchor[0]) ** 2 + (yy - anchor[1]) ** 2) / 3.0**2)
+    v = warp_frames(torch.from_numpy(blob.astype(np.float32)), w)[0].numpy().astype(np.float64)
+    v = np.where(v > 0.05 * v.max(), v, 0.0)  # the blob (outside the frame is the frame's small mean)
+    cx, cy = (v * xx).sum() / v.sum(), (v * yy).sum() / v.sum()
+    assert math.hypot(cx - C128[0], cy - C128[1]) < 0.05, (cx, cy)
+    assert FrameWarp(1.0, 0.0, C128, C128).is_identity and not FrameWarp(1.0, 0.0, C128, anchor).is_identity
+    with pytest.raises(CorrelatorError, match="anchor"):
+        FrameWarp(1.0, 0.0, C128, (float("nan"), 3.0))
+
+
 def test_warped_view_is_the_reference_again_and_outside_is_the_mean():
     ref = mars_scene(256, seed=3)
     c = (127.5, 127.5)
@@ -148,3 +168,26 @@ def test_a_virtual_filter_off_the_principal_point_is_refused():
     bank = synthesize_bank([(spec, ref[None])], tune=False, tradeoff=(1.0, 0.1, 0.0), slm=None)
     with pytest.raises(CorrelatorError, match="principal point"):
         MocDevice(bank)
+
+
+def test_the_virtual_camera_points_at_the_predicted_landmark():
+    """At zoom 1.3 the virtual view keeps only the frame's central 1/1.3, and a landmark r px off-centre
+    sits 1.3 r off-centre there, its patch cut by the virtual frame's edge: unanchored, the PSR falls from
+    ~200 (landmark near the centre) to 69 at 45 px off-centre (measured). Anchored on the hint's predicted
+    pixel (1.8 px off the truth here), the view is centred on the landmark as the training views are: PSR
+    >= 0.85 x the centred one at every offset (measured 212-248), fixes within 0.2 px either way."""
+    ref, bank = _bank(True)
+    psr = {False: [], True: []}
+    for shift in [(6.0, -4.0), (20.0, -15.0), (30.0, -25.0), (35.0, 30.0), (-40.0, 20.0)]:
+        rot, h = 70.0, 1300.0
+        frame = make_views(ref, [rot], [1000.0 / h], shift_px=[shift], center=C128).images[0].numpy()
+        truth = (64.0 + shift[0], 64.0 + shift[1])
+        for pointed in (False, True):
+            pred = {"lm": (truth[0] + 1.5, truth[1] - 1.0)} if pointed else None
+            dev = MocDevice(bank, config=DeviceConfig(frame_rate_hz=500.0))
+            hint = NavHint(t_ns=0, altitude_m=h, rotation_deg=rot, predicted_px=pred, sigma_px=5.0)
+            (f,) = dev.process(frame, hint).fixes
+            assert math.hypot(f.u - truth[0], f.v - truth[1]) < 0.2, (shift, pointed, f)
+            psr[pointed].append(f.psr)
+    assert min(psr[True]) >= 0.85 * psr[True][0], psr
+    assert psr[False][-1] < 0.5 * psr[False][0] and min(psr[True]) > 2.0 * psr[False][-1], psr

@@ -29,7 +29,7 @@ def terminal():
 
 @pytest.fixture(scope="module")
 def bank(terminal):
-    return scenario_bank(terminal)  # cached on disk by content hash (first build ~4 min, 19 filters)
+    return scenario_bank(terminal)  # cached on disk by content hash (first build ~4 min, 21 filters)
 
 
 def test_imu_only_lands_far_from_the_target(terminal):
@@ -46,10 +46,14 @@ def test_moc_aided_lands_within_10_m_and_meets_the_tracking_bars(terminal, bank,
     noise, the vehicle spinning under the parachute, the guided pitch-over), from the telemetry against
     the true pose (edl.report.tracking_summary): lock held in >= 99 % of the frames from first visibility
     down to the bank's lowest height, no gap after the first lock (every hand-off without a gap), LOCK fix
-    error median <= 0.5 px and p95 <= 2 px. Measured 2026-12-16 (19-filter bank planned on the guided
-    nominal, zoom bracket on): landing 1.82 m at 0.66 m/s, 873 fixes used; 375 covered frames, lock held
-    99.5 % (the only gap: 2 frames of M-of-N start at 2.5 km), LOCK fixes median 0.19 px, p95 0.97 px.
-    (Planned on the truth-controller nominal the lock was 82 %: a 4.5 s gap in the pitch-over.)"""
+    error median <= 0.5 px and p95 <= 2 px, over the descent and in every height band of the report
+    (edl.report.TRACKING_BANDS_M) with at least 10 LOCK fixes. Measured 2026-12-16 (22-filter bank on the
+    five-level terrain, virtual camera pointed at the landmark, zoom bracket on): landing 1.75 m at
+    0.65 m/s, 953 fixes used; 379 covered frames, lock held 99.5 % (the only gap: 2 frames of M-of-N start
+    at 2.5 km), LOCK fixes median 0.20 px, p95 0.86 px; per band medians 0.11-0.37 px (20-50 m: 0.37),
+    p95 0.37-1.53 px. (Planned on the truth-controller nominal the lock was 82 %: a 4.5 s gap in the
+    pitch-over; on the four-level terrain the 20-50 m median was 0.82 px; unpointed, a 7-frame hand-off
+    gap at 1.6 km.)"""
     from edl.report import tracking_summary
     from edl.telemetry import read_telemetry
 
@@ -64,6 +68,10 @@ def test_moc_aided_lands_within_10_m_and_meets_the_tracking_bars(terminal, bank,
     assert tr["locked"] >= 0.99
     assert tr["handoff_gap_frames"] == 0
     assert tr["median_px"] <= 0.5 and tr["p95_px"] <= 2.0
+    banded = [b for b in tr["bands"] if b["fixes"] >= 10]
+    assert len(banded) >= 6  # 2.5 km down to 20 m: 2000-4000 ... 20-50 m
+    for b in banded:
+        assert b["median_px"] <= 0.5 and b["p95_px"] <= 2.0, b
 
 
 @pytest.mark.slow
