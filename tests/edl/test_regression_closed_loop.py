@@ -168,12 +168,13 @@ def test_full_mars_edl_descent_imu_only_lands_far_from_the_target():
 @pytest.mark.full_descent
 def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
     """The issue's bar on the whole scenario: mars-edl from 11.5 km (parachute deploy at 10.3 km, heat shield
-    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 24-filter virtual-camera bank
-    planned on the guided nominal (8 km -> 20 m). Opt in (``-m full_descent``): ~6 min to plan the bank,
-    ~2.5 min to fly on 2 cores.
+    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 26-filter virtual-camera bank
+    planned on the guided nominal (8 km -> 20 m) over the five-level terrain. Opt in (``-m full_descent``):
+    ~6 min to plan the bank, ~2.5 min to fly on 2 cores.
 
-    Measured (seed 20260412, 2026-12-16, zoom bracket on): 0.91 m, touchdown 0.70 m/s; lock 99.8 %, LOCK
-    fixes median 0.19 px, p95 1.06 px. Seeds 1 and 2: 0.45 m and 1.02 m. (23-filter bank on the truth
+    Measured (seed 20260412, 2026-12-16, latest: ``moc-sim run mars-edl``, the same flight): 0.47 m,
+    touchdown 0.71 m/s; lock 99.8 %, LOCK fixes median 0.19 px, p95 1.24 px. Seeds 1 and 2: 0.47 m and
+    0.87 m. (24-filter bank on the four-level terrain: 0.91 / 0.45 / 1.02 m; 23-filter bank on the truth
     nominal: 1.06 / 1.51 / 1.07 m.) (The 46-filter sector bank of 2026-12-12: 0.59 m; with the present bank and the
     nav's old PSR calibration c = 10: 298 m, the nav converged off with an over-confident covariance -
     docs/bank_planning.md.)"""
