@@ -188,9 +188,9 @@ def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
 
 @pytest.mark.full_descent
 def test_full_mars_edl_descent_bus_off_200_ms_in_powered_descent_lands_within_20_m():
-    # bus-off at 110-110.2 s (powered descent, ~1.2 km). Measured 2026-12-16 with the 24-filter bank
-    # (guided nominal): 0.95 m, touchdown 0.69 m/s (23-filter bank, truth nominal: 1.13 m; the 2026-12-12
-    # bank: 0.95 m).
+    # bus-off at 110-110.2 s (powered descent, ~1.2 km). Measured 2026-12-16 (latest, 26-filter bank on the
+    # five-level terrain): 0.48 m, touchdown 0.71 m/s (24-filter bank: 0.95 m; 23-filter bank, truth
+    # nominal: 1.13 m; the 2026-12-12 bank: 0.95 m).
     sc = load_scenario("mars-edl")
     faults = {"link": {"faults": {"bus_off_windows": [[110_000_000_000, 200_000_000]]}}}
     s = run_scenario(sc, seed=SEED, overrides=faults, nav_sensors="imu+alt+moc", bank=scenario_bank(sc))
