@@ -950,18 +950,9 @@ def validation_frames(
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         frames = sensor.apply(torch.from_numpy(frames), generator=gen).numpy()
     if cfg.virtual_camera:
-        from correlator.warp import FrameWarp
-
-        c = _center_idx(intr)
-        pp = np.asarray(intr.principal_point)
-        anchors = pp + truth - 0.5  # the landmark's pixel, array indices
+        anchors = np.asarray(intr.principal_point) + truth - 0.5  # the landmark's pixel, array indices
         frames = virtual_frames(frames, zooms, rots, intr, anchors)
-        truth = np.stack(
-            [
-                FrameWarp(z, a, c, tuple(q)).to_virtual(q) + 0.5 - pp
-                for z, a, q in zip(zooms, rots, anchors, strict=True)
-            ]
-        )
+        truth = np.zeros_like(truth)  # the anchor maps onto the principal point: the landmark at ref_px
     return frames, truth
 
 

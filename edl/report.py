@@ -144,16 +144,14 @@ def tracking_summary(
     locked = np.isin(t_fr, t_fx[lock])
     correct = np.isin(t_fr, t_fx[lock & (err <= correct_px)])
     ci = np.flatnonzero(cov)
-    gaps, run = [], None
+    gaps: list[list[int]] = []  # [first, last] frame index of each run of covered frames without a lock
     for k in ci:
-        if not locked[k]:
-            run = [k, k] if run is None or k != run[1] + 1 else [run[0], k]
-            if gaps and gaps[-1][0] == run[0]:
-                gaps[-1] = run
-            else:
-                gaps.append(run)
+        if locked[k]:
+            continue
+        if gaps and gaps[-1][1] == k - 1:
+            gaps[-1][1] = k
         else:
-            run = None
+            gaps.append([k, k])
     first_lock = next((k for k in ci if locked[k]), None)
     gap_rows = [
         {
@@ -194,6 +192,7 @@ def tracking_summary(
     n = int(cov.sum())
     return {
         "covered_frames": n,
+        "correct_px": float(correct_px),
         "locked": float(locked[cov].mean()) if n else 0.0,
         "correct": float(correct[cov].mean()) if n else 0.0,
         "gaps": gap_rows,
@@ -213,7 +212,8 @@ def format_tracking(s: dict) -> str:
 
     lines = [
         f"Covered frames (first scheduled frame down to the bank's lowest height): {s['covered_frames']}",
-        f"Lock held: {s['locked']:.1%} (a LOCK fix within 3 px: {s['correct']:.1%}); hand-off / loss gaps: "
+        f"Lock held: {s['locked']:.1%} (a LOCK fix within {s['correct_px']:g} px: {s['correct']:.1%}); "
+        "hand-off / loss gaps: "
         f"{s['handoff_gap_frames']} frames",
         f"LOCK fix error: median {f(s['median_px'], '.2f')} px, p95 {f(s['p95_px'], '.2f')} px "
         f"(median {f(s['median_m'], '.3f')} m) over {s['fixes']} fixes",
