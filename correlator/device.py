@@ -25,7 +25,7 @@ from .correlate import match, prepare_filters
 from .errors import CorrelatorError
 from .schedule import FilterScheduler, NavHint, Schedule
 from .tracker import FrameResult, Tracker, TrackerConfig
-from .warp import ZOOM_RANGE, FrameWarp, hint_warp, warp_frames
+from .warp import ZOOM_RANGE, FrameWarp, PointedWarp, hint_warp, warp_frames
 
 
 @dataclass(frozen=True)
@@ -156,7 +156,8 @@ class MocDevice:
         # one correlation call per frame warp (correlator.warp): filters without a virtual camera share
         # the frame as it came; the padding of fill_budget runs on the raw frame. The virtual camera points
         # at the landmark's predicted pixel (the scheduler's: the hint's, else the track's), as the filter's
-        # training views point at it (FrameWarp.anchor)
+        # training views point at it (FrameWarp.anchor; with the hint's attitude a rotation of the camera,
+        # PointedWarp)
         pred = {**self.tracker.predict_px(hint.t_ns, hint), **(hint.predicted_px or {})}
         warps = [
             self._warp(i, hint, pred.get(self.bank.specs[i].landmark_id)) if j < len(idx) else None
@@ -164,7 +165,7 @@ class MocDevice:
         ]
         groups: dict = {}
         for j, w in enumerate(warps):
-            groups.setdefault(None if w is None else (w.zoom, w.rotation_deg, w.origin), []).append(j)
+            groups.setdefault(None if w is None else w.key, []).append(j)
         fields_ = {}
         spare = self.budget - len(run)
         for js in groups.values():
@@ -211,7 +212,7 @@ class MocDevice:
         delta = c.zoom_sigma_m / (w.zoom * ref)  # the warp's zoom is the height above the landmark / ref
         return delta if delta >= c.zoom_bracket_min else 0.0
 
-    def _bracketed(self, x, filters, w: FrameWarp, delta: float):
+    def _bracketed(self, x, filters, w: FrameWarp | PointedWarp, delta: float):
         """(warp, peaks) of the group at the zoom of best PSR near ``w.zoom`` (DeviceConfig.zoom_sigma_m)."""
         lo, hi = ZOOM_RANGE
         zs = [min(hi, max(lo, w.zoom * math.exp(t))) for t in (-delta, 0.0, delta)]
@@ -244,6 +245,8 @@ class MocDevice:
             landmark_height_m=s.r_LN_N[2],  # hint_warp: zoom = (z_camera - z_L) / ref_altitude_m
             center=self.principal_point,
             anchor=None if uv is None else (float(uv[0]) - 0.5, float(uv[1]) - 0.5),  # array indices
+            camera_R_NC=hint.camera_R_NC,  # pointed through the anchor (correlator.warp.PointedWarp)
+            focal_px=hint.focal_px,
         )
         return None if w.is_identity else w
 
@@ -259,7 +262,7 @@ class MocDevice:
         # ref_px + d is in pixel-corner coordinates (the camera's: centre of pixel j at j + 0.5); the warp
         # works on array indices (centre of pixel j at j)
         uv = w.to_frame(np.stack([ref[0] + dx, ref[1] + dy], axis=-1) - 0.5) + 0.5
-        return uv[:, 0] - ref[0], uv[:, 1] - ref[1], psr, 1.0 / w.zoom
+        return uv[:, 0] - ref[0], uv[:, 1] - ref[1], psr, w.px_scale()
 
 
 @dataclass(frozen=True)

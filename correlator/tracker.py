@@ -20,6 +20,12 @@ highest PSR (ties: the smaller gate distance); no such candidate is a *miss*.
 (``NavHint.predicted_px``, 1-σ ``NavHint.sigma_px``), otherwise from the track's own constant-velocity
 image-plane Kalman filter (state u, v, du/dt, dv/dt in px and px/s; white-noise acceleration of spectral
 density ``accel_psd`` px²/s³: Q = q [[dt³/3, dt²/2], [dt²/2, dt]] per axis; Bar-Shalom et al. 2001 §6.2).
+A confirmed track (LOCK or COAST: M-of-N hits agreed with the hint) whose own prediction is tighter
+than the hint's (trace of its position covariance below 2 ``sigma_px``²) gates with its own: a locked track knows where its landmark is to a pixel or two, while
+the hint's σ is navigation's whole position uncertainty (~20 px at 300 m with 3 m). Measured on the
+descent evaluation's tiny case with the pointed virtual camera: the weak second landmark (PSR 7-13) took
+a look-alike 70 px off inside the hint's 74 px gate twice while locked (p95 43 px); gated by the track,
+not.
 
 **Attitude-aided prediction.** When the hint carries the camera attitude (``NavHint.camera_R_NC`` and
 ``focal_px``), the camera's rotation between a track's last frame and this one is taken out of the image
@@ -465,6 +471,9 @@ class Tracker:
                 x_pred, P_pred = self._predict(tr, t, hint)
             if nav is not None:
                 z_pred, S_pred = np.asarray(nav, dtype=np.float64), np.eye(2) * hint.sigma_px**2
+                confirmed = active and tr.state in (TrackState.LOCK, TrackState.COAST)
+                if confirmed and np.trace(P_pred[:2, :2]) < np.trace(S_pred):  # the tighter prior gates
+                    z_pred, S_pred = x_pred[:2], P_pred[:2, :2]
             elif active:
                 z_pred, S_pred = x_pred[:2], P_pred[:2, :2]
             else:

@@ -31,6 +31,18 @@ the principal point sits ``z r`` px off it there, its patch cut by the virtual f
 mars-edl-terminal: a fresh band's filters at zoom 1.31 found nothing for 7 frames while their landmarks
 were 180 px off-centre, then locked at PSR 119 once ``1.27 r`` + the patch radius fitted). Anchored, the
 patch stays whole while the landmark's patch is inside the real frame.
+
+**Pointed** (:class:`PointedWarp`, when the hint carries the camera attitude): the anchored similarity
+moves the landmark to the centre but keeps the frame's *off-axis* view of it, while the training views
+are rendered with the camera pointed at the landmark. The two differ by the camera rotation that points
+the boresight at the landmark, a pure-rotation homography (exact for any terrain: same optical centre, no
+parallax): at θ off the boresight the off-axis view is magnified by ~1/cos²θ radially and 1/cosθ
+tangentially, with a keystone gradient — 4.5 % / 2.2 % at 12°, where a 3 % scale error alone moves a
+patch's peak by 0.6-0.9 px (``correlator.device.DeviceConfig.zoom_sigma_m``). The pointed warp is that
+rotation (boresight through the anchor pixel, rolled north-up as the training camera of
+``edl.bank_plan.look_at_pose``) followed by the zoom: ``x_v ~ K(f·zoom) R_CVᵀ K(f)⁻¹ x``. Measured on
+mars-edl seed 2's recorded descent below 200 m (replayed with the nav hints): 20-50 m LOCK median 0.53 →
+0.31 px, p95 1.51 → 0.68 px; the band's off-axis second landmark 0.95 → 0.42 px.
 """
 
 from __future__ import annotations
@@ -126,13 +138,149 @@ class FrameWarp:
         c, a = np.asarray(self.center), np.asarray(self.origin)
         return c + (uv - a) @ self.linear().T
 
+    @property
+    def key(self) -> tuple:
+        """Warps with equal keys resample a frame identically (the device correlates them together)."""
+        return ("similarity", self.zoom, self.rotation_deg, self.origin)
+
+    def px_scale(self, uv_virtual=None) -> float:
+        """Frame px per virtual px at a virtual pixel (a similarity: 1 / zoom everywhere)."""
+        return 1.0 / self.zoom
+
+
+def _camera_K(f: float, center) -> np.ndarray:
+    """Pixel (array indices) ~ K p_C for the camera of ``edl.camera`` (x right, y up, looking along −z)."""
+    cu, cv = center
+    return np.array([[f, 0.0, -cu], [0.0, -f, -cv], [0.0, 0.0, -1.0]])
+
+
+def north_up_pointing(camera_R_NC, ray_C) -> np.ndarray:
+    """R_CV (3, 3): the axes of a virtual camera at the real camera's centre, looking along the unit ray
+    ``ray_C`` (real-camera axes) and rolled north-up (north's image direction straight up at its principal
+    point), as columns in real-camera axes. The construction of the training camera
+    (``edl.bank_plan.look_at_pose`` with rotation 0): x from east (north when the ray is near east-west
+    horizontal), made orthogonal to the boresight, then rolled about the boresight by the angle of north."""
+    R_NC = np.asarray(camera_R_NC, dtype=np.float64)
+    d = R_NC @ np.asarray(ray_C, dtype=np.float64)
+    z = -d / np.linalg.norm(d)
+    x = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = x - (x @ z) * z
+    x /= np.linalg.norm(x)
+    R = np.column_stack([x, np.cross(z, x), z])
+    rho = -math.atan2(R[1, 0], R[1, 1])  # the scene rotation of R (edl.bank_plan.scene_rotation_deg), rad
+    c, s = math.cos(rho), math.sin(rho)
+    return R_NC.T @ R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class PointedWarp:
+    """The virtual camera pointed at the landmark (module docstring): frame pixel x -> virtual pixel
+    ``x_v ~ K(f · zoom) R_CVᵀ K(f)⁻¹ x`` (homogeneous; K about ``center``, array indices).
+
+    Attributes:
+        zoom: focal-length factor of the virtual camera (> 0): ``h / h_ref``, h the height above the landmark.
+        R_CV: (3, 3) rotation, the virtual camera's axes as columns in the real camera's axes
+            (:func:`north_up_pointing`).
+        focal_px: the real camera's focal length, px.
+        center: (cx, cy) the principal point, px (array indices), of both cameras.
+    """
+
+    zoom: float
+    R_CV: tuple
+    focal_px: float
+    center: tuple[float, float]
+
+    def __post_init__(self):
+        z = float(self.zoom)
+        if not (math.isfinite(z) and ZOOM_RANGE[0] <= z <= ZOOM_RANGE[1]):
+            raise CorrelatorError(
+                f"PointedWarp.zoom={self.zoom!r}: expected {ZOOM_RANGE[0]}..{ZOOM_RANGE[1]} (h / h_ref of the "
+                "filter); a hint altitude this far from the filter's reference altitude is outside its band"
+            )
+        R = np.asarray(self.R_CV, dtype=np.float64)
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)) or np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
+            raise CorrelatorError(f"PointedWarp.R_CV: expected a 3x3 rotation matrix, got {self.R_CV!r}")
+        if np.linalg.det(R) < 0:
+            raise CorrelatorError("PointedWarp.R_CV: a reflection (det < 0), not a rotation")
+        if not (math.isfinite(float(self.focal_px)) and float(self.focal_px) > 0):
+            raise CorrelatorError(
+                f"PointedWarp.focal_px={self.focal_px!r}: expected a positive focal length, px"
+            )
+        try:
+            cx, cy = (float(c) for c in self.center)
+        except (TypeError, ValueError) as exc:
+            raise CorrelatorError(f"PointedWarp.center={self.center!r}: expected (cx, cy) px") from exc
+        object.__setattr__(self, "zoom", z)
+        object.__setattr__(self, "R_CV", tuple(tuple(float(v) for v in row) for row in R))
+        object.__setattr__(self, "focal_px", float(self.focal_px))
+        object.__setattr__(self, "center", (cx, cy))
+
+    def homography(self) -> np.ndarray:
+        """(3, 3) frame px -> virtual px (homogeneous; kornia's ``warp_perspective`` convention)."""
+        R = np.asarray(self.R_CV)
+        return (
+            _camera_K(self.focal_px * self.zoom, self.center)
+            @ R.T
+            @ np.linalg.inv(_camera_K(self.focal_px, self.center))
+        )
+
+    @staticmethod
+    def _apply(H: np.ndarray, uv) -> np.ndarray:
+        uv = np.asarray(uv, dtype=np.float64)
+        p = uv @ H[:, :2].T + H[:, 2]
+        return p[..., :2] / p[..., 2:]
+
+    def to_virtual(self, uv_frame) -> np.ndarray:
+        """Frame pixel(s) (..., 2) -> virtual pixel(s)."""
+        return self._apply(self.homography(), uv_frame)
+
+    def to_frame(self, uv_virtual) -> np.ndarray:
+        """Virtual pixel(s) (..., 2) -> frame pixel(s), exact inverse of the warp."""
+        return self._apply(np.linalg.inv(self.homography()), uv_virtual)
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        """The frame pixel that maps onto ``center`` (the anchor the boresight was pointed through)."""
+        return tuple(float(v) for v in self.to_frame(np.asarray(self.center)))
+
+    @property
+    def is_identity(self) -> bool:
+        return self.zoom == 1.0 and np.array_equal(np.asarray(self.R_CV), np.eye(3))
+
+    @property
+    def key(self) -> tuple:
+        """Warps with equal keys resample a frame identically (the device correlates them together)."""
+        return ("pointed", self.zoom, self.R_CV, self.focal_px, self.center)
+
+    def px_scale(self, uv_virtual=None) -> float:
+        """Frame px per virtual px at a virtual pixel (default the centre): √|det J| of the inverse map."""
+        c = np.asarray(self.center if uv_virtual is None else uv_virtual, dtype=np.float64)
+        steps = 0.5 * np.eye(2)  # central differences of half a pixel along u and v
+        J = np.column_stack([(self.to_frame(c + d) - self.to_frame(c - d)) / 1.0 for d in steps])
+        return float(math.sqrt(abs(np.linalg.det(J))))
+
+
+def pointed_warp(zoom: float, camera_R_NC, focal_px: float, center, anchor) -> PointedWarp:
+    """The warp whose virtual camera looks through frame pixel ``anchor`` (array indices), north-up, with
+    focal length ``focal_px · zoom`` (:class:`PointedWarp`)."""
+    try:
+        ax, ay = (float(c) for c in anchor)
+    except (TypeError, ValueError) as exc:
+        raise CorrelatorError(f"pointed_warp: anchor={anchor!r}: expected (ax, ay) px") from exc
+    if not (math.isfinite(ax) and math.isfinite(ay)):
+        raise CorrelatorError(f"pointed_warp: anchor={anchor!r}: expected finite px")
+    K = _camera_K(float(focal_px), center)
+    ray = np.linalg.solve(K, np.array([ax, ay, 1.0]))
+    ray = -ray / ray[2]  # in front of the camera (z_C < 0)
+    return PointedWarp(zoom, north_up_pointing(camera_R_NC, ray / np.linalg.norm(ray)), focal_px, center)
+
 
 def antialias_sigma(zoom: float) -> float:
     """Gaussian σ (px, frame pixels) low-passing a frame before it is scaled by ``zoom`` (0 for zoom >= 1)."""
     return 0.0 if zoom >= 1.0 else 0.5 * math.sqrt(1.0 / zoom**2 - 1.0)
 
 
-def warp_frames(frames, warp: FrameWarp) -> torch.Tensor:
+def warp_frames(frames, warp: FrameWarp | PointedWarp) -> torch.Tensor:
     """The virtual frames (B, H, W) of real frames (B, H, W) or (H, W) (module docstring).
 
     The identity warp returns the input unchanged (the same tensor values).
@@ -144,8 +292,8 @@ def warp_frames(frames, warp: FrameWarp) -> torch.Tensor:
         raise CorrelatorError(
             f"frames: expected real float (B, H, W) or (H, W), got {tuple(x.shape)} {x.dtype}"
         )
-    if not isinstance(warp, FrameWarp):
-        raise CorrelatorError(f"warp: expected a FrameWarp, got {type(warp).__name__}")
+    if not isinstance(warp, FrameWarp | PointedWarp):
+        raise CorrelatorError(f"warp: expected a FrameWarp or a PointedWarp, got {type(warp).__name__}")
     if warp.is_identity:
         return x
     B, H, W = x.shape
@@ -154,11 +302,13 @@ def warp_frames(frames, warp: FrameWarp) -> torch.Tensor:
     if sig > 0.05:
         k = 2 * math.ceil(3.0 * sig) + 1
         src = kornia.filters.gaussian_blur2d(src, (k, k), (sig, sig), border_type="reflect")
-    M = torch.as_tensor(warp.matrix(), dtype=x.dtype, device=x.device)[None].expand(B, 2, 3)
-    out = kornia.geometry.transform.warp_affine(
-        src, M, (H, W), mode="bilinear", padding_mode="zeros", align_corners=True
-    )
-    cover = kornia.geometry.transform.warp_affine(
+    if isinstance(warp, PointedWarp):
+        fn, m = kornia.geometry.transform.warp_perspective, warp.homography()
+    else:
+        fn, m = kornia.geometry.transform.warp_affine, warp.matrix()
+    M = torch.as_tensor(m, dtype=x.dtype, device=x.device)[None].expand(B, *m.shape)
+    out = fn(src, M, (H, W), mode="bilinear", padding_mode="zeros", align_corners=True)
+    cover = fn(
         torch.ones_like(src[:1]), M[:1], (H, W), mode="bilinear", padding_mode="zeros", align_corners=True
     )
     mean = x.mean(dim=(-2, -1)).view(B, 1, 1, 1)
@@ -174,10 +324,16 @@ def hint_warp(
     landmark_height_m: float,
     center: tuple[float, float],
     anchor: tuple[float, float] | None = None,
-) -> FrameWarp:
+    camera_R_NC=None,
+    focal_px: float | None = None,
+) -> FrameWarp | PointedWarp:
     """The warp for one filter and one hint: zoom = (altitude − landmark height) / ref_altitude_m (1 when
     the filter has no reference altitude), rotation = the hint's (0 when the filter is not derotated),
-    centred on ``anchor`` (the landmark's predicted pixel, array indices; None: the principal point)."""
+    centred on ``anchor`` (the landmark's predicted pixel, array indices; None: the principal point).
+
+    With the hint's camera attitude (``camera_R_NC``, ``focal_px``), a derotated filter and an anchor, the
+    virtual camera is *pointed* through the anchor (:class:`PointedWarp`, rolled north-up from the attitude;
+    ``rotation_deg`` is then not used); otherwise the similarity :class:`FrameWarp`."""
     zoom = 1.0
     if ref_altitude_m is not None:
         h = float(altitude_m) - float(landmark_height_m)
@@ -186,7 +342,20 @@ def hint_warp(
                 f"hint altitude {altitude_m} m is not above the landmark ({landmark_height_m} m): no virtual view"
             )
         zoom = h / float(ref_altitude_m)
+    if derotate and anchor is not None and camera_R_NC is not None:
+        if focal_px is None:
+            raise CorrelatorError("hint_warp: camera_R_NC needs focal_px (the camera's focal length, px)")
+        return pointed_warp(zoom, camera_R_NC, focal_px, center, anchor)
     return FrameWarp(zoom, float(rotation_deg) if derotate else 0.0, center, anchor)
 
 
-__all__ = ["ZOOM_RANGE", "FrameWarp", "antialias_sigma", "hint_warp", "warp_frames"]
+__all__ = [
+    "ZOOM_RANGE",
+    "FrameWarp",
+    "PointedWarp",
+    "antialias_sigma",
+    "hint_warp",
+    "north_up_pointing",
+    "pointed_warp",
+    "warp_frames",
+]

@@ -818,20 +818,27 @@ def reference_height_m(band_m) -> float:
     return math.sqrt(float(band_m[0]) * float(band_m[1]))
 
 
-def virtual_frames(frames: np.ndarray, zooms, rotations, intr: CameraIntrinsics, anchors=None) -> np.ndarray:
+def virtual_frames(
+    frames: np.ndarray, zooms, rotations, intr: CameraIntrinsics, anchors=None, attitudes=None
+) -> np.ndarray:
     """The device's virtual-camera warp (:func:`correlator.warp.warp_frames`) of each frame, (N, H, W);
     ``anchors`` (N, 2): the frame pixel (array indices) each virtual view is centred on (None: the
-    principal point, :class:`correlator.warp.FrameWarp`)."""
+    principal point, :class:`correlator.warp.FrameWarp`); with ``attitudes`` (N, 3, 3) the frames' R_NC
+    as well, the virtual camera is pointed through the anchor (:class:`correlator.warp.PointedWarp`, the
+    device's warp when the hint carries the attitude; ``rotations`` is then not used)."""
     import torch
 
-    from correlator.warp import FrameWarp, warp_frames
+    from correlator.warp import FrameWarp, pointed_warp, warp_frames
 
     c = _center_idx(intr)
     anchors = [None] * len(frames) if anchors is None else [tuple(map(float, a)) for a in anchors]
-    out = [
-        warp_frames(torch.from_numpy(np.ascontiguousarray(f)), FrameWarp(float(z), float(a), c, p))[0].numpy()
-        for f, z, a, p in zip(frames, zooms, rotations, anchors, strict=True)
-    ]
+    if attitudes is not None and any(a is None for a in anchors):
+        raise ScenarioError("virtual_frames: attitudes need an anchor per frame (the pixel to point at)")
+    attitudes = [None] * len(frames) if attitudes is None else list(attitudes)
+    out = []
+    for f, z, a, p, R in zip(frames, zooms, rotations, anchors, attitudes, strict=True):
+        w = FrameWarp(float(z), float(a), c, p) if R is None else pointed_warp(float(z), R, intr.f_px, c, p)
+        out.append(warp_frames(torch.from_numpy(np.ascontiguousarray(f)), w)[0].numpy())
     return np.stack(out).astype(np.float32)
 
 
@@ -921,12 +928,13 @@ def validation_frames(
     random one of them (as :func:`base_views`); without, a random altitude of the band and a random tilt up
     to ``tilt_deg``. With ``cfg.virtual_camera`` the frame is rendered at a random rotation of the full
     circle and, after the sensor, warped as the device would with an exact hint (derotated, scaled to the
-    band's reference height, centred on the landmark's true pixel as the device centres its virtual view
-    on the predicted one); ``truth`` is then in the virtual frame."""
+    band's reference height, pointed at the landmark's true pixel as the device points its virtual
+    camera at the predicted one, :class:`correlator.warp.PointedWarp`); ``truth`` is then in the virtual
+    frame."""
     lo, hi = band_m
     s0, s1 = sector
     L = np.asarray(r_LN_N, dtype=np.float64)
-    out, truth, zooms, rots = [], [], [], []
+    out, truth, zooms, rots, atts = [], [], [], [], []
     for _ in range(cfg.n_val):
         if poses:
             h, t, az = sight_geometry(L, poses[int(rng.integers(len(poses)))])
@@ -942,6 +950,7 @@ def validation_frames(
         truth.append(project(L[None], intr, r, R)[0] - np.asarray(intr.principal_point))
         zooms.append(h / reference_height_m(band_m))
         rots.append(scene_rotation_deg(R))
+        atts.append(R)
     frames = np.stack(out).astype(np.float32)
     truth = np.stack(truth)
     if sensor is not None:  # the camera's noise model, as the flight frames will have it
@@ -951,7 +960,7 @@ def validation_frames(
         frames = sensor.apply(torch.from_numpy(frames), generator=gen).numpy()
     if cfg.virtual_camera:
         anchors = np.asarray(intr.principal_point) + truth - 0.5  # the landmark's pixel, array indices
-        frames = virtual_frames(frames, zooms, rots, intr, anchors)
+        frames = virtual_frames(frames, zooms, rots, intr, anchors, atts)
         truth = np.zeros_like(truth)  # the anchor maps onto the principal point: the landmark at ref_px
     return frames, truth
 

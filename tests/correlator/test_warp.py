@@ -26,7 +26,15 @@ from correlator.schedule import NavHint
 from correlator.synthetic import mars_scene
 from correlator.tracker import psr_to_sigma_px
 from correlator.views import make_views, training_views, view_homographies
-from correlator.warp import FrameWarp, antialias_sigma, hint_warp, warp_frames
+from correlator.warp import (
+    FrameWarp,
+    PointedWarp,
+    antialias_sigma,
+    hint_warp,
+    north_up_pointing,
+    pointed_warp,
+    warp_frames,
+)
 
 C128 = (63.5, 63.5)  # array-index centre of a 128 px frame (the principal point)
 
@@ -191,3 +199,95 @@ def test_the_virtual_camera_points_at_the_predicted_landmark():
             psr[pointed].append(f.psr)
     assert min(psr[True]) >= 0.85 * psr[True][0], psr
     assert psr[False][-1] < 0.5 * psr[False][0] and min(psr[True]) > 2.0 * psr[False][-1], psr
+
+
+def _rot(axis: str, deg: float) -> np.ndarray:
+    c, s_ = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    if axis == "x":
+        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]])
+    if axis == "y":
+        return np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]])
+    return np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _scene_rotation(R_NC) -> float:
+    """North's image angle of a camera (edl.bank_plan.scene_rotation_deg, restated: correlator tests do not
+    import edl)."""
+    R = np.asarray(R_NC)
+    return -math.degrees(math.atan2(R[1, 0], R[1, 1]))
+
+
+F128 = 150.0  # a 128 px frame's focal length for the pointing tests, px (46 deg field of view)
+
+
+def test_a_pointed_warp_centres_its_anchor_and_a_centred_one_is_the_similarity():
+    R_NC = _rot("z", 35.0) @ _rot("x", 12.0) @ _rot("y", -5.0)
+    anchor = (100.0, 30.0)
+    w = pointed_warp(1.3, R_NC, F128, C128, anchor)
+    np.testing.assert_allclose(w.to_virtual([anchor])[0], C128, atol=1e-9)  # the boresight through the anchor
+    np.testing.assert_allclose(w.origin, anchor, atol=1e-9)
+    uv = np.array([[3.0, 100.0], [63.5, 63.5], [120.0, 7.5]])
+    np.testing.assert_allclose(w.to_frame(w.to_virtual(uv)), uv, atol=1e-9)
+    R_V = np.asarray(R_NC) @ np.asarray(w.R_CV)  # the virtual camera is north-up (its scene rotation is 0)
+    assert abs(_scene_rotation(R_V)) < 1e-9
+    # pointed through the principal point it is the roll about the boresight + zoom: the similarity that
+    # derotates by the scene rotation (an independent construction, correlator.warp.FrameWarp)
+    wc = pointed_warp(1.3, R_NC, F128, C128, C128)
+    M = np.vstack([FrameWarp(1.3, _scene_rotation(R_NC), C128).matrix(), [0, 0, 1.0]])
+    Hn = wc.homography() / wc.homography()[2, 2]
+    np.testing.assert_allclose(Hn, M, atol=1e-9)
+    assert pointed_warp(1.0, np.eye(3), F128, C128, C128).is_identity
+    # the fix's pixel scale: 1 / zoom on the boresight, larger off-axis (the frame is magnified there)
+    assert wc.px_scale() == pytest.approx(1.0 / 1.3, rel=1e-6) and w.px_scale() > 1.0 / 1.3
+    with pytest.raises(CorrelatorError, match="rotation"):
+        PointedWarp(1.0, ((1.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 1.0)), F128, C128)
+    with pytest.raises(CorrelatorError, match="focal"):
+        PointedWarp(1.0, np.eye(3), -1.0, C128)
+    with pytest.raises(CorrelatorError, match="anchor"):
+        pointed_warp(1.0, np.eye(3), F128, C128, (float("nan"), 1.0))
+    with pytest.raises(CorrelatorError, match="focal_px"):
+        hint_warp(1300.0, 0.0, ref_altitude_m=1000.0, derotate=True, landmark_height_m=0.0, center=C128,
+                  anchor=anchor, camera_R_NC=R_NC)  # fmt: skip
+
+
+def test_the_pointed_virtual_camera_undoes_an_off_axis_view():
+    """The training view is the camera pointed at the landmark; a flight frame sees it theta off-axis,
+    where the image is that view through the rotation homography K R K^-1 (exact: same optical centre),
+    magnified ~1/cos^2 theta radially. The anchored similarity (no attitude in the hint) leaves that
+    distortion: measured 0.31 px at 10-16 deg, 1.24 px and PSR 74 (0.31x on-axis) at 20 deg; pointed (the
+    hint's attitude): <= 0.09 px at 0-20 deg (bound 0.2), PSR >= 180 (0.75x on-axis at 20 deg, where the
+    patch reaches the frame's edge; bound 0.7x)."""
+    import kornia
+
+    ref, bank = _bank(True)
+    h = 1300.0  # zoom 1.3 to the filter's 1000 m
+    psr = {False: [], True: []}
+    errs = {False: [], True: []}
+    for theta, az in ((0.0, 0.0), (10.0, 40.0), (16.0, 200.0), (20.0, 300.0)):
+        # the real camera: the virtual (nadir, north-up: R_NV = I) rotated by theta about a horizontal axis
+        # at azimuth az, then spun 70 deg about its own boresight
+        R_NC = _rot("z", az) @ _rot("x", theta) @ _rot("z", -az) @ _rot("z", 70.0)
+        ray = np.asarray(R_NC).T @ np.array([0.0, 0.0, -1.0])  # the landmark's direction, real camera axes
+        np.testing.assert_allclose(north_up_pointing(R_NC, ray), np.asarray(R_NC).T, atol=1e-9)
+        # the frame: the training (virtual) view at the filter's scale re-projected through the real
+        # camera, focal F128 = the virtual's / 1.3
+        src = torch.from_numpy(ref)[None, None]
+        w13 = PointedWarp(1.3, np.asarray(R_NC).T, F128, C128)
+        Hinv = torch.as_tensor(np.linalg.inv(w13.homography()), dtype=src.dtype)[None]
+        frame = kornia.geometry.transform.warp_perspective(
+            src, Hinv, (128, 128), mode="bilinear", padding_mode="reflection", align_corners=True
+        )[0, 0].numpy()
+        a = w13.to_frame(np.asarray(C128))  # the landmark's frame pixel, array indices
+        truth = (a[0] + 0.5, a[1] + 0.5)
+        for pointed in (False, True):
+            att = {"camera_R_NC": R_NC, "focal_px": F128} if pointed else {}
+            hint = NavHint(
+                t_ns=0, altitude_m=h, rotation_deg=_scene_rotation(R_NC), sigma_px=5.0,
+                predicted_px={"lm": (truth[0] + 1.5, truth[1] - 1.0)}, **att,
+            )  # fmt: skip
+            (f,) = MocDevice(bank, config=DeviceConfig(frame_rate_hz=500.0)).process(frame, hint).fixes
+            errs[pointed].append(math.hypot(f.u - truth[0], f.v - truth[1]))
+            psr[pointed].append(f.psr)
+    assert max(errs[True]) < 0.2, errs
+    assert min(psr[True]) >= 0.7 * psr[True][0], psr
+    assert errs[False][-1] > 2.0 * max(errs[True]) and psr[False][-1] < 0.7 * psr[True][-1], (errs, psr)

@@ -73,6 +73,52 @@ def test_sight_geometry_reproduces_the_pose_position():
     assert 20.0 < nadir < 30.0  # 2.9 km off at 7.8 km up
 
 
+def test_the_pointed_virtual_camera_is_the_training_camera_at_the_flight_position():
+    # The device's pointed warp (correlator.warp.PointedWarp) must turn a flight frame into exactly the
+    # view the bank's training camera (look_at_pose from the same position, north-up, scaled by h / h_ref)
+    # would take: a pure rotation about the optical centre, so exact for points at any depth (relief
+    # +-30 m here). Independent constructions (the warp's K R K^-1 against a projection through
+    # look_at_pose's camera): agree to 1e-6 px. The landmark 6-13 deg off-axis, the shift-only similarity it
+    # replaces misses by up to 5.5 px over the points (measured; bound > 2 px).
+    from correlator.warp import FrameWarp, pointed_warp
+
+    intr = CameraIntrinsics(512, 512, 30.0)
+    c = (255.5, 255.5)
+    rng = np.random.default_rng(7)
+    L = np.array([40.0, -25.0, 10.0])
+    worst_sim = 0.0
+    for r, yaw, aim in [
+        ((300.0, 200.0, 1500.0), 30.0, (290.0, -175.0)),
+        ((-150.0, 60.0, 900.0), -100.0, (-80.0, 65.0)),
+        ((80.0, -300.0, 1200.0), 170.0, (240.0, 155.0)),
+    ]:
+        r = np.asarray(r)
+        # a flight attitude: the camera at r looking at the ground point L + aim, spun by yaw; L off-axis
+        A = np.array([L[0] + aim[0], L[1] + aim[1], 0.0])
+        g = bp.sight_geometry(A, type("P", (), {"r_CN_N": r}))
+        r_a, R_NC = bp.look_at_pose(A, g[0], yaw, g[1], g[2])
+        np.testing.assert_allclose(r_a, r, atol=1e-6)
+        uv_L = bp.project(L[None], intr, r, R_NC)[0]
+        off = math.degrees(math.acos(-(R_NC.T @ (L - r))[2] / np.linalg.norm(L - r)))
+        assert np.all((uv_L > 0) & (uv_L < 512)) and 5.0 < off < 20.0, (uv_L, off)
+        h, nadir, az = bp.sight_geometry(L, type("P", (), {"r_CN_N": r}))
+        r_t, R_t = bp.look_at_pose(L, h, 0.0, nadir, az)
+        np.testing.assert_allclose(r_t, r, atol=1e-6)
+        zoom = h / 1000.0
+        w = pointed_warp(zoom, R_NC, intr.f_px, c, uv_L - 0.5)
+        P = L + np.column_stack(
+            [rng.uniform(-60, 60, 50), rng.uniform(-60, 60, 50), rng.uniform(-30, 30, 50)]
+        )
+        got = w.to_virtual(bp.project(P, intr, r, R_NC) - 0.5)
+        want = np.asarray(c) + zoom * (bp.project(P, intr, r_t, R_t) - 0.5 - np.asarray(c))
+        np.testing.assert_allclose(got, want, atol=1e-6)
+        sim = FrameWarp(zoom, bp.scene_rotation_deg(R_NC), c, tuple(uv_L - 0.5))
+        worst_sim = max(
+            worst_sim, float(np.abs(sim.to_virtual(bp.project(P, intr, r, R_NC) - 0.5) - want).max())
+        )
+    assert worst_sim > 2.0, worst_sim
+
+
 def test_bands_narrow_only_where_two_landmarks_do_not_stay_in_view(monkeypatch):
     # A stand-in for choose_landmarks: two landmarks stay in view over a band of ratio <= 1.5 above 4 km
     # (the parachute's swing), over any band up to the asked ratio below. The planner must take ratio 2
