@@ -871,7 +871,8 @@ def base_views(
     imgs = []
     for h, t, az in geo:
         r, R = look_at_pose(r_LN_N, h, 0.0, t, az)
-        imgs.append(renderer.render(r, R).gray)
+        lv = patch_level(renderer, r_LN_N, h / math.cos(math.radians(t)), t, cfg)
+        imgs.append(renderer.render(r, R, level=lv).gray)
     imgs = np.stack(imgs)
     heights = np.array([g[0] for g in geo])
     if cfg.virtual_camera:
@@ -879,6 +880,34 @@ def base_views(
             imgs, heights / reference_height_m(band_m), np.zeros(len(imgs)), renderer_intr(renderer)
         )
     return imgs, heights
+
+
+def patch_level(renderer, r_LN_N, slant_m: float, tilt_deg: float, cfg: BankPlanConfig) -> int | None:
+    """The finest terrain level that holds the landmark's whole patch seen from ``slant_m`` at ``tilt_deg``
+    off nadir (ground radius ``patch_radius_px · slant / (f cos tilt)``, widened by the renderer's level
+    coverage margin): the level a training or validation view of the landmark is rendered at. None for a
+    renderer without levels (its own choice).
+
+    The renderer alone would pick the level for the pointed view's whole footprint, and a view pointed at
+    a landmark away from the site, near a level's edge, then got a coarser level than the map holds for the
+    landmark (the flight camera, pointed elsewhere, shows the finer one there). Measured on the descent
+    evaluation's tiny case (a 254 m finest level): the second landmark, 57 m south of the site, was trained
+    from the 4x coarser level; flight PSR 7-13 against the site's ~190, fixes 2-5 px off, and blind it
+    locked a look-alike (p95 362 px). At the patch's level: PSR ~124, median 0.16 px; blind p95 0.20 px.
+    The filter learns the landmark from the best map of it, as the ground segment would (the flight
+    renderer's level of detail is the simulator's, not the terrain's)."""
+    levels = getattr(getattr(renderer, "scene", None), "levels", None)
+    if not levels:
+        return None
+    intr = renderer_intr(renderer)
+    rad = cfg.patch_radius_px * slant_m / (intr.f_px * max(math.cos(math.radians(tilt_deg)), 0.2))
+    rad *= getattr(renderer, "coverage", 1.25)
+    x, y = float(r_LN_N[0]), float(r_LN_N[1])
+    for lv in reversed(levels):
+        x0, x1, y0, y1 = lv.bounds_m
+        if x0 <= x - rad and x + rad <= x1 and y0 <= y - rad and y + rad <= y1:
+            return lv.index
+    return 0
 
 
 def renderer_intr(renderer) -> CameraIntrinsics:
@@ -946,7 +975,9 @@ def validation_frames(
         r, R = look_at_pose(L, h, a, t, az)
         off = rng.uniform(-cfg.max_offset_px, cfg.max_offset_px, 2) * h / intr.f_px
         r = r + R[:, 0] * off[0] + R[:, 1] * off[1]  # translate the camera in its own image plane
-        out.append(renderer.render(r, R).gray)
+        out.append(
+            renderer.render(r, R, level=patch_level(renderer, L, h / math.cos(math.radians(t)), t, cfg)).gray
+        )
         truth.append(project(L[None], intr, r, R)[0] - np.asarray(intr.principal_point))
         zooms.append(h / reference_height_m(band_m))
         rots.append(scene_rotation_deg(R))

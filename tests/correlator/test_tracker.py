@@ -133,6 +133,31 @@ def test_nav_hint_gates_the_first_detection():
     assert states(res)[1] == A and len(res[1].fixes) == 1
 
 
+def test_a_locked_track_gates_with_its_own_prediction_when_tighter_than_the_hint():
+    # Navigation predicts the landmark with sigma 20 px (its whole position uncertainty: 3 m at 300 m):
+    # the hint's gate is sqrt(13.8) * 20 = 74 px. A locked track knows the landmark to ~1 px, so a PSR-50
+    # look-alike 50 px off must not replace a PSR-12 true peak, and alone it is a miss (COAST), not a fix
+    # 50 px off (measured in the descent evaluation's tiny case before this rule: two such LOCK fixes 70 px
+    # off in 31). While acquiring (not yet confirmed) the hint still gates.
+    specs, sch = one_landmark()
+    tr = Tracker(specs, FRAME, TrackerConfig())
+    true, decoy = (300.0, 200.0), (350.0, 200.0)
+    frames = [[(*true, 20.0)]] * 6 + [[(*decoy, 50.0), (*true, 12.0)], [(*decoy, 50.0)]]
+    res = []
+    for i, cands in enumerate(frames):
+        hint = NavHint(i * PERIOD_NS, 2000.0, 0.0, {"a": true}, sigma_px=20.0)
+        res.append(tr.update(hint, tr.schedule(sch, hint), peaks_of(*cands)))
+    assert states(res)[5] == L
+    (fix,) = res[6].fixes
+    assert (fix.u, fix.v, fix.psr) == (*true, 12.0)
+    assert states(res)[7] == C_ and res[7].fixes == ()
+    # a fresh (acquiring) track: the decoy lies inside the hint's 74 px gate and is taken (PSR 50 > 12)
+    tr2 = Tracker(specs, FRAME, TrackerConfig())
+    hint = NavHint(0, 2000.0, 0.0, {"a": true}, sigma_px=20.0)
+    (f2,) = tr2.update(hint, tr2.schedule(sch, hint), peaks_of((*decoy, 50.0), (*true, 12.0))).fixes
+    assert (f2.u, f2.v) == decoy
+
+
 def test_fix_record_and_psr_covariance():
     res, _ = run([HIT, HIT, (301.0, 199.0, 40.0)])
     f = res[2].fixes[0]

@@ -8,11 +8,14 @@ pose. Bounds:
   of a blind start cannot be locked; every later frame must be (the site stays near the image centre:
   the profile's horizontal offset shrinks with the altitude, 2.6 deg off nadir). Lower bound (n - 2) / n.
 - fix error: the issue's bars, median <= 0.5 px and p95 <= 2 px, asserted as the bars themselves.
-  Measured (2026-12-16, virtual-camera device: the MOC derotates and zooms each frame with the hint):
-  with navigation's pixel predictions at 3 m 1-σ, lock 90 % of 20 frames (= (n - 2) / n, the M-of-N
-  start), median 0.10 px, p95 0.28 px: MET. Blind (no position in the hint: attitude and altitude only),
-  lock 90 %, median 0.13 px but p95 362 px - the second landmark's filter locks a look-alike when nothing
-  gates it; kept as a strict xfail so the bar stays as written and turns red when met.
+  Measured (2026-12-16, the virtual camera pointed at the landmark by the attitude, training views
+  rendered at the finest terrain level holding the patch): with navigation's pixel predictions at 3 m 1-σ, lock 90 % of
+  20 frames (= (n - 2) / n, the M-of-N start), median 0.14 px, p95 0.35 px; blind (no position in the
+  hint: attitude and altitude only) lock 90 %, median 0.12 px, p95 0.20 px: both MET. Before, blind was a
+  strict xfail (p95 362 px: the second landmark's filter locked a look-alike): its training views,
+  pointed at a landmark 57 m south of the site, had been rendered from a 4x coarser terrain level than
+  the flight frames show there (now the finest level holding its patch, edl.bank_plan.patch_level), its
+  flight PSR 7-13.
 - the schedule tests the in-band filters only: 2 filters (site + one landmark, one sector).
 """
 
@@ -57,19 +60,7 @@ def test_plan_has_two_trackable_landmarks_in_the_band(descent):
     assert len(bank) == 2  # no spin: one sector
 
 
-@pytest.mark.parametrize(
-    "hint",
-    [
-        pytest.param(
-            "blind",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="measured: p95 362 px blind (an ungated look-alike lock; see docstring)",
-            ),
-        ),
-        "nav_aided",
-    ],
-)
+@pytest.mark.parametrize("hint", ["blind", "nav_aided"])
 def test_lock_and_fix_error_meet_the_bars(hint, request):
     s = request.getfixturevalue("descent")[4] if hint == "blind" else request.getfixturevalue("nav_aided")[1]
     print(f"{hint}: lock {s['lock_fraction']:.3f} of {s['frames']} frames, median {s['err_med_px']:.3f} px, "

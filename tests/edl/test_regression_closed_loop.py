@@ -47,13 +47,14 @@ def test_moc_aided_lands_within_10_m_and_meets_the_tracking_bars(terminal, bank,
     the true pose (edl.report.tracking_summary): lock held in >= 99 % of the frames from first visibility
     down to the bank's lowest height, no gap after the first lock (every hand-off without a gap), LOCK fix
     error median <= 0.5 px and p95 <= 2 px, over the descent and in every height band of the report
-    (edl.report.TRACKING_BANDS_M) with at least 10 LOCK fixes. Measured 2026-12-16 (22-filter bank on the
-    five-level terrain, virtual camera pointed at the landmark, zoom bracket on): landing 1.75 m at
-    0.65 m/s, 953 fixes used; 379 covered frames, lock held 99.5 % (the only gap: 2 frames of M-of-N start
-    at 2.5 km), LOCK fixes median 0.20 px, p95 0.86 px; per band medians 0.11-0.37 px (20-50 m: 0.37),
-    p95 0.37-1.53 px. (Planned on the truth-controller nominal the lock was 82 %: a 4.5 s gap in the
-    pitch-over; on the four-level terrain the 20-50 m median was 0.82 px; unpointed, a 7-frame hand-off
-    gap at 1.6 km.)"""
+    (edl.report.TRACKING_BANDS_M) with at least 10 LOCK fixes. Measured 2026-12-16 (21-filter bank on the
+    five-level terrain, virtual camera pointed at the landmark by a rotation with the hint's attitude,
+    views at the patch's terrain level, zoom bracket on): landing 1.54 m at 0.70 m/s, 906 fixes used; 381
+    covered frames, lock held 99.5 % (the only gap: 2 frames of M-of-N start at 2.5 km), LOCK fixes median
+    0.14 px, p95 0.92 px; per band medians 0.08-0.32 px (20-50 m: 0.32), p95 0.16-1.23 px. (Planned on
+    the truth-controller nominal the lock was 82 %: a 4.5 s gap in the pitch-over; on the four-level
+    terrain the 20-50 m median was 0.82 px; unpointed, a 7-frame hand-off gap at 1.6 km; pointed by a
+    shift only, 0.20 / 0.86 px with 20-50 m at 0.37 px.)"""
     from edl.report import tracking_summary
     from edl.telemetry import read_telemetry
 
