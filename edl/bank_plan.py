@@ -19,7 +19,11 @@ cycles them in flight and hands off from one landmark to the next. This module t
    filters per unit of log-altitude (n / ln ratio); a sliver left above ``min_altitude_m`` joins the last
    band. (Under the parachute the camera swings and drifts: two landmarks stay in view over a ratio of
    ~1.2 there, over 2 in the powered descent.) With the virtual
-   camera no band is trained below ``min_reference_altitude_m``: the last band above it *serves* the rest
+   camera no band is trained below ``min_reference_altitude_m``, and a band whose lower edge would leave an
+   untrainable rest (below ``top = min_reference_altitude_m² / h_min``) stops at ``top`` instead, so that
+   ``[h_min, top]`` (reference height ``min_reference_altitude_m``) is trained and closes the descent
+   (mars-edl: 45-97 m and 20-45 m, where 34-97 m would have left the 20 m hover to 57 m filters zoomed
+   out to 0.35: a 10-frame gap, measured). Where no such split exists the last band above it *serves* the rest
    of the descent (``BandPlan.serve_to_m``, the filters' ``band_m`` lower end) by zooming the frames out
    (the frame fills the middle of the virtual view: no texture is invented; a map whose texels span many
    camera pixels there is too smooth to train a filter on, ``min_reference_altitude_m``). Every other band
@@ -97,7 +101,10 @@ class BankPlanConfig:
     """The scenario's ``[bank]`` table (every key optional), validated once.
 
     Attributes:
-        band_ratio: h_hi / h_lo of each altitude band (> 1).
+        band_ratio: widest h_hi / h_lo of an altitude band (> 1); default 2^1.5 (each band also tries its
+            square root, ...): measured on both scenarios, with the virtual camera bands of 2.83 hold the
+            tracking bars with 21 / 17 filters where ratio 2 took 26 / 21 (ratio 4: 9 filters on
+            mars-edl-terminal, but a 29-frame gap in the pitch-over; docs/bank_planning.md).
         landmarks_per_band: landmarks every pose of a band keeps in view (>= 1; the bars need 2).
         max_landmarks_per_band: a band may plan up to this many landmarks (>= landmarks_per_band) where the
             camera sweeps across the ground and landmarks must follow each other (:func:`choose_landmarks`).
@@ -152,7 +159,7 @@ class BankPlanConfig:
             2 CPU cores: tuning ~16 s, MED coding ~13 s, OT-MACH ~2 s).
     """
 
-    band_ratio: float = 2.0
+    band_ratio: float = 2.8284
     landmarks_per_band: int = 2
     max_landmarks_per_band: int = 4
     patch_radius_px: float = 64.0
@@ -711,6 +718,12 @@ def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPla
     ratios.append(min(1.1, cfg.band_ratio))
     need = cfg.landmarks_per_band
     out: list[BandPlan] = []
+    # the lowest top a last band [h_min, top] may have and still be trained (reference height
+    # sqrt(h_min top) >= min_reference_altitude_m): a band above it stops there rather than leave the descent's
+    # last metres to be served by zooming out a filter trained far above them
+    top_min = (
+        cfg.min_reference_altitude_m**2 / h_min * (1.0 + 1e-9) if cfg.virtual_camera and h_min > 0 else 0.0
+    )
     hi = h_max
     while hi > h_min * (1.0 + 1e-9):
         if (
@@ -725,6 +738,11 @@ def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPla
             lo = hi / k
             if lo < h_min * 1.15:  # the rest is a thin sliver: close the descent with this band
                 lo = h_min
+            elif lo < top_min:  # the rest [h_min, lo] could not be trained: leave a trainable last band,
+                if top_min < hi:  # [h_min, top_min], below this one,
+                    lo = top_min
+                elif hi >= top_min * (1.0 - 1e-12):  # or be it (hi is that top: reference min_reference)
+                    lo = h_min
             w = math.log(hi / lo)
             if best is not None and need / w >= best_cost:
                 break  # a narrower band cannot do better (it needs at least `need` landmarks)

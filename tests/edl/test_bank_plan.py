@@ -140,21 +140,33 @@ def test_bands_narrow_only_where_two_landmarks_do_not_stay_in_view(monkeypatch):
 
 
 def test_no_band_is_trained_below_the_minimum_reference_height(monkeypatch):
-    # From 178.5 m down to 20 m at ratio 2: 89-178 (h_ref 126 m), 45-89 (63 m), then 20-45 would be
-    # trained at h_ref = 30 m < 40 m: instead the 45-89 m band serves down to 20 m (its filters' band_m),
-    # its reference height unchanged (the frames zoom out into the middle of its virtual view).
+    # The last band must be trainable (h_ref = sqrt(h_lo h_hi) >= min_reference_altitude_m) and end at
+    # h_min: a band whose lower edge would leave an untrainable rest stops at top = min_ref^2 / h_min
+    # instead, and [h_min, top] (h_ref = min_ref) closes the descent. mars-edl's numbers (h_min 20 m,
+    # min_ref 30 m, ratio 2.83): 97-275 m, then 34-97 m would leave 20-34 m (h_ref 26 m) to be served by
+    # zooming the 57 m filters out to 0.35 at the 20 m hover (measured: a 10-frame gap there on seed 2);
+    # with the rule 45-97 m and 20-45 m (h_ref 30 m, zoom 0.67 at 20 m).
     def fake(levels, intr, span, band_m, cfg, *, band_index=0):
         lms = (bp.Landmark("a", (0, 0, 0), 1.0), bp.Landmark("b", (9, 9, 0), 1.0))
         return bp.BandPlan(tuple(band_m), (0,), lms, 0.0, 2)
 
     monkeypatch.setattr(bp, "choose_landmarks", fake)
+    cfg = bp.BankPlanConfig(band_ratio=2.8284, min_reference_altitude_m=30.0)
+    plans = bp._adaptive_bands(None, None, [], 275.0, 20.0, cfg)
+    got = [b.band_m for b in plans]
+    assert len(got) == 3 and got[0] == pytest.approx((275.0 / 2.8284, 275.0))
+    assert got[1] == pytest.approx((45.0, 275.0 / 2.8284)) and got[2] == pytest.approx((20.0, 45.0))
+    assert bp.reference_height_m(got[2]) == pytest.approx(30.0)
+    # every band but the last serves 30 % below itself (serve_below: the hand-off overlap)
+    assert plans[0].serve_to_m == pytest.approx(0.7 * got[0][0]) and plans[-1].served_m == got[-1]
+    # the band that reaches that top exactly closes the descent (defaults: min_ref 40 m, top 80 m)
     plans = bp._adaptive_bands(None, None, [], 178.5, 20.0, bp.BankPlanConfig())
-    assert [b.band_m for b in plans] == [(89.25, 178.5), (44.625, 89.25)]
-    # every other band serves 30 % below itself (serve_below: the hand-off overlap)
-    assert plans[0].serve_to_m == pytest.approx(0.7 * 89.25) and plans[0].served_m[1] == 178.5
-    assert plans[1].serve_to_m == 20.0 and plans[1].served_m == (20.0, 89.25)
-    assert bp.reference_height_m(plans[1].band_m) == pytest.approx(63.1, abs=0.1)
-    cfg0 = bp.BankPlanConfig(min_reference_altitude_m=0.0, serve_below=0.0)
+    assert np.allclose([b.band_m for b in plans], [(80.0, 178.5), (20.0, 80.0)])
+    # where the rest cannot be kept trainable, the band above serves it by zooming out (its band_m's lower
+    # end), its reference height unchanged: a 60 m descent at min_ref 40 m
+    plans = bp._adaptive_bands(None, None, [], 60.0, 20.0, bp.BankPlanConfig(band_ratio=2.0))
+    assert [b.band_m for b in plans] == [(30.0, 60.0)] and plans[0].served_m == (20.0, 60.0)
+    cfg0 = bp.BankPlanConfig(band_ratio=2.0, min_reference_altitude_m=0.0, serve_below=0.0)
     off = bp._adaptive_bands(None, None, [], 178.5, 20.0, cfg0)
     assert [b.band_m for b in off][-1] == (20.0, 44.625)  # 0: every band trained (the 20-45 m one too)
     assert all(b.served_m == b.band_m for b in off)
@@ -192,7 +204,8 @@ def test_a_band_takes_the_ratio_with_the_fewest_filters_per_log_altitude(monkeyp
         return bp.BandPlan((lo, hi), (0,), lms, 0.0, 0 if wide else 2, min_cover=2)
 
     monkeypatch.setattr(bp, "choose_landmarks", fake)
-    plans = bp._adaptive_bands(None, None, [], 8000.0, 1000.0, bp.BankPlanConfig(serve_below=0.0))
+    cfg = bp.BankPlanConfig(band_ratio=2.0, serve_below=0.0)
+    plans = bp._adaptive_bands(None, None, [], 8000.0, 1000.0, cfg)
     assert [b.band_m for b in plans] == [(4000.0, 8000.0), (2000.0, 4000.0), (1000.0, 2000.0)]
     assert all(len(b.landmarks) == 3 for b in plans)
 
@@ -202,7 +215,7 @@ def test_a_band_takes_the_ratio_with_the_fewest_filters_per_log_altitude(monkeyp
         return bp.BandPlan((lo, hi), (0,), lms, 0.0, 0, min_cover=1 if hi / lo > 1.5 else 2)
 
     monkeypatch.setattr(bp, "choose_landmarks", short)
-    plans = bp._adaptive_bands(None, None, [], 8000.0, 4000.0, bp.BankPlanConfig(serve_below=0.0))
+    plans = bp._adaptive_bands(None, None, [], 8000.0, 4000.0, cfg)
     assert all(b.band_m[1] / b.band_m[0] < 1.5 and b.cover == 2 for b in plans)
 
 

@@ -29,7 +29,7 @@ def terminal():
 
 @pytest.fixture(scope="module")
 def bank(terminal):
-    return scenario_bank(terminal)  # cached on disk by content hash (first build ~4 min, 21 filters)
+    return scenario_bank(terminal)  # cached on disk by content hash (first build ~3.5 min, 17 filters)
 
 
 def test_imu_only_lands_far_from_the_target(terminal):
@@ -47,11 +47,12 @@ def test_moc_aided_lands_within_10_m_and_meets_the_tracking_bars(terminal, bank,
     the true pose (edl.report.tracking_summary): lock held in >= 99 % of the frames from first visibility
     down to the bank's lowest height, no gap after the first lock (every hand-off without a gap), LOCK fix
     error median <= 0.5 px and p95 <= 2 px, over the descent and in every height band of the report
-    (edl.report.TRACKING_BANDS_M) with at least 10 LOCK fixes. Measured 2026-12-16 (21-filter bank on the
-    five-level terrain, virtual camera pointed at the landmark by a rotation with the hint's attitude,
-    views at the patch's terrain level, zoom bracket on): landing 1.54 m at 0.70 m/s, 906 fixes used; 381
-    covered frames, lock held 99.5 % (the only gap: 2 frames of M-of-N start at 2.5 km), LOCK fixes median
-    0.14 px, p95 0.92 px; per band medians 0.08-0.32 px (20-50 m: 0.32), p95 0.16-1.23 px. (Planned on
+    (edl.report.TRACKING_BANDS_M) with at least 10 LOCK fixes. Measured 2026-12-16 (17-filter bank, bands
+    of ratio <= 2.83, on the five-level terrain; virtual camera pointed at the landmark by a rotation with
+    the hint's attitude, views at the patch's terrain level, zoom bracket on): landing 1.26 m at 0.71 m/s,
+    982 fixes used; 381 covered frames, lock held 99.5 % (the only gap: 2 frames of M-of-N start at
+    2.5 km), LOCK fixes median 0.12 px, p95 0.63 px; per band medians 0.07-0.24 px (20-50 m: 0.22), p95
+    0.11-1.06 px. (21 filters, ratio-2 bands: 1.54 m, 0.14 / 0.92 px.) (Planned on
     the truth-controller nominal the lock was 82 %: a 4.5 s gap in the pitch-over; on the four-level
     terrain the 20-50 m median was 0.82 px; unpointed, a 7-frame hand-off gap at 1.6 km; pointed by a
     shift only, 0.20 / 0.86 px with 20-50 m at 0.37 px.)"""
@@ -169,13 +170,13 @@ def test_full_mars_edl_descent_imu_only_lands_far_from_the_target():
 @pytest.mark.full_descent
 def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
     """The issue's bar on the whole scenario: mars-edl from 11.5 km (parachute deploy at 10.3 km, heat shield
-    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 26-filter virtual-camera bank
+    off at 8.1 km, backshell at 2 km), 3 km initial navigation error, the 21-filter virtual-camera bank
     planned on the guided nominal (8 km -> 20 m) over the five-level terrain. Opt in (``-m full_descent``):
     ~6 min to plan the bank, ~2.5 min to fly on 2 cores.
 
-    Measured (seed 20260412, 2026-12-16, latest: ``moc-sim run mars-edl``, the same flight): 0.47 m,
-    touchdown 0.71 m/s; lock 99.8 %, LOCK fixes median 0.19 px, p95 1.24 px. Seeds 1 and 2: 0.47 m and
-    0.87 m. (24-filter bank on the four-level terrain: 0.91 / 0.45 / 1.02 m; 23-filter bank on the truth
+    Measured (seed 20260412, 2026-12-16, latest: ``moc-sim run mars-edl``, the same flight): 0.56 m,
+    touchdown 0.71 m/s; lock 99.8 %, LOCK fixes median 0.14 px, p95 0.49 px. Seeds 1 and 2: 0.54 m and
+    1.21 m. (26-filter bank, ratio-2 bands, shift-pointed virtual camera: 0.47 / 0.47 / 0.87 m; 24-filter bank on the four-level terrain: 0.91 / 0.45 / 1.02 m; 23-filter bank on the truth
     nominal: 1.06 / 1.51 / 1.07 m.) (The 46-filter sector bank of 2026-12-12: 0.59 m; with the present bank and the
     nav's old PSR calibration c = 10: 298 m, the nav converged off with an over-confident covariance -
     docs/bank_planning.md.)"""
@@ -189,8 +190,8 @@ def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
 
 @pytest.mark.full_descent
 def test_full_mars_edl_descent_bus_off_200_ms_in_powered_descent_lands_within_20_m():
-    # bus-off at 110-110.2 s (powered descent, ~1.2 km). Measured 2026-12-16 (latest, 26-filter bank on the
-    # five-level terrain): 0.48 m, touchdown 0.71 m/s (24-filter bank: 0.95 m; 23-filter bank, truth
+    # bus-off at 110-110.2 s (powered descent, ~1.2 km). Not re-measured with the 21-filter bank; with the
+    # 26-filter bank on the five-level terrain (2026-12-16): 0.48 m, touchdown 0.71 m/s (24-filter bank: 0.95 m; 23-filter bank, truth
     # nominal: 1.13 m; the 2026-12-12 bank: 0.95 m).
     sc = load_scenario("mars-edl")
     faults = {"link": {"faults": {"bus_off_windows": [[110_000_000_000, 200_000_000]]}}}
