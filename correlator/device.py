@@ -41,8 +41,9 @@ class DeviceConfig:
         band_margin, angle_margin_deg, edge_margin_px: scheduler margins (see correlator.schedule).
         fill_budget: correlate the full budget on every frame (an optical correlator tests filters at its
             fixed rate whether or not they are wanted): the scheduled filters first, then other bank
-            filters in index order, in one correlation call; only the scheduled filters' peaks reach the
-            tracker. For workload measurements (benchmarks/closed_loop.py); results are unchanged, except
+            filters in index order, in a correlation call of their own after the scheduled ones' (so the
+            scheduled peaks are computed exactly as without it: a batch of other shape may round
+            differently in float32); only the scheduled filters' peaks reach the tracker. For workload measurements (benchmarks/closed_loop.py); results are unchanged, except
             that the padding takes the spare budget a zoom bracket (``zoom_sigma_m``) would use.
         zoom_sigma_m: 1-σ error of the hint's height above a landmark that the virtual camera brackets, m
             (0: off). A relative height error ε zooms the frame ε off the filter's scale, and the peak of a
@@ -164,8 +165,8 @@ class MocDevice:
             for j, i in enumerate(run)
         ]
         groups: dict = {}
-        for j, w in enumerate(warps):
-            groups.setdefault(None if w is None else w.key, []).append(j)
+        for j, w in enumerate(warps):  # the padding of fill_budget in its own call: it changes no peak
+            groups.setdefault(("pad",) if j >= len(idx) else None if w is None else w.key, []).append(j)
         fields_ = {}
         spare = self.budget - len(run)
         for js in groups.values():
