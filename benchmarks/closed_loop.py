@@ -4,8 +4,8 @@ Flies the full mars-edl descent (11.5 km to touchdown; ``--scenario mars-edl-ter
 from 2.6 km) with 8 filters per frame at the camera rate ([link] moc_filter_rate_hz = 8 x camera_rate_hz),
 and prints sim s / wall s (target >= 1.0) and the wall-time split per component, next to an IMU + altimeter
 baseline of the same segment in the same process (no camera, no MOC). A third run forces the full budget:
-8 correlations on every MOC frame in one call (``DeviceConfig.fill_budget``: the scheduler offers fewer
-eligible filters; the extra peaks are discarded), the bar's workload.
+8 correlations on every MOC frame (``DeviceConfig.fill_budget``: the scheduler offers fewer eligible
+filters; the padding correlates in a call of its own and its peaks are discarded), the bar's workload.
 
     .venv/bin/python benchmarks/closed_loop.py [--scenario NAME] [--quick]   # --quick: the first 40 s only
 """
