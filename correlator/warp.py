@@ -48,7 +48,7 @@ mars-edl seed 2's recorded descent below 200 m (replayed with the nav hints): 20
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import kornia
 import numpy as np
@@ -58,6 +58,27 @@ from .errors import CorrelatorError
 
 #: Smallest and largest zoom the device applies (a filter's band is planned well inside).
 ZOOM_RANGE = (0.2, 5.0)
+
+
+def _checked_zoom(zoom, what: str) -> float:
+    z = float(zoom)
+    if not (math.isfinite(z) and ZOOM_RANGE[0] <= z <= ZOOM_RANGE[1]):
+        raise CorrelatorError(
+            f"{what}.zoom={zoom!r}: expected {ZOOM_RANGE[0]}..{ZOOM_RANGE[1]} (h / h_ref of the filter); a hint "
+            "altitude this far from the filter's reference altitude is outside its band"
+        )
+    return z
+
+
+def _px_pair(value, what: str, *, finite: bool = False) -> tuple[float, float]:
+    """(x, y) floats of a pixel pair, or a CorrelatorError naming ``what`` (finite ones when asked)."""
+    try:
+        x, y = (float(c) for c in value)
+    except (TypeError, ValueError) as exc:
+        raise CorrelatorError(f"{what}={value!r}: expected (x, y) px") from exc
+    if finite and not (math.isfinite(x) and math.isfinite(y)):
+        raise CorrelatorError(f"{what}={value!r}: expected finite px")
+    return x, y
 
 
 @dataclass(frozen=True)
@@ -78,31 +99,14 @@ class FrameWarp:
     anchor: tuple[float, float] | None = None
 
     def __post_init__(self):
-        z, r = float(self.zoom), float(self.rotation_deg)
-        if not (math.isfinite(z) and ZOOM_RANGE[0] <= z <= ZOOM_RANGE[1]):
-            raise CorrelatorError(
-                f"FrameWarp.zoom={self.zoom!r}: expected {ZOOM_RANGE[0]}..{ZOOM_RANGE[1]} (h / h_ref of the "
-                "filter); a hint altitude this far from the filter's reference altitude is outside its band"
-            )
+        z, r = _checked_zoom(self.zoom, "FrameWarp"), float(self.rotation_deg)
         if not math.isfinite(r):
             raise CorrelatorError(f"FrameWarp.rotation_deg={self.rotation_deg!r}: expected a finite angle")
-        try:
-            cx, cy = (float(c) for c in self.center)
-        except (TypeError, ValueError) as exc:
-            raise CorrelatorError(f"FrameWarp.center={self.center!r}: expected (cx, cy) px") from exc
         object.__setattr__(self, "zoom", z)
         object.__setattr__(self, "rotation_deg", r)
-        object.__setattr__(self, "center", (cx, cy))
+        object.__setattr__(self, "center", _px_pair(self.center, "FrameWarp.center"))
         if self.anchor is not None:
-            try:
-                ax, ay = (float(c) for c in self.anchor)
-            except (TypeError, ValueError) as exc:
-                raise CorrelatorError(
-                    f"FrameWarp.anchor={self.anchor!r}: expected (ax, ay) px or None"
-                ) from exc
-            if not (math.isfinite(ax) and math.isfinite(ay)):
-                raise CorrelatorError(f"FrameWarp.anchor={self.anchor!r}: expected finite px")
-            object.__setattr__(self, "anchor", (ax, ay))
+            object.__setattr__(self, "anchor", _px_pair(self.anchor, "FrameWarp.anchor", finite=True))
 
     @property
     def origin(self) -> tuple[float, float]:
@@ -189,14 +193,11 @@ class PointedWarp:
     R_CV: tuple
     focal_px: float
     center: tuple[float, float]
+    _H: np.ndarray = field(init=False, repr=False, compare=False)
+    _H_inv: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        z = float(self.zoom)
-        if not (math.isfinite(z) and ZOOM_RANGE[0] <= z <= ZOOM_RANGE[1]):
-            raise CorrelatorError(
-                f"PointedWarp.zoom={self.zoom!r}: expected {ZOOM_RANGE[0]}..{ZOOM_RANGE[1]} (h / h_ref of the "
-                "filter); a hint altitude this far from the filter's reference altitude is outside its band"
-            )
+        z = _checked_zoom(self.zoom, "PointedWarp")
         R = np.asarray(self.R_CV, dtype=np.float64)
         if R.shape != (3, 3) or not np.all(np.isfinite(R)) or np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
             raise CorrelatorError(f"PointedWarp.R_CV: expected a 3x3 rotation matrix, got {self.R_CV!r}")
@@ -206,23 +207,18 @@ class PointedWarp:
             raise CorrelatorError(
                 f"PointedWarp.focal_px={self.focal_px!r}: expected a positive focal length, px"
             )
-        try:
-            cx, cy = (float(c) for c in self.center)
-        except (TypeError, ValueError) as exc:
-            raise CorrelatorError(f"PointedWarp.center={self.center!r}: expected (cx, cy) px") from exc
         object.__setattr__(self, "zoom", z)
         object.__setattr__(self, "R_CV", tuple(tuple(float(v) for v in row) for row in R))
         object.__setattr__(self, "focal_px", float(self.focal_px))
-        object.__setattr__(self, "center", (cx, cy))
+        object.__setattr__(self, "center", _px_pair(self.center, "PointedWarp.center"))
+        K = _camera_K(self.focal_px, self.center)
+        H = _camera_K(self.focal_px * z, self.center) @ R.T @ np.linalg.inv(K)  # once per warp, not per use
+        object.__setattr__(self, "_H", H)
+        object.__setattr__(self, "_H_inv", np.linalg.inv(H))
 
     def homography(self) -> np.ndarray:
         """(3, 3) frame px -> virtual px (homogeneous; kornia's ``warp_perspective`` convention)."""
-        R = np.asarray(self.R_CV)
-        return (
-            _camera_K(self.focal_px * self.zoom, self.center)
-            @ R.T
-            @ np.linalg.inv(_camera_K(self.focal_px, self.center))
-        )
+        return self._H.copy()
 
     @staticmethod
     def _apply(H: np.ndarray, uv) -> np.ndarray:
@@ -232,11 +228,11 @@ class PointedWarp:
 
     def to_virtual(self, uv_frame) -> np.ndarray:
         """Frame pixel(s) (..., 2) -> virtual pixel(s)."""
-        return self._apply(self.homography(), uv_frame)
+        return self._apply(self._H, uv_frame)
 
     def to_frame(self, uv_virtual) -> np.ndarray:
         """Virtual pixel(s) (..., 2) -> frame pixel(s), exact inverse of the warp."""
-        return self._apply(np.linalg.inv(self.homography()), uv_virtual)
+        return self._apply(self._H_inv, uv_virtual)
 
     @property
     def origin(self) -> tuple[float, float]:
@@ -263,12 +259,7 @@ class PointedWarp:
 def pointed_warp(zoom: float, camera_R_NC, focal_px: float, center, anchor) -> PointedWarp:
     """The warp whose virtual camera looks through frame pixel ``anchor`` (array indices), north-up, with
     focal length ``focal_px · zoom`` (:class:`PointedWarp`)."""
-    try:
-        ax, ay = (float(c) for c in anchor)
-    except (TypeError, ValueError) as exc:
-        raise CorrelatorError(f"pointed_warp: anchor={anchor!r}: expected (ax, ay) px") from exc
-    if not (math.isfinite(ax) and math.isfinite(ay)):
-        raise CorrelatorError(f"pointed_warp: anchor={anchor!r}: expected finite px")
+    ax, ay = _px_pair(anchor, "pointed_warp: anchor", finite=True)
     K = _camera_K(float(focal_px), center)
     ray = np.linalg.solve(K, np.array([ax, ay, 1.0]))
     ray = -ray / ray[2]  # in front of the camera (z_C < 0)
