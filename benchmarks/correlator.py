@@ -13,6 +13,6 @@ if __name__ == "__main__":
     # shadow the correlator package: drop that entry before importing the project.
     _here = os.path.dirname(os.path.abspath(__file__))
     sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
-    from edl.commands.bench import main
+    from edl.cli.bench import main
 
     raise SystemExit(main(["correlator"]))

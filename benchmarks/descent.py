@@ -31,9 +31,9 @@ SEGMENTS = {"seed-fast-descent": (3000.0, 5000.0), "mars-edl": (1000.0, 2000.0)}
 
 
 def main() -> None:
-    from edl import bank_plan as bp
-    from edl import descent_eval as de
-    from edl.scenario import load_scenario
+    from edl.ground import plan as bp
+    from edl.ground import descent_eval as de
+    from edl.config.scenario import load_scenario
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", action="append", default=None)

@@ -20,7 +20,7 @@ import time
 
 import can
 
-from edl.link import FixFrame, GncAdapter, LinkBusConfig, bus_load, default_codec, open_bus
+from edl.avionics import FixFrame, GncAdapter, LinkBusConfig, bus_load, default_codec, open_bus
 
 RATES_HZ = {"MOC_FIX": 1000, "MOC_STATUS": 10, "GNC_STATE_HINT": 50, "MOC_CMD": 10}
 

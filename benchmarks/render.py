@@ -31,8 +31,9 @@ import mujoco
 import numpy as np
 import torch
 
-from edl.camera import CameraRenderer, terrain_height
-from edl.sensor import (
+from edl.terrain.scene import Backdrop, calibration_levels, camera_rig_xml, terrain_mjcf
+from edl.truth.camera import CameraRenderer, terrain_height
+from edl.truth.sensor import (
     DefocusConfig,
     DetectorConfig,
     HazeConfig,
@@ -42,7 +43,6 @@ from edl.sensor import (
     SpeckConfig,
     SpinBlurConfig,
 )
-from edl.terrain_scene import Backdrop, calibration_levels, camera_rig_xml, terrain_mjcf
 
 ALTITUDES_M = (55e3, 10e3, 1e3, 50.0)
 

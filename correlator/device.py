@@ -8,7 +8,7 @@ landmark pixels)::
     result   = tracker.update(hint, schedule, peaks)      # fixes with covariance, track states
 
 This is the device as a whole, independent of how frames arrive or fixes leave (the CAN node in
-``edl.link`` and the descent evaluation both drive it). The frame budget is
+``edl.avionics`` and the descent evaluation both drive it). The frame budget is
 ``floor(filter_rate_hz / frame_rate_hz)`` (the seed's MOC: 1000 filters/s).
 """
 
@@ -122,7 +122,7 @@ class MocDevice:
         )
         self.tracker = Tracker(bank, self.frame_shape, tracker_config)
         H, W = self.frame_shape
-        # the virtual camera's fixed point, array indices (edl.camera's (W/2, H/2) in pixel-corner coordinates)
+        # the virtual camera's fixed point, array indices (edl.truth.camera's (W/2, H/2) in pixel-corner coordinates)
         self.principal_point = ((W - 1) / 2.0, (H - 1) / 2.0)
         for i, s in enumerate(bank.specs):
             if s.virtual and tuple(s.ref_px) != (W / 2.0, H / 2.0):

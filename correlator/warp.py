@@ -5,7 +5,7 @@ they cause are exact image operations, with no parallax and no knowledge of the 
 
 - **roll** about the boresight rotates the image about the principal point (a pure-rotation homography).
   The hint's image rotation θ (the angle of north's direction at the principal point,
-  ``edl.bank_plan.scene_rotation_deg``) is undone by rotating the frame by −θ: the frame becomes the image
+  ``edl.ground.plan.scene_rotation_deg``) is undone by rotating the frame by −θ: the frame becomes the image
   of the same camera rolled to north-up, at any tilt;
 - **range**: a camera ``h`` above the landmark sees it at ``f / h`` px per m. Scaling the frame by
   ``zoom = h / h_ref`` about the principal point is the image of the same camera with focal length
@@ -40,7 +40,7 @@ parallax): at θ off the boresight the off-axis view is magnified by ~1/cos²θ 
 tangentially, with a keystone gradient — 4.5 % / 2.2 % at 12°, where a 3 % scale error alone moves a
 patch's peak by 0.6-0.9 px (``correlator.device.DeviceConfig.zoom_sigma_m``). The pointed warp is that
 rotation (boresight through the anchor pixel, rolled north-up as the training camera of
-``edl.bank_plan.look_at_pose``) followed by the zoom: ``x_v ~ K(f·zoom) R_CVᵀ K(f)⁻¹ x``. Measured on
+``edl.ground.plan.look_at_pose``) followed by the zoom: ``x_v ~ K(f·zoom) R_CVᵀ K(f)⁻¹ x``. Measured on
 mars-edl seed 2's recorded descent below 200 m (replayed with the nav hints): 20-50 m LOCK median 0.53 →
 0.31 px, p95 1.51 → 0.68 px; the band's off-axis second landmark 0.95 → 0.42 px.
 """
@@ -153,7 +153,7 @@ class FrameWarp:
 
 
 def _camera_K(f: float, center) -> np.ndarray:
-    """Pixel (array indices) ~ K p_C for the camera of ``edl.camera`` (x right, y up, looking along −z)."""
+    """Pixel (array indices) ~ K p_C for the camera of ``edl.truth.camera`` (x right, y up, looking along −z)."""
     cu, cv = center
     return np.array([[f, 0.0, -cu], [0.0, -f, -cv], [0.0, 0.0, -1.0]])
 
@@ -162,7 +162,7 @@ def north_up_pointing(camera_R_NC, ray_C) -> np.ndarray:
     """R_CV (3, 3): the axes of a virtual camera at the real camera's centre, looking along the unit ray
     ``ray_C`` (real-camera axes) and rolled north-up (north's image direction straight up at its principal
     point), as columns in real-camera axes. The construction of the training camera
-    (``edl.bank_plan.look_at_pose`` with rotation 0): x from east (north when the ray is near east-west
+    (``edl.ground.plan.look_at_pose`` with rotation 0): x from east (north when the ray is near east-west
     horizontal), made orthogonal to the boresight, then rolled about the boresight by the angle of north."""
     R_NC = np.asarray(camera_R_NC, dtype=np.float64)
     d = R_NC @ np.asarray(ray_C, dtype=np.float64)
@@ -171,7 +171,7 @@ def north_up_pointing(camera_R_NC, ray_C) -> np.ndarray:
     x = x - (x @ z) * z
     x /= np.linalg.norm(x)
     R = np.column_stack([x, np.cross(z, x), z])
-    rho = -math.atan2(R[1, 0], R[1, 1])  # the scene rotation of R (edl.bank_plan.scene_rotation_deg), rad
+    rho = -math.atan2(R[1, 0], R[1, 1])  # the scene rotation of R (edl.ground.plan.scene_rotation_deg), rad
     c, s = math.cos(rho), math.sin(rho)
     return R_NC.T @ R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import argparse
 
-from edl.report import write_comparison
-from edl.sim import run_scenario
+from edl.harness.report import write_comparison
+from edl.mission import run_scenario
 
 SCENARIO = "mars-edl-terminal"  # the mars-edl terminal segment (scenarios/mars-edl-terminal.toml)
 OVERRIDES: dict = {}  # TOML-shaped tables laid over the scenario, the same for every sensor set

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from edl.sim import run_scenario
+from edl.mission import run_scenario
 
 SCENARIO = "mars-edl-terminal"
 # e.g. {"wind": {"sigma_horizontal_mps": 4.0}} for stronger gusts; {} flies the scenario as it is

@@ -294,7 +294,7 @@ class NavConfig:
         at least ``acquisition_min_landmarks`` distinct landmarks of one frame (module docstring,
         "Acquisition"). ``math.inf`` disables the test (every fix is gated alone). Default 30 px: the gate
         radius (~130 px) then stays inside the radius over which the bank planner checked each landmark
-        for a stronger look-alike (``edl.bank_plan``: 2.5 patch radii = 160 px).
+        for a stronger look-alike (``edl.ground.plan``: 2.5 patch radii = 160 px).
     acquisition_min_landmarks: fixes of distinct landmarks needed to confirm an acquisition (>= 2).
     """
 

@@ -9,10 +9,10 @@ Public API:
 - :mod:`edl.terrain.export` — GeoTIFF, MuJoCo hfield data, textured trimesh for pyrender.
 """
 
+from edl.config.terrain import MARS_RADIUS_M, TerrainParams
 from edl.terrain.backdrop import Backdrop
 from edl.terrain.level import TerrainLevel
-from edl.terrain.params import MARS_RADIUS_M, TerrainParams
-from edl.terrain.pyramid import TerrainPyramid, build_pyramid, default_cache_dir
+from edl.terrain.pyramid import TerrainPyramid, build_pyramid, default_cache_dir, terrain_levels
 
 __all__ = [
     "MARS_RADIUS_M",
@@ -22,4 +22,5 @@ __all__ = [
     "TerrainPyramid",
     "build_pyramid",
     "default_cache_dir",
+    "terrain_levels",
 ]

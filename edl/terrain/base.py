@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from edl.config.terrain import TerrainParams
 from edl.errors import TerrainError
 from edl.terrain.fbm import fbm_surface, psd_constant
-from edl.terrain.params import TerrainParams
 
 
 @dataclass(frozen=True, eq=False)

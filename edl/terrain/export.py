@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from edl.config.terrain import MARS_RADIUS_M
 from edl.errors import TerrainError
 from edl.terrain.level import TerrainLevel
-from edl.terrain.params import MARS_RADIUS_M
 
 
 def _site_crs(lat_deg: float, lon_deg: float, radius_m: float):

@@ -37,12 +37,15 @@ import logging
 import os
 import shutil
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import sparse
 
+from edl.config.terrain import TerrainParams
 from edl.errors import TerrainError
 from edl.terrain import backdrop as _backdrop
 from edl.terrain.base import BaseDEM, load_base
@@ -58,8 +61,10 @@ from edl.terrain.craters import (
 )
 from edl.terrain.fbm import fbm_surface, psd_constant
 from edl.terrain.level import TerrainLevel
-from edl.terrain.params import TerrainParams
 from edl.terrain.shading import ShadowContext, cast_shadows, shade
+
+if TYPE_CHECKING:
+    from edl.config.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -627,3 +632,10 @@ def build_pyramid(
     except OSError as exc:
         log.warning("terrain cache %s not written (%s)", root, exc)
     return pyr
+
+
+def terrain_levels(scenario: Scenario, *, params_override: Mapping | None = None):
+    """The scenario's terrain pyramid levels (built or loaded from the cache), coarsest first."""
+    base = scenario.source and Path(scenario.source).parent
+    params = TerrainParams.from_dict({**scenario.terrain, **dict(params_override or {})}, base_dir=base)
+    return list(build_pyramid(params).levels)

@@ -211,7 +211,7 @@ def _rot(axis: str, deg: float) -> np.ndarray:
 
 
 def _scene_rotation(R_NC) -> float:
-    """North's image angle of a camera (edl.bank_plan.scene_rotation_deg, restated: correlator tests do not
+    """North's image angle of a camera (edl.ground.plan.scene_rotation_deg, restated: correlator tests do not
     import edl)."""
     R = np.asarray(R_NC)
     return -math.degrees(math.atan2(R[1, 0], R[1, 1]))

@@ -1,7 +1,7 @@
 """Shared small pyramids for the terrain tests (built once per session, without the disk cache)."""
 
 import pytest
-from _terrain_cases import NO_ARTIFICIAL, SMALL
+from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL, SMALL
 
 from edl.terrain import TerrainParams, build_pyramid
 

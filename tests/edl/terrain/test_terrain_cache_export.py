@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from _terrain_cases import SMALL
+from tests.edl.terrain._terrain_cases import SMALL
 
 from edl.terrain import TerrainParams, build_pyramid
 from edl.terrain.export import backdrop_mesh, hfield_data, level_mesh

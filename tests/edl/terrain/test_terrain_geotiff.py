@@ -6,7 +6,7 @@ import warnings
 import numpy as np
 import pytest
 import rasterio
-from _terrain_cases import NO_ARTIFICIAL
+from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL
 from rasterio.crs import CRS
 from rasterio.errors import NotGeoreferencedWarning
 from rasterio.transform import Affine

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from _terrain_cases import SMALL
+from tests.edl.terrain._terrain_cases import SMALL
 
 from edl.errors import TerrainError
 from edl.terrain import TerrainParams, build_pyramid

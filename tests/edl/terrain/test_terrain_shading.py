@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from _terrain_cases import SMALL
+from tests.edl.terrain._terrain_cases import SMALL
 
 from edl.cli import main
 from edl.terrain.craters import TexelGrid

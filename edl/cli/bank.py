@@ -1,0 +1,101 @@
+"""``moc-sim bank``: build the pre-launch filter bank of a scenario, or show a bank file.
+
+    moc-sim bank build <scenario> [--out DIR] [--min-altitude M] [--max-altitude M]
+    moc-sim bank show <bank dir or manifest.json> [--out PNG] [--max-filters N]
+
+``build`` plans landmarks, bands and sectors on the scenario's terrain maps along its nominal trajectory,
+renders the training views with pyrender and writes the bank directory (``edl.ground.plan``); the optional
+altitude limits plan a segment only. ``show`` loads a bank (every check of
+:meth:`correlator.bank.FilterBank.load`: version, checksums, shapes) and writes a contact sheet of the
+filters. A bank that fails its checks is refused with exit code 2 and the loader's message on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bank", help="build or show a pre-launch filter bank", description=__doc__)
+    sub = p.add_subparsers(dest="bank_command", metavar="ACTION")
+    b = sub.add_parser("build", help="plan, render and synthesize the bank of a scenario")
+    b.add_argument("scenario", help="embedded scenario name or .toml path")
+    b.add_argument("--out", default=None, help="bank directory (default: out/bank-<scenario>)")
+    b.add_argument("--min-altitude", type=float, default=None, help="plan only down to this altitude, m")
+    b.add_argument("--max-altitude", type=float, default=None, help="plan only up from this altitude, m")
+    b.set_defaults(func=_build)
+    s = sub.add_parser("show", help="check a bank file and write a contact sheet of its filters")
+    s.add_argument("bank", help="bank directory or its manifest.json")
+    s.add_argument("--out", default=None, help="contact sheet PNG (default: <bank>/contact_sheet.png)")
+    s.add_argument("--max-filters", type=int, default=24, help="filters drawn (default 24)")
+    s.set_defaults(func=_show)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _gl_env() -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+
+def _build(args) -> int:
+    from edl.config.scenario import load_scenario
+    from edl.errors import MocSimError
+    from edl.ground.plan import build_bank, plan_bank, terrain_levels
+
+    _gl_env()
+    try:
+        sc = load_scenario(args.scenario)
+        levels = terrain_levels(sc)
+        rng = None
+        if args.min_altitude is not None or args.max_altitude is not None:
+            rng = (args.min_altitude or 0.0, args.max_altitude or float("inf"))
+        plan = plan_bank(sc, levels, altitude_range_m=rng)
+        for line in plan.summary():
+            print(line)
+        print(f"{plan.n_filters} filters planned")
+        bank, plan, stats = build_bank(sc, levels, plan=plan, log=print)
+    except MocSimError as exc:
+        print(f"moc-sim bank build: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path("out") / f"bank-{sc.name}"
+    bank.save(out)
+    print(
+        f"wrote {out}: {len(bank)} filters, {stats['renders']} pyrender renders + {stats['train_views']} "
+        f"training views in {stats['render_s']:.1f} s, synthesis {stats['synth_s']:.1f} s"
+    )
+    return 0
+
+
+def _show(args) -> int:
+    from correlator.bank import FilterBank
+    from correlator.errors import BankFileError
+
+    try:
+        bank = FilterBank.load(args.bank)
+    except BankFileError as exc:
+        print(f"moc-sim bank show: refused: {exc}", file=sys.stderr)
+        return 2
+    src = Path(args.bank)
+    d = src.parent if src.name == "manifest.json" else src
+    out = Path(args.out) if args.out else d / "contact_sheet.png"
+    bank.contact_sheet(out, max_filters=args.max_filters)
+    print(f"{bank!r}")
+    for i, e in enumerate(bank.entries[: args.max_filters]):
+        lo, hi = e.spec.band_m
+        s0, s1 = e.spec.sector_deg
+        print(
+            f"#{i:3d} {e.landmark_id:12s} {lo:8.0f}-{hi:<8.0f} m  {s0:6.1f}..{s1:<6.1f} deg  "
+            f"a/b/g = {e.alpha:g}/{e.beta:g}/{e.gamma:g}  metric {e.metric if e.metric is None else round(e.metric, 3)}"
+        )
+    print(f"wrote {out}")
+    return 0
+
+
+def main(argv=None) -> int:  # pragma: no cover - convenience for `python -m edl.cli.bank`
+    parser = argparse.ArgumentParser(prog="moc-sim")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)

@@ -1,1 +1,0 @@
-"""Sub-commands of moc-sim that belong to no single subsystem."""

@@ -1,0 +1,181 @@
+"""The scenario's ``[bank]`` table: how the pre-launch filter bank is planned (``edl.ground.plan``)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+
+from edl.errors import ScenarioError
+
+NOMINAL_FLIGHTS = ("guided", "truth")
+
+
+@dataclass(frozen=True)
+class BankPlanConfig:
+    """The scenario's ``[bank]`` table (every key optional), validated once.
+
+    Attributes:
+        band_ratio: widest h_hi / h_lo of an altitude band (> 1); default 2^1.5 (each band also tries its
+            square root, ...): measured on both scenarios, with the virtual camera bands of 2.83 hold the
+            tracking bars with 21 / 17 filters where ratio 2 took 26 / 21 (ratio 4: 9 filters on
+            mars-edl-terminal, but a 29-frame gap in the pitch-over; docs/bank_planning.md).
+        landmarks_per_band: landmarks every pose of a band keeps in view (>= 1; the bars need 2).
+        max_landmarks_per_band: a band may plan up to this many landmarks (>= landmarks_per_band) where the
+            camera sweeps across the ground and landmarks must follow each other (:func:`choose_landmarks`).
+        patch_radius_px: radius of a landmark patch in the frame, px.
+        patch_taper_px: width of the patch's cosine edge, px.
+        n_scales: training altitudes per band (geometric across the band).
+        angle_step_deg: spacing of the training rotations, deg.
+        sector_deg: rotation sector width; 360 = one full-rotation filter per (landmark, band).
+        angle_margin_deg: training rotations extend this far beyond each sector edge (the scheduler's
+            attitude margin), deg.
+        max_offset_px: validation frames put the landmark up to this far from the image centre, px.
+        n_val: validation views per filter for the (α, β, γ) search.
+        tune_levels: weight levels of the trade-off search (:func:`correlator.tuning.candidate_weights`).
+        slm: filter SLM spec for :func:`correlator.slm.make_slm` (None = ideal, uncoded filters).
+        min_altitude_m: lowest altitude the bank covers, m (also the end of the evaluated descent).
+        edge_margin_px: a trackable landmark stays this far inside the frame over its band, px.
+        grid_points: candidate grid points per side of the band's lowest footprint.
+        search_factor: saliency search region radius / patch radius.
+        band_margin: fractional band widening used to collect the band's poses (= the scheduler's).
+        virtual_camera: train each filter north-up at its band's reference height h_ref (the band's
+            geometric centre) and let the device warp every frame to that virtual camera (derotated by the
+            hint's image rotation, scaled by h / h_ref: :mod:`correlator.warp`). One filter per (landmark,
+            band) then serves any rotation, and a band can be wider than the filter's own scale tolerance.
+            False: the frames go in as they come; rotations are covered by sectors, scale by the band.
+        min_reference_altitude_m: with ``virtual_camera``, no band is trained whose reference height
+            would fall below this: the band above serves down to ``min_altitude_m`` by zooming out.
+            What sets it is the finest map's texel in camera pixels at the reference height. Measured on
+            0.5 m-texel maps (four terrain levels): the 20-45 m band's best filters tuned to metric 7-13
+            (3 cm/px: ~20 px a texel, little texture) and locked 9-15 % of its frames, while the band
+            above served down to 20 m locked all of them, 0.6-0.8 px (2 cm) in 20-50 m. The mars-edl
+            scenarios map the site at 0.125 m/texel (five levels) and set 30 m: a 28-55 m band (ref 39 m,
+            ~3 px a texel) then locks every frame, 0.37 px median in 20-50 m (mars-edl-terminal).
+        serve_below: with ``virtual_camera``, each band's filters also serve this fraction below the
+            band (``serve_to_m = (1 - serve_below) h_lo``), where the frames zoom out into its virtual
+            view, so the next band's landmarks are acquired while the old ones are still locked (measured
+            on mars-edl: a fresh band's filters first detect ~6 % below its top, zoom 1.35, while the old
+            band's locks hold at PSR 170 at zoom 0.67; without the overlap each band change left a
+            3-frame gap).
+        site_every_band: add the landing site to every band whose nominal poses do not keep it in view
+            (an extra landmark, not counted as trackable): the guided flight converges on the site and
+            pitches over differently from the nominal (truth-controller) flight the bank is planned on.
+            Measured on mars-edl seed 2: the guided pitch-over at 1.8 km turned every landmark of the
+            1.4-2.9 km band out of the frame for 7 s while the site stayed in view.
+        nominal: the flight the bank is planned on, for a physics descent: ``"guided"`` (default) flies the
+            scenario's own closed loop (``edl.harness.loop.Simulation``: the powered-descent guidance law and the
+            attitude control on the true state), ``"truth"`` the truth-state descent controller of
+            ``edl.truth.phases`` (no guidance law). Measured on
+            mars-edl-terminal: the guidance law's minimum-fuel divert brakes on its tilt cone (34 deg at
+            1.8 km) where the truth controller tilts 20 deg; a bank planned on the latter lost every landmark
+            for 4.5 s there.
+        max_filters: a plan needing more filters is refused (measured ~33 s and 4 MiB per 512² filter on
+            2 CPU cores: tuning ~16 s, MED coding ~13 s, OT-MACH ~2 s).
+    """
+
+    band_ratio: float = 2.8284
+    landmarks_per_band: int = 2
+    max_landmarks_per_band: int = 4
+    patch_radius_px: float = 64.0
+    patch_taper_px: float = 16.0
+    n_scales: int = 6
+    angle_step_deg: float = 1.0
+    sector_deg: float = 20.0
+    angle_margin_deg: float = 2.0
+    max_offset_px: float = 80.0
+    n_val: int = 6
+    tune_levels: tuple[float, ...] = (0.0, 1e-2, 1e-1, 1.0)
+    slm: str | dict | None = "bipolar_real"
+    min_altitude_m: float = 20.0
+    edge_margin_px: float = 40.0
+    grid_points: int = 7
+    search_factor: float = 2.5
+    band_margin: float = 0.05
+    virtual_camera: bool = True
+    min_reference_altitude_m: float = 40.0
+    serve_below: float = 0.3
+    site_every_band: bool = True
+    nominal: str = "guided"
+    max_filters: int = 64
+
+    def __post_init__(self) -> None:
+        def bad(name, allowed):
+            raise ScenarioError(f"[bank] {name} = {getattr(self, name)!r}: {allowed}")
+
+        if not (math.isfinite(self.band_ratio) and self.band_ratio > 1.05):
+            bad("band_ratio", "expected a ratio > 1.05 (h_hi / h_lo of a band), e.g. 2.6")
+        for name, lo in (("landmarks_per_band", 1), ("n_scales", 1), ("n_val", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                bad(name, f"expected an integer >= {lo}")
+        m = self.max_landmarks_per_band
+        if isinstance(m, bool) or not isinstance(m, int) or m < self.landmarks_per_band:
+            bad(
+                "max_landmarks_per_band",
+                f"expected an integer >= landmarks_per_band ({self.landmarks_per_band})",
+            )
+        if (
+            isinstance(self.max_filters, bool)
+            or not isinstance(self.max_filters, int)
+            or self.max_filters < 1
+        ):
+            bad("max_filters", "expected a positive integer")
+        if not isinstance(self.grid_points, int) or not 2 <= self.grid_points <= 32:
+            bad("grid_points", "expected an integer in [2, 32]")
+        if not (8.0 <= self.patch_radius_px <= 240.0):
+            bad("patch_radius_px", "expected 8..240 px (the patch must fit a 512 px frame)")
+        if not (0.0 <= self.patch_taper_px < self.patch_radius_px):
+            bad("patch_taper_px", "expected 0 <= taper < patch_radius_px")
+        if not (0.05 <= self.angle_step_deg <= 45.0):
+            bad("angle_step_deg", "expected 0.05..45 deg")
+        if not (0.0 <= self.angle_margin_deg <= 30.0):
+            bad("angle_margin_deg", "expected 0..30 deg")
+        if not (0.0 <= self.max_offset_px <= 200.0):
+            bad("max_offset_px", "expected 0..200 px")
+        if not (0.0 < self.sector_deg <= 360.0):
+            bad("sector_deg", "expected a sector width in (0, 360] deg (360 = full rotation)")
+        if abs(360.0 / self.sector_deg - round(360.0 / self.sector_deg)) > 1e-9:
+            bad("sector_deg", "expected a width that divides 360 (e.g. 360, 180, 90, 45)")
+        if not (math.isfinite(self.min_altitude_m) and self.min_altitude_m > 0):
+            bad("min_altitude_m", "expected a positive altitude in m")
+        if not (0.0 <= self.edge_margin_px < 200.0):
+            bad("edge_margin_px", "expected 0 <= margin < 200 px")
+        if not (1.2 <= self.search_factor <= 6.0):
+            bad("search_factor", "expected 1.2..6 patch radii")
+        if not (0.0 <= self.band_margin < 0.5):
+            bad("band_margin", "expected a fraction in [0, 0.5)")
+        if not isinstance(self.virtual_camera, bool):
+            bad("virtual_camera", "expected true or false")
+        if not isinstance(self.site_every_band, bool):
+            bad("site_every_band", "expected true or false")
+        if self.nominal not in NOMINAL_FLIGHTS:
+            bad("nominal", f"expected one of {list(NOMINAL_FLIGHTS)}")
+        if not (math.isfinite(self.min_reference_altitude_m) and self.min_reference_altitude_m >= 0):
+            bad("min_reference_altitude_m", "expected an altitude >= 0 m (0: every band is trained)")
+        if not (0.0 <= self.serve_below < 0.9):
+            bad("serve_below", "expected a fraction in [0, 0.9)")
+        lv = sorted(float(x) for x in self.tune_levels)
+        if not lv or lv[-1] != 1.0 or lv[0] < 0:
+            bad("tune_levels", "expected non-negative levels whose largest is 1.0")
+        object.__setattr__(self, "tune_levels", tuple(lv))
+
+    @classmethod
+    def from_dict(cls, d: Mapping | None) -> BankPlanConfig:
+        """Validate a ``[bank]`` table; unknown keys are refused with the list of known ones."""
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ScenarioError(f"[bank]: unknown key(s) {unknown}; known keys: {sorted(known)}")
+        if "tune_levels" in d:
+            d["tune_levels"] = tuple(d["tune_levels"])
+        try:
+            return cls(**d)
+        except TypeError as exc:
+            raise ScenarioError(f"[bank]: {exc}") from exc
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["tune_levels"] = list(self.tune_levels)
+        return out

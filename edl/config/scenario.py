@@ -1,0 +1,416 @@
+"""Scenario files: TOML, validated once at load into frozen pydantic models.
+
+``load_scenario(path_or_name)`` reads a ``.toml`` path or the name of an embedded scenario in
+``scenarios/`` (``"mars-edl"``, ``"seed-fast-descent"``). Every section rejects unknown keys
+(``extra="forbid"``): a typo raises :class:`edl.errors.ScenarioError` naming the section and the key.
+
+Sections (units in the field names; SI):
+    [scenario]     name, seed, description
+    [sim]          physics_step_ns and the rates (Hz) of camera, MOC, nav and guidance. Time is integer ns;
+                   every rate's period must be a whole number of physics steps (else ScenarioError naming the
+                   rate, its period and the step).
+    [vehicle]      masses, inertias, drag coefficients of the stack and the descent engines
+    [parachute]    disk-gap-band canopy: diameter, Cd, mass, tether, inflation, mortar
+    [environment]  gravity and atmosphere;  [wind]  mean profile and Dryden turbulence
+    [phases]       EDL event triggers and the truth-side descent controller (edl.truth.phases)
+    [trajectory]   initial state: ``mode = "dynamic"`` (physics from a state) or ``"prescribed"``
+                   (the seed's fast spinning descent as MuJoCo mocap motion, edl.truth.world.PrescribedDescent)
+    [camera]       fovy, resolution, mount tilt, exposure, offscreen buffer
+    [sensor], [terrain], [bank], [link], [guidance], [nav]
+                   pass-through tables (dicts), validated by their owners.
+
+Randomness: ``scenario.rng(name)`` gives each component its own ``numpy.random.Generator`` from
+``SeedSequence([seed, blake2b(name)])``: a component's stream depends only on the scenario seed and its
+own name, so adding a component never changes another's draws.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from edl.errors import ScenarioError
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+DEFAULT_SCENARIO = "mars-edl"
+MAX_RENDER_SIDE = 8192
+"""Largest camera / offscreen side accepted, px (a conservative bound on GL renderbuffer sizes)."""
+
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(ge=0, le=1)]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ScenarioMeta(_Section):
+    name: str = Field(min_length=1)
+    seed: int = Field(ge=0, lt=2**63)
+    description: str = ""
+
+
+class SimConfig(_Section):
+    """Clock. physics_step_ns: integer nanoseconds per MuJoCo step; rates in Hz."""
+
+    physics_step_ns: int = Field(2_000_000, gt=0)
+    camera_rate_hz: PosFloat = 10.0
+    moc_rate_hz: PosFloat = 10.0
+    nav_rate_hz: PosFloat = 50.0
+    guidance_rate_hz: PosFloat = 10.0
+    duration_s: PosFloat = 600.0
+    integrator: Literal["Euler", "implicitfast", "implicit", "RK4"] = "implicitfast"
+
+    @model_validator(mode="after")
+    def _rates_divide(self) -> SimConfig:
+        for name in ("camera_rate_hz", "moc_rate_hz", "nav_rate_hz", "guidance_rate_hz"):
+            rate = getattr(self, name)
+            period = 1e9 / rate
+            steps = period / self.physics_step_ns
+            if abs(period - round(period)) > 1e-6 or abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+                ok = [r for r in (1, 2, 4, 5, 10, 20, 25, 50, 100) if (1e9 / r) % self.physics_step_ns == 0]
+                raise ValueError(
+                    f"{name} = {rate} Hz does not divide into the physics step: its period {period:.6g} ns is "
+                    f"{steps:.6g} steps of physics_step_ns = {self.physics_step_ns} ns, not a whole number >= 1. "
+                    f"Choose a rate whose period is a multiple of the step, e.g. {ok[-3:]} Hz"
+                )
+        return self
+
+    @property
+    def physics_step_s(self) -> float:
+        return self.physics_step_ns * 1e-9
+
+    def steps_per_tick(self, rate_field: str) -> int:
+        """Physics steps per tick of ``rate_field`` (e.g. ``"camera_rate_hz"``)."""
+        return round(1e9 / getattr(self, rate_field) / self.physics_step_ns)
+
+
+class VehicleConfig(_Section):
+    """MSL-class stack (see models/vehicle/vehicle.xml). Inertias: principal moments about the body axes."""
+
+    lander_mass_kg: PosFloat = 2400.0
+    lander_inertia_kgm2: tuple[PosFloat, PosFloat, PosFloat] = (2600.0, 2600.0, 3200.0)
+    heatshield_mass_kg: PosFloat = 385.0
+    heatshield_inertia_kgm2: tuple[PosFloat, PosFloat, PosFloat] = (490.0, 490.0, 975.0)
+    backshell_mass_kg: PosFloat = 470.0
+    backshell_inertia_kgm2: tuple[PosFloat, PosFloat, PosFloat] = (900.0, 900.0, 1250.0)
+    aeroshell_diameter_m: PosFloat = 4.5
+    cd_aeroshell: PosFloat = 1.5
+    """Supersonic drag coefficient of the 70-degree sphere-cone (MSL ~1.4-1.6)."""
+    cd_backshell: PosFloat = 1.2
+    """Backshell + lander after heat-shield separation (same 4.5 m reference area)."""
+    cd_heatshield: PosFloat = 1.0
+    """Free-flying heat shield after separation (4.5 m reference area)."""
+    cd_lander: PosFloat = 1.0
+    lander_area_m2: PosFloat = 7.0
+    engine_max_thrust_n: PosFloat = 3100.0
+    """Per engine; MSL's 8 Mars Lander Engines gave ~3.1 kN each."""
+
+    @property
+    def aeroshell_area_m2(self) -> float:
+        return math.pi * self.aeroshell_diameter_m**2 / 4.0
+
+    @property
+    def entry_mass_kg(self) -> float:
+        """Stack mass without the parachute, kg."""
+        return self.lander_mass_kg + self.heatshield_mass_kg + self.backshell_mass_kg
+
+
+class ParachuteConfig(_Section):
+    """Disk-gap-band parachute (MSL: D0 = 21.5 m, Cd ~0.6 supersonic to ~0.65 subsonic)."""
+
+    diameter_m: PosFloat = 21.5
+    cd: PosFloat = 0.6
+    mass_kg: PosFloat = 45.0
+    tether_length_m: PosFloat = 40.0
+    inflation_time_s: PosFloat = 1.0
+    mortar_speed_mps: NonNegFloat = 40.0
+
+    @property
+    def area_m2(self) -> float:
+        return math.pi * self.diameter_m**2 / 4.0
+
+
+class EnvironmentConfig(_Section):
+    gravity_mps2: PosFloat = 3.711
+    rho0_kgpm3: PosFloat = 0.020
+    scale_height_m: PosFloat = 11_100.0
+    site_elevation_m: float = Field(0.0, ge=-10_000, le=25_000)
+    gamma: PosFloat = 1.29
+    gas_constant: PosFloat = 188.92
+    temperature_k: PosFloat | None = None
+
+
+class WindConfig(_Section):
+    """Mean wind table (east/north against altitude) + Dryden turbulence."""
+
+    altitudes_m: tuple[float, ...] = (0.0, 2000.0, 10_000.0, 60_000.0)
+    east_mps: tuple[float, ...] = (5.0, 8.0, 15.0, 20.0)
+    north_mps: tuple[float, ...] = (2.0, 3.0, 5.0, 5.0)
+    turbulence: bool = True
+    sigma_horizontal_mps: NonNegFloat = 2.0
+    sigma_vertical_mps: NonNegFloat = 1.0
+    length_horizontal_m: PosFloat = 500.0
+    length_vertical_m: PosFloat = 250.0
+
+    @model_validator(mode="after")
+    def _table(self) -> WindConfig:
+        n = len(self.altitudes_m)
+        if n == 0 or len(self.east_mps) != n or len(self.north_mps) != n:
+            raise ValueError(
+                f"altitudes_m, east_mps and north_mps must have the same non-zero length "
+                f"(got {n}, {len(self.east_mps)}, {len(self.north_mps)})"
+            )
+        if any(b <= a for a, b in zip(self.altitudes_m, self.altitudes_m[1:], strict=False)):
+            raise ValueError(f"altitudes_m = {list(self.altitudes_m)} must be strictly increasing")
+        return self
+
+
+class TruthDescentConfig(_Section):
+    """Gains of edl.truth.phases.TruthDescentController (documented there)."""
+
+    time_constant_s: PosFloat = 8.0
+    max_descent_speed_mps: PosFloat = 90.0
+    touchdown_speed_mps: PosFloat = 0.75
+    velocity_gain_per_s: PosFloat = 1.5
+    attitude_bandwidth_radps: PosFloat = 1.5
+    attitude_damping: PosFloat = 0.9
+
+
+class PhasesConfig(_Section):
+    """EDL event triggers (edl.truth.phases). Mach from the wind-relative speed; altitude above ground."""
+
+    deploy_mach: PosFloat = 1.7
+    deploy_max_altitude_m: PosFloat = 13_000.0
+    heatshield_delay_s: PosFloat = 20.0
+    heatshield_max_mach: PosFloat = 0.8
+    backshell_altitude_m: PosFloat = 2000.0
+    powered_descent_delay_s: NonNegFloat = 1.0
+    truth_descent: TruthDescentConfig = TruthDescentConfig()
+
+
+class DynamicTrajectory(_Section):
+    """Initial state for a physics descent (site frame N = local ENU at the landing site)."""
+
+    mode: Literal["dynamic"] = "dynamic"
+    altitude_m: PosFloat = 12_000.0
+    east_m: float = -3000.0
+    north_m: float = 0.0
+    speed_mps: PosFloat = 470.0
+    flight_path_angle_deg: float = Field(-25.0, ge=-90.0, le=0.0)
+    heading_deg: float = 90.0
+    """Direction of the horizontal velocity, degrees clockwise from north (90 = towards east)."""
+    spin_rate_dps: float = 0.0
+    """Spin about the body symmetry axis z_B, deg/s (the heat shield faces the air-relative velocity)."""
+
+
+class PrescribedTrajectory(_Section):
+    """The seed's run as prescribed (mocap) motion: see edl.truth.world.PrescribedDescent.
+
+    The altitude decays exponentially from ``start_altitude_m`` to ``end_altitude_m`` with initial downward
+    speed ``initial_descent_speed_mps`` (constant relative rate hdot / (h - h_end)); the horizontal offset
+    shrinks with the same law; the body spins at ``spin_rate_dps`` about its axis, which cones at
+    ``coning_deg`` around the vertical. No physical vehicle can brake like this: it is prescribed.
+    """
+
+    mode: Literal["prescribed"] = "prescribed"
+    start_altitude_m: PosFloat = 55_000.0
+    end_altitude_m: PosFloat = 20.0
+    initial_descent_speed_mps: PosFloat = 7000.0
+    start_east_m: float = 2000.0
+    start_north_m: float = -1500.0
+    spin_rate_dps: float = 45.0
+    coning_deg: float = Field(3.0, ge=0.0, lt=60.0)
+    coning_rate_dps: float = 10.0
+
+    @model_validator(mode="after")
+    def _order(self) -> PrescribedTrajectory:
+        if self.end_altitude_m >= self.start_altitude_m:
+            raise ValueError(
+                f"end_altitude_m = {self.end_altitude_m} must be below start_altitude_m = {self.start_altitude_m}"
+            )
+        return self
+
+
+Trajectory = Annotated[DynamicTrajectory | PrescribedTrajectory, Field(discriminator="mode")]
+
+
+class CameraConfig(_Section):
+    """Down-looking navigation camera (seed Table 1: 30 deg, 512 x 512)."""
+
+    fovy_deg: float = Field(30.0, gt=0.0, lt=180.0)
+    width: int = Field(512, ge=8, le=MAX_RENDER_SIDE)
+    height: int = Field(512, ge=8, le=MAX_RENDER_SIDE)
+    mount_tilt_deg: float = Field(0.0, ge=-80.0, le=80.0)
+    """Rotation of the boresight from -z_B about the camera's x axis, degrees."""
+    exposure_s: PosFloat = 0.002
+    offscreen_width: int | None = Field(None, ge=8, le=MAX_RENDER_SIDE)
+    offscreen_height: int | None = Field(None, ge=8, le=MAX_RENDER_SIDE)
+    """Offscreen framebuffer (MuJoCo visual/global offwidth, offheight); defaults to the camera size."""
+
+    @model_validator(mode="after")
+    def _fits(self) -> CameraConfig:
+        for side in ("width", "height"):
+            buf = getattr(self, f"offscreen_{side}")
+            if buf is not None and buf < getattr(self, side):
+                raise ValueError(
+                    f"{side} = {getattr(self, side)} px does not fit the offscreen buffer offscreen_{side} = "
+                    f"{buf} px; raise offscreen_{side} to >= {getattr(self, side)} or leave it unset"
+                )
+        return self
+
+    @property
+    def buffer_size(self) -> tuple[int, int]:
+        return (self.offscreen_width or self.width, self.offscreen_height or self.height)
+
+
+class Scenario(_Section):
+    scenario: ScenarioMeta
+    sim: SimConfig = SimConfig()
+    vehicle: VehicleConfig = VehicleConfig()
+    parachute: ParachuteConfig = ParachuteConfig()
+    environment: EnvironmentConfig = EnvironmentConfig()
+    wind: WindConfig = WindConfig()
+    phases: PhasesConfig = PhasesConfig()
+    trajectory: Trajectory = DynamicTrajectory()
+    camera: CameraConfig = CameraConfig()
+    sensor: dict[str, Any] = Field(default_factory=dict)
+    terrain: dict[str, Any] = Field(default_factory=dict)
+    bank: dict[str, Any] = Field(default_factory=dict)
+    link: dict[str, Any] = Field(default_factory=dict)
+    guidance: dict[str, Any] = Field(default_factory=dict)
+    nav: dict[str, Any] = Field(default_factory=dict)
+    source: str | None = Field(None, exclude=True)
+    """Where the scenario came from (path), for messages."""
+
+    @field_validator("sensor", "terrain", "bank", "link", "guidance", "nav")
+    @classmethod
+    def _plain(cls, v: dict[str, Any]) -> dict[str, Any]:
+        return dict(v)
+
+    @property
+    def seed(self) -> int:
+        return self.scenario.seed
+
+    @property
+    def name(self) -> str:
+        return self.scenario.name
+
+    def rng(self, name: str) -> np.random.Generator:
+        """The generator of component ``name`` (stable: depends on the seed and the name only)."""
+        if not name:
+            raise ValueError("Scenario.rng(name): name must be a non-empty string")
+        digest = int.from_bytes(hashlib.blake2b(name.encode(), digest_size=8).digest(), "little")
+        return np.random.default_rng(np.random.SeedSequence([self.scenario.seed, digest]))
+
+    def with_overrides(self, **sections: dict[str, Any]) -> Scenario:
+        """A copy with some sections' fields replaced (validated), e.g. ``with_overrides(wind={...})``."""
+        data = self.model_dump()
+        for section, values in sections.items():
+            if section not in type(self).model_fields:
+                raise ScenarioError(f"with_overrides: unknown section [{section}]")
+            if isinstance(data.get(section), dict) and isinstance(values, dict):
+                data[section] = {**data[section], **values}
+            else:
+                data[section] = values
+        return _validate(data, self.source or "<overrides>")
+
+
+def _format_error(exc: ValidationError, source: str) -> str:
+    lines = []
+    for err in exc.errors():
+        loc = [str(p) for p in err["loc"]]
+        if len(loc) >= 2 and loc[0] == "trajectory" and loc[1] in ("dynamic", "prescribed"):
+            loc = [loc[0], *loc[2:]]  # drop the discriminator tag pydantic inserts
+        section = f"[{loc[0]}]" if loc else "[]"
+        key = ".".join(loc[1:])
+        value = err.get("input")
+        if err["type"] == "extra_forbidden" and len(loc) == 1:
+            known = ", ".join(f"[{k}]" for k in Scenario.model_fields if k != "source")
+            lines.append(f"unknown section {section} (known sections: {known})")
+        elif err["type"] == "extra_forbidden":
+            lines.append(
+                f"{section}: unknown key {key!r} (value {value!r}); check the spelling, see edl/config/scenario.py"
+            )
+        elif err["type"] == "missing":
+            lines.append(f"{section}: missing key {key!r}")
+        else:
+            where = f"{section} {key}" if key else section
+            shown = "" if isinstance(value, dict) else f" = {value!r}"
+            lines.append(f"{where}{shown}: {err['msg']}")
+    return f"scenario {source}: " + "; ".join(lines)
+
+
+def _validate(data: dict[str, Any], source: str) -> Scenario:
+    try:
+        return Scenario.model_validate({**data, "source": source})
+    except ValidationError as exc:
+        raise ScenarioError(_format_error(exc, source)) from exc
+
+
+def available_scenarios() -> list[str]:
+    """Names of the embedded scenarios."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def _merge_tables(base: dict, over: dict) -> dict:
+    """``over`` laid on ``base``: tables merge key by key, every other value replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _resolve_path(path_or_name: str | Path) -> Path:
+    path = Path(path_or_name)
+    if path.suffix != ".toml" and not path.exists():
+        path = SCENARIO_DIR / f"{path_or_name}.toml"
+        if not path.exists():
+            raise ScenarioError(
+                f"scenario {str(path_or_name)!r}: no such file and no embedded scenario of that name "
+                f"(embedded: {', '.join(available_scenarios())})"
+            )
+    if not path.is_file():
+        raise ScenarioError(f"scenario {str(path)!r}: no such file")
+    return path
+
+
+def _raw(text: str, source: str, seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """TOML data of a scenario with its ``extends`` chain resolved.
+
+    A scenario may start with ``extends = "<embedded name or .toml path>"``: its tables are laid over the
+    base scenario's (key by key; arrays and values replace), so a variant states only what differs.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {source}: not valid TOML: {exc}") from exc
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ScenarioError(f"scenario {source}: extends = {base!r}: expected a scenario name or .toml path")
+    path = _resolve_path(base)
+    key = str(path.resolve())
+    if key in seen:
+        raise ScenarioError(f"scenario {source}: extends {base!r} forms a cycle ({' -> '.join(seen)})")
+    base_data = _raw(path.read_text(encoding="utf-8"), str(path), (*seen, key))
+    return _merge_tables(base_data, data)
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    """Validate a scenario from TOML text (``extends`` resolved, see :func:`_raw`)."""
+    return _validate(_raw(text, source), source)
+
+
+def load_scenario(path_or_name: str | Path = DEFAULT_SCENARIO) -> Scenario:
+    """Load a scenario from a ``.toml`` path or by the name of an embedded one (see available_scenarios)."""
+    path = _resolve_path(path_or_name)
+    return parse_scenario(path.read_text(encoding="utf-8"), source=str(path))

@@ -1,0 +1,715 @@
+"""The co-simulation loop: truth world, camera, MOC, CAN link, navigation and guidance on one clock.
+
+:class:`Simulation` flies one scenario with a given filter bank (it never plans one: the bank comes from
+``edl.ground``) and returns a :class:`~edl.harness.summary.RunSummary`; :func:`fly` wraps it with the
+overrides, the telemetry file and the report. Everything runs on one **integer-nanosecond clock** advanced
+in physics steps (``[sim] physics_step_ns``); every component runs on a tick that is a whole number of
+physics steps (a rate that does not divide is refused with a :class:`~edl.errors.ScenarioError` naming it).
+One method per tick kind, called in this order within a physics step:
+
+=====================  ===================================  ============================================
+method                 rate                                 what runs
+=====================  ===================================  ============================================
+:meth:`link_tick`      ``[link] rate_hz`` (default: every   ``MocNode.step`` (MOC I/O, fixes paced 1 per
+                       step)                                ms), ``GncAdapter.poll`` -> fixes into nav
+:meth:`nav_tick`       ``nav_rate_hz``                      one IMU sample (``edl.truth.imu``) ->
+                                                            ``NavFilter.imu``; the radar altimeter at
+                                                            ``[nav] altimeter_rate_hz``; GNC_STATE_HINT
+                                                            (estimate) -> MOC; telemetry state row
+:meth:`camera_tick`    ``camera_rate_hz`` (MOC frames at    MuJoCo render (terrain LOD) ->
+                       ``moc_rate_hz``, a multiple of the   ``edl.truth.sensor`` -> MOC video port
+                       camera period)                       (``MocNode.submit_frame``)
+:meth:`guidance_tick`  ``guidance_rate_hz`` (powered        ``PoweredDescentGuidance.step`` on the nav
+                       descent only)                        estimate -> ``guidance.attitude`` -> throttles
+:meth:`physics_step`   ``physics_step_ns``                  MuJoCo step (drag, wind, engines), fuel burn,
+                                                            EDL sequencer
+=====================  ===================================  ============================================
+
+The loop's mutable state is one :class:`LoopState`. Flight software vs truth (Basilisk's split): the nav
+filter, guidance law, attitude control and the GN&C side of the link only see measurements (IMU,
+altimeter, CAN fixes) and their own estimates; truth is read only by the sensor models and by telemetry.
+
+- **Initial navigation error**: the estimate starts at truth minus ``[nav] initial_position_error_m`` (N
+  frame), minus a velocity error drawn with ``initial_velocity_sigma_mps``, with an attitude error drawn
+  with ``initial_attitude_sigma_rad``. The IMU sample of ``[t_k, t_k+1)`` is delivered at ``t_k+1``
+  stamped ``t_k``; the altimeter is used after heat-shield separation.
+- **Terminal descent and touchdown**: the powered-descent plan ends at rest ``[guidance]
+  terminal_height_m`` above the target; the law then holds a ``terminal_rate_mps`` descent until a
+  footpad touches (engines then off), so the touchdown speed does not depend on the navigation's altitude
+  error. With ``terminal_height_m = 0`` the plan ends at the target and the engines give
+  ``touchdown_settle_fraction`` of the hover thrust until contact (``source == "touchdown"``).
+- **Fuel and mass**: the propellant burned, ``sum |T| dt / (Isp g0)`` of the thrust produced, is taken off
+  the lander's MuJoCo mass after every physics step (:meth:`edl.truth.world.World.set_lander_mass`); the
+  flight software's mass estimate (guidance, attitude-control inertia) integrates the same figure from its
+  own throttle commands (ideal engines: commanded = delivered). Empty tanks (``[guidance] propellant_kg``)
+  flame the engines out.
+
+The MOC (``correlator.device.MocDevice``) runs inside ``edl.avionics.MocNode`` as its processor
+(:class:`edl.avionics.moc_processor.MocProcessor`). The GN&C rebuilds each fix's pixel as
+``ref_px + (dx, dy)``, takes ``r_LN_N`` from the bank manifest and the pixel covariance from the PSR
+(``correlator.tracker.psr_to_sigma_px``) and calls ``NavFilter.landmarks`` at the exposure time.
+
+Determinism: every random draw comes from ``scenario.rng(<component>)`` (or a ``torch.Generator``
+seeded from it); the same scenario and seed give identical telemetry bytes (``edl.harness.telemetry``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edl.config.scenario import Scenario, load_scenario
+from edl.config.tables import (
+    GuidanceSettings,
+    LinkSettings,
+    NavSettings,
+    SensorSettings,
+    scenario_with_overrides,
+    settings_of,
+)
+from edl.errors import MocSimError, ScenarioError
+from edl.harness.summary import RunSummary
+from edl.truth.imu import ImuTruth, RadarAltimeterTruth
+
+NAV_SENSORS = ("imu", "imu+alt", "imu+alt+moc")
+STANDARD_GRAVITY = 9.80665
+
+
+def steps_per(rate_hz: float, step_ns: int, name: str) -> int:
+    """Physics steps per tick of ``rate_hz``; ScenarioError naming ``name`` if the period does not divide."""
+    period = 1e9 / rate_hz
+    steps = period / step_ns
+    if abs(period - round(period)) > 1e-6 or abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+        raise ScenarioError(
+            f"{name} = {rate_hz} Hz does not divide into the physics step: its period {period:.6g} ns is "
+            f"{steps:.6g} steps of physics_step_ns = {step_ns} ns; choose a rate whose period is a whole "
+            f"number (>= 1) of physics steps"
+        )
+    return round(steps)
+
+
+@dataclass
+class LoopState:
+    """Everything the loop changes from one physics step to the next (SI, ns)."""
+
+    k: int = 0
+    """Physics steps taken."""
+    f_sum: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """Sum of the true specific force over the IMU interval so far, m/s^2."""
+    w_sum: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    n_imu: int = 0
+    t_prev_imu: int = 0
+    omega_meas: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """The last IMU body-rate sample, rad/s (attitude control's rate feedback)."""
+    throttles: np.ndarray = field(default_factory=lambda: np.zeros(8))
+    cmd: Any = None
+    """The last ``guidance.law.GuidanceCommand``."""
+    fuel_kg: float = 0.0
+    m_fsw: float = 0.0
+    """The flight software's mass estimate, kg."""
+    frame_id: int = 0
+    frames_truth: dict = field(default_factory=dict)
+    """t_exposure_ns -> edl.truth.camera.CameraTruth of every frame given to the MOC."""
+    fixes_received: int = 0
+    n_events: int = 0
+
+
+_CHANNELS = itertools.count()
+
+
+class Simulation:
+    """One closed-loop run of a scenario (see the module docstring).
+
+    Args:
+        scenario: the validated scenario (overrides applied).
+        nav_sensors: ``"imu"``, ``"imu+alt"`` or ``"imu+alt+moc"``.
+        bank: the MOC's FilterBank (required with ``"moc"``; ``edl.ground.cache.scenario_bank`` plans one).
+        record_frames: keep MOC frame thumbnails in the telemetry.
+        progress: show a tqdm progress bar over the altitude descended (it ends at touchdown).
+        pose_log: if a list, every camera tick appends ``(t_ns, r_CN_N, R_NC, phase)`` of the true camera
+            (whether or not a frame is rendered): the guided nominal the bank is planned on
+            (``edl.ground.plan.nominal_trajectory``).
+        truth_nav: guidance and attitude control read the true state instead of the navigation filter's
+            (:class:`edl.harness.truth_nav.TruthNavigation`): the planned nominal flight. Refused with the
+            MOC (its fixes would not be used).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        nav_sensors: str = "imu+alt+moc",
+        bank=None,
+        record_frames: bool = True,
+        progress: bool = False,
+        pose_log: list | None = None,
+        truth_nav: bool = False,
+    ) -> None:
+        if nav_sensors not in NAV_SENSORS:
+            raise ScenarioError(f"nav_sensors = {nav_sensors!r}: expected one of {list(NAV_SENSORS)}")
+        if scenario.trajectory.mode != "dynamic":
+            raise ScenarioError(
+                f"scenario {scenario.name}: [trajectory] mode = {scenario.trajectory.mode!r}; the closed loop "
+                "needs a physics descent (mode = 'dynamic'): a prescribed profile cannot be guided"
+            )
+        self.scenario = scenario
+        self.nav_sensors = nav_sensors
+        self.use_alt = "alt" in nav_sensors
+        self.use_moc = "moc" in nav_sensors
+        if self.use_moc and bank is None:
+            raise MocSimError("Simulation: nav_sensors includes 'moc' but no filter bank was given")
+        self.progress = progress
+        self.record_frames = record_frames
+        self.pose_log = pose_log
+        self.truth_nav = bool(truth_nav)
+        if self.truth_nav and self.use_moc:
+            raise ScenarioError(
+                "Simulation: truth_nav flies guidance on the true state; the MOC's fixes would be ignored "
+                "(use nav_sensors 'imu' or 'imu+alt' with truth_nav, or drop truth_nav)"
+            )
+        st = settings_of(scenario)
+        self.nav_cfg: NavSettings = st["nav"]
+        self.gd_cfg: GuidanceSettings = st["guidance"]
+        self.link_cfg: LinkSettings = st["link"]
+        self.sensor_cfg: SensorSettings = st["sensor"]
+        self.dt_ns = scenario.sim.physics_step_ns
+        self.every = self._tick_periods()
+        self.bank = bank
+        self.renderer = self.sensor = self.processor = None
+        self.moc = self.gnc = self.moc_bus = self.gnc_bus = None
+        self._build_world()
+        self._build_nav()
+        self._build_guidance()
+        if self.use_moc:
+            self._build_moc()
+
+    # -------------------------------------------------------------------------------------- build
+    def _tick_periods(self) -> dict[str, int]:
+        """Physics steps per tick of every component; ScenarioError for a rate that does not fit."""
+        s, dt, nc, lk = self.scenario.sim, self.dt_ns, self.nav_cfg, self.link_cfg
+        every = {
+            "nav": s.steps_per_tick("nav_rate_hz"),
+            "guidance": s.steps_per_tick("guidance_rate_hz"),
+            "camera": s.steps_per_tick("camera_rate_hz"),
+            "moc": s.steps_per_tick("moc_rate_hz"),
+            "altimeter": steps_per(nc.altimeter_rate_hz, dt, "[nav] altimeter_rate_hz"),
+            "link": 1 if lk.rate_hz is None else steps_per(lk.rate_hz, dt, "[link] rate_hz"),
+        }
+        if every["moc"] % every["camera"]:
+            raise ScenarioError(
+                f"[sim] moc_rate_hz = {s.moc_rate_hz} Hz: the MOC takes camera frames, so its period must be a "
+                f"whole number of camera periods (camera_rate_hz = {s.camera_rate_hz} Hz)"
+            )
+        if every["altimeter"] % every["nav"]:
+            raise ScenarioError(
+                f"[nav] altimeter_rate_hz = {nc.altimeter_rate_hz} Hz: its period must be a whole "
+                f"number of nav periods (nav_rate_hz = {s.nav_rate_hz} Hz)"
+            )
+        return every
+
+    def _build_world(self) -> None:
+        """The MuJoCo world on the terrain levels, the EDL sequencer, the camera and the target."""
+        from edl.terrain import terrain_levels
+        from edl.truth.camera import CameraIntrinsics, terrain_height
+        from edl.truth.phases import EdlSequencer
+        from edl.truth.world import FOOTPAD_DEPTH_M, World, camera_axes_B
+
+        sc = self.scenario
+        self.levels = terrain_levels(sc)
+        self.world = w = World(sc, self.levels)
+        self.seq = EdlSequencer(w, sc.phases)
+        cam = sc.camera
+        self.intrinsics = CameraIntrinsics(cam.width, cam.height, cam.fovy_deg)
+        self.R_BC_mj, self.r_CB_B = camera_axes_B(w)
+        self.levels_coarse_first = sorted(self.levels, key=lambda lv: -lv.spacing_m)
+        coarse_first = self.levels_coarse_first
+
+        def dem(x: float, y: float) -> float:
+            return terrain_height(coarse_first, x, y)
+
+        self.dem = dem
+        gx, gy = self.gd_cfg.target_east_m, self.gd_cfg.target_north_m
+        self.target_N = np.array([gx, gy, dem(gx, gy) + FOOTPAD_DEPTH_M])
+
+    def _radar_model(self):
+        """guidance.nav.RadarAltimeter: the flight software's ground model for the radar range.
+
+        "flat": ground at the target's height; over this valley that is metres off where the beam hits
+        (up to 17 m with the 20-30 deg tilt of powered descent on mars-edl-terminal), which biases the
+        vertical estimate and then locks the altimeter out of the chi-square gate. "map": the onboard site
+        map (levels of ``altimeter_map_spacing_m`` or coarser, bilinear), with the map's height error in the
+        noise and the horizontal position Schmidt-considered (a lookup at a position 3 km wrong must not
+        drag the horizontal estimate along the map's slopes)."""
+        from edl.truth.camera import terrain_height
+        from guidance.nav import RadarAltimeter
+
+        nc = self.nav_cfg
+        if nc.altimeter_terrain != "map":
+            gx, gy = self.gd_cfg.target_east_m, self.gd_cfg.target_north_m
+            return RadarAltimeter([0.0, 0.0, -1.0], nc.altimeter_sigma_m, terrain=float(self.dem(gx, gy)))
+        onboard = [lv for lv in self.levels_coarse_first if lv.spacing_m >= nc.altimeter_map_spacing_m]
+        if not onboard:
+            raise ScenarioError(
+                f"[nav] altimeter_map_spacing_m = {nc.altimeter_map_spacing_m}: no terrain level is that "
+                f"coarse (levels: {sorted(lv.spacing_m for lv in self.levels)} m); lower it"
+            )
+
+        def flight_map(x: float, y: float) -> float:
+            return terrain_height(onboard, x, y)
+
+        return RadarAltimeter(
+            [0.0, 0.0, -1.0],
+            nc.altimeter_sigma_m,
+            terrain=flight_map,
+            gradient_step_m=0.5 * onboard[-1].spacing_m,  # the finest onboard grid
+            map_sigma_m=nc.altimeter_map_sigma_m,
+            consider_horizontal=True,
+        )
+
+    def _build_nav(self) -> None:
+        """The navigation filter (or TruthNavigation) with its initial error, and the sensor truth models."""
+        from edl.harness.truth_nav import TruthNavigation
+        from guidance.nav import ImuNoise, NavConfig, NavFilter, PinholeCamera
+        from guidance.rotation import quat_exp, quat_mul
+
+        sc, nc, w = self.scenario, self.nav_cfg, self.world
+        f = self.intrinsics.f_px
+        cu, cv = self.intrinsics.principal_point
+        # guidance.nav's camera looks along +z with v down: C' = (x_C, -y_C, -z_C) of MuJoCo's camera
+        R_BCp = self.R_BC_mj @ np.diag([1.0, -1.0, -1.0])
+        pin = PinholeCamera(f, f, cu, cv, sc.camera.width, sc.camera.height, R_BCp, self.r_CB_B)
+        imu = ImuNoise(nc.accel_noise_density, nc.gyro_noise_density, nc.accel_bias_rw, nc.gyro_bias_rw)
+        self.nav_config = NavConfig(
+            imu=imu,
+            gravity_N=np.array([0.0, 0.0, -sc.environment.gravity_mps2]),
+            camera=pin if self.use_moc else None,
+            altimeter=self._radar_model() if self.use_alt else None,
+            gate_probability=nc.gate_probability,
+            history_ns=round(nc.history_s * 1e9),
+            iterations=nc.iterations,
+            acquisition_sigma_px=nc.acquisition_sigma_px,
+            acquisition_min_landmarks=nc.acquisition_min_landmarks,
+        )
+        rng = sc.rng("nav_init")
+        e_v = rng.standard_normal(3) * nc.initial_velocity_sigma_mps
+        e_th = rng.standard_normal(3) * nc.initial_attitude_sigma_rad
+        q_est = quat_mul(w.q_BN, quat_exp(-e_th))
+        sig0 = np.array(
+            [
+                *nc.initial_position_sigma_m,
+                *([nc.initial_velocity_sigma_mps] * 3),
+                *([nc.initial_attitude_sigma_rad] * 3),
+                *([max(nc.accel_bias_sigma_mps2, 1e-6)] * 3),
+                *([max(nc.gyro_bias_sigma_radps, 1e-9)] * 3),
+            ]
+        )
+        r0 = w.r_BN_N - np.asarray(nc.initial_position_error_m)
+        self.nav = NavFilter(self.nav_config, 0, r0, w.v_BN_N - e_v, q_est, np.diag(sig0**2))
+        if self.truth_nav:
+            self.nav = TruthNavigation(w, self.nav.counters)
+        self.imu = ImuTruth(nc, sc.rng("imu"), self.dt_ns)
+        self.radar = RadarAltimeterTruth(nc, sc.rng("altimeter"))
+
+    def _build_guidance(self) -> None:
+        """The powered-descent guidance law and the attitude control, on the lander's wet mass."""
+        from edl.truth.world import N_ENGINES
+        from guidance.attitude import AttitudeControl
+        from guidance.law import GuidanceConfig, PoweredDescentGuidance
+
+        sc, g, w = self.scenario, self.gd_cfg, self.world
+        self.m_lander = w.mass_kg["vehicle"]  # wet mass at the start; propellant burns off in the loop
+        self.propellant_kg = g.propellant_kg
+        t_max = N_ENGINES * sc.vehicle.engine_max_thrust_n
+        self.isp = g.isp_s
+        self.law = PoweredDescentGuidance(
+            GuidanceConfig(
+                m_wet_kg=self.m_lander,
+                m_dry_kg=self.m_lander - g.propellant_kg,
+                thrust_min_N=g.thrust_min_fraction * t_max,
+                thrust_max_N=t_max,
+                plan_thrust_fraction=g.plan_thrust_fraction,
+                plan_tilt_margin_deg=g.plan_tilt_margin_deg,
+                isp_s=g.isp_s,
+                gravity_N=np.array([0.0, 0.0, -sc.environment.gravity_mps2]),
+                glide_slope_deg=g.glide_slope_deg,
+                tilt_max_deg=g.tilt_max_deg,
+                n_intervals=g.n_intervals,
+                tf_max_s=g.tf_max_s,
+                solve_period_ns=round(g.solve_period_s * 1e9),
+                freeze_tgo_s=g.freeze_tgo_s,
+                terminal_height_m=g.terminal_height_m,
+                terminal_rate_mps=g.terminal_rate_mps,
+            ),
+            target_N=self.target_N,
+        )
+        self.attitude = AttitudeControl(
+            w.lander_inertia_B,
+            w.engine_pos_B,
+            sc.vehicle.engine_max_thrust_n,
+            bandwidth_radps=g.attitude_bandwidth_radps,
+            damping=g.attitude_damping,
+        )
+
+    def _build_moc(self) -> None:
+        """The flight sensor chain, the MOC (device + processor + node) and the CAN link to the GN&C."""
+        import torch
+
+        from correlator.device import DeviceConfig, MocDevice
+        from correlator.tracker import TrackerConfig
+        from edl.avionics import FaultConfig, FaultyBus, GncAdapter, GncConfig, MocConfig, MocNode, SimClock
+        from edl.avionics.bus import LinkBusConfig, open_bus
+        from edl.avionics.moc_processor import MocProcessor
+        from edl.truth.sensor import SensorModel, sensor_config
+
+        sc, lk, cam = self.scenario, self.link_cfg, self.scenario.camera
+        self.torch_gen = torch.Generator().manual_seed(int(sc.rng("sensor_frames").integers(2**62)))
+        fixed = torch.Generator().manual_seed(int(sc.rng("sensor_fixed").integers(2**62)))
+        sensor = sensor_config(self.sensor_cfg, sc, self.intrinsics.f_px)
+        self.sensor = SensorModel(sensor, cam.height, cam.width, generator=fixed)
+        device = MocDevice(
+            self.bank,
+            config=DeviceConfig(
+                frame_rate_hz=sc.sim.moc_rate_hz,
+                filter_rate_hz=lk.moc_filter_rate_hz,
+                use_coded=True,
+                zoom_sigma_m=lk.moc_zoom_sigma_m,
+            ),
+            tracker_config=TrackerConfig(
+                min_safe_tracks=lk.moc_min_safe_tracks, psr_sigma_c=self.nav_cfg.psr_sigma_c_px
+            ),
+        )
+        gx, gy = self.gd_cfg.target_east_m, self.gd_cfg.target_north_m
+        self.processor = MocProcessor(
+            device,
+            self.R_BC_mj,
+            intrinsics=self.intrinsics if lk.predict_pixels else None,
+            r_CB_B=self.r_CB_B,
+            site_height_m=float(self.target_N[2]),
+            ground_height_m=float(self.dem(gx, gy)),
+            attitude_sigma_rad=self.nav_cfg.initial_attitude_sigma_rad,
+        )
+        self.clock = SimClock(0)
+        channel = f"moc-sim-{next(_CHANNELS)}-{id(self)}"
+        cfg = LinkBusConfig()
+        raw_moc = open_bus(cfg, channel=channel)
+        self.gnc_bus = open_bus(cfg, channel=channel)
+        faults = FaultConfig.from_mapping(dict(lk.faults))
+        self.moc_bus = FaultyBus(raw_moc, faults, sc.rng("link_faults"), self.clock)
+        moc_cfg = MocConfig(initial_psr_threshold=lk.psr_threshold)
+        self.moc = MocNode(self.moc_bus, self.processor, self.clock, config=moc_cfg)
+        gnc_cfg = GncConfig(max_age_ns=round(lk.max_fix_age_ms * 1e6))
+        self.gnc = GncAdapter(self.gnc_bus, self.clock, config=gnc_cfg)
+        self.lm_ref_px = [self.processor.ref_px[lid] for lid in self.processor.landmarks]
+        self.lm_r_N = [np.array(self.processor.r_LN_N[lid]) for lid in self.processor.landmarks]
+
+    def close(self) -> None:
+        """Release the renderer and the CAN buses (idempotent)."""
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+        for bus in (self.moc_bus, self.gnc_bus):
+            if bus is not None:
+                bus.shutdown()
+        self.moc_bus = self.gnc_bus = None
+
+    # -------------------------------------------------------------------------------------- ticks
+    def link_tick(self, t: int) -> None:
+        """MOC I/O at ``t`` and the fixes received since into the navigation filter (one update per
+        exposure time, oldest first)."""
+        from correlator.tracker import psr_to_sigma_px
+        from guidance.nav import LandmarkFix
+
+        c0 = time.perf_counter()
+        self.clock.set(t)
+        self.moc.step()
+        new = self.gnc.poll()
+        self.state.fixes_received += len(new)
+        groups: dict[int, list] = {}
+        for m in new:
+            lid = m.landmark_id
+            ok = m.valid and 0 <= lid < len(self.lm_ref_px)
+            self.rec.fix(m, ok)
+            if not ok:
+                continue
+            sig = float(psr_to_sigma_px(m.psr, self.nav_cfg.psr_sigma_c_px))
+            ref = self.lm_ref_px[lid]
+            pixel = np.array([ref[0] + m.dx_px, ref[1] + m.dy_px])
+            fix = LandmarkFix(pixel, self.lm_r_N[lid], np.eye(2) * sig * sig, lid)
+            groups.setdefault(m.t_exposure_ns, []).append(fix)
+        c1 = time.perf_counter()
+        for t_exp in sorted(groups):
+            self.rec.fix_outcome(t_exp, self.nav.landmarks(t_exp, groups[t_exp]))
+        self.timing["link+moc"] += c1 - c0
+        self.timing["nav"] += time.perf_counter() - c1
+
+    def nav_tick(self, t: int) -> None:
+        """The IMU sample of the interval ending at ``t``, the altimeter, the state hint to the MOC and the
+        telemetry state row."""
+        from edl.truth.phases import Phase
+
+        c0 = time.perf_counter()
+        s, nav, w = self.state, self.nav, self.world
+        if s.n_imu:
+            f_meas, s.omega_meas = self.imu.sample(s.f_sum, s.w_sum, s.n_imu)
+            nav.imu(s.t_prev_imu, f_meas, s.omega_meas)
+        s.f_sum[:] = 0.0
+        s.w_sum[:] = 0.0
+        s.n_imu = 0
+        s.t_prev_imu = t
+        sep = "heatshield" in w.separated
+        if (
+            self.use_alt
+            and s.k % self.every["altimeter"] == 0
+            and sep
+            and self.seq.phase is not Phase.TOUCHDOWN
+        ):
+            rho = self.radar.measure(w)
+            if rho is not None:
+                nav.altimeter(max(t - self.dt_ns, nav.t_ns), rho)
+        est = nav.estimate()
+        if self.use_moc:
+            self._send_state_hint(est)
+        self.rec.state(t, w, est, self.seq.phase.value, s.throttles, s.cmd)
+        self.timing["nav"] += time.perf_counter() - c0
+
+    def _send_state_hint(self, est) -> None:
+        """GNC_STATE_HINT from the estimate: altitude above the target, attitude, position and its sigma."""
+        alt = float(est.r_BN_N[2] - self.target_N[2] + 0.0)
+        if not alt > 0:
+            return
+        q = est.q_BN / np.linalg.norm(est.q_BN)
+        sig = math.sqrt(max(est.P[0, 0], est.P[1, 1]))
+        east, north = float(est.r_BN_N[0]), float(est.r_BN_N[1])
+        if max(abs(east), abs(north)) > 999_999.0:  # beyond the DBC's range: unknown
+            east, north, sig = 0.0, 0.0, math.inf
+        self.gnc.send_state_hint(
+            min(alt, 199_999.0), q, est.t_ns, east_m=east, north_m=north, pos_sigma_m=sig
+        )
+
+    def camera_tick(self, t: int) -> None:
+        """The pose log, and with the MOC (after heat-shield separation, before touchdown) a rendered,
+        degraded frame; every ``moc_rate_hz`` tick's frame goes to the MOC's video port."""
+        from edl.truth.phases import Phase
+
+        w, s = self.world, self.state
+        if self.pose_log is not None:
+            r_c, R_c = w.camera_pose()
+            self.pose_log.append((int(t), r_c, R_c, self.seq.phase.value))
+        if not self.use_moc or "heatshield" not in w.separated or self.seq.phase is Phase.TOUCHDOWN:
+            return
+        c0 = time.perf_counter()
+        img, truth = self._render()
+        self.timing["camera+sensor"] += time.perf_counter() - c0
+        t_exp = t - self.dt_ns if t >= self.dt_ns else 0  # MuJoCo's kinematics lag the state by one step
+        if s.k % self.every["moc"] == 0:
+            self.moc.submit_frame(s.frame_id, t_exp, img)
+            s.frames_truth[t_exp] = truth
+            keep = self.record_frames and s.frame_id % self.sensor_cfg.thumbnail_every == 0
+            self.rec.frame(s.frame_id, t_exp, truth, img if keep else None)
+            s.frame_id += 1
+
+    def guidance_tick(self, t: int) -> None:
+        """Powered-descent guidance on the estimate at ``t`` -> thrust vector -> attitude control ->
+        engine throttles (zero when the tanks are empty)."""
+        c0 = time.perf_counter()
+        s = self.state
+        est = self.nav.estimate(t)
+        s.cmd = cmd = self.law.step(t, est.r_BN_N, est.v_BN_N, s.m_fsw)
+        thrust = cmd.thrust_N
+        if cmd.source == "touchdown":
+            thrust = -self.gd_cfg.touchdown_settle_fraction * s.m_fsw * self.nav_config.gravity_N
+        s.throttles = self.attitude.throttles(
+            np.asarray(thrust), est.q_BN, s.omega_meas, est.b_g, s.m_fsw / self.m_lander
+        )
+        if s.fuel_kg >= self.propellant_kg:
+            s.throttles = np.zeros(8)  # tanks empty: the engines flame out
+        self.world.set_thrust(s.throttles)
+        self.rec.command(t, cmd, s.throttles)
+        self.timing["guidance"] += time.perf_counter() - c0
+
+    def physics_step(self) -> None:
+        """One MuJoCo step; the IMU's truth sums, the propellant burned, the EDL sequencer's events."""
+        from edl.truth.phases import Phase
+
+        c0 = time.perf_counter()
+        s, w = self.state, self.world
+        w.step()
+        s.k += 1
+        s.f_sum += w.accelerometer()
+        s.w_sum += w.gyro()
+        s.n_imu += 1
+        burn = float(np.sum(w.thrust_n)) * self.dt_ns * 1e-9 / (self.isp * STANDARD_GRAVITY)
+        if burn > 0.0:
+            s.fuel_kg = min(s.fuel_kg + burn, self.propellant_kg)
+            s.m_fsw = self.m_lander - s.fuel_kg
+            if w.prescribed is None:
+                w.set_lander_mass(s.m_fsw)
+        self.seq.update()
+        self.timing["physics"] += time.perf_counter() - c0
+        if len(self.seq.events) > s.n_events:
+            for ev in self.seq.events[s.n_events :]:
+                self.rec.event(ev)
+            s.n_events = len(self.seq.events)
+            if self.seq.phase is Phase.TOUCHDOWN:
+                s.throttles = np.zeros(8)
+
+    def _render(self):
+        """Render the flight frame and apply the sensor chain; (image (H, W) float32, CameraTruth)."""
+        import torch
+
+        from edl.truth.camera import CameraRenderer
+        from edl.truth.world import World
+
+        if self.renderer is None:
+            self.renderer = CameraRenderer(
+                self.world.model, self.world.terrain_scene, World.CAMERA, depth=False
+            )
+        frame = self.renderer.render(self.world.data)
+        spin = float(self.world.omega_BN_B @ (self.R_BC_mj[:, 2]))
+        x = torch.from_numpy(frame.gray)[None]
+        img = self.sensor.apply(x, generator=self.torch_gen, spin_rate_rad_s=spin)[0].numpy()
+        return img, frame.truth
+
+    # -------------------------------------------------------------------------------------- loop
+    def run(self, max_sim_s: float | None = None, telemetry: str | Path | None = None) -> RunSummary:
+        """Fly until touchdown or ``max_sim_s`` (default ``[sim] duration_s``); write ``telemetry`` (HDF5)."""
+        from edl.harness.progress import AltitudeBar
+        from edl.harness.telemetry import TelemetryWriter
+        from edl.truth.phases import Phase
+
+        wall0 = time.perf_counter()
+        sc, w, every = self.scenario, self.world, self.every
+        limit_ns = round((max_sim_s if max_sim_s is not None else sc.sim.duration_s) * 1e9)
+        self.rec = TelemetryWriter(sc, self.nav_sensors, self.target_N)
+        self.timing = dict.fromkeys(("physics", "nav", "guidance", "camera+sensor", "link+moc"), 0.0)
+        self.state = s = LoopState(m_fsw=self.m_lander)
+        bar = AltitudeBar(f"{sc.name} [{self.nav_sensors}]", self._height) if self.progress else None
+        try:
+            while w.time_ns < limit_ns and not self.seq.done:
+                t = w.time_ns
+                if self.use_moc and s.k % every["link"] == 0:
+                    self.link_tick(t)
+                if s.k % every["nav"] == 0:
+                    self.nav_tick(t)
+                if s.k % every["camera"] == 0:
+                    self.camera_tick(t)
+                if s.k % every["guidance"] == 0 and self.seq.phase is Phase.POWERED_DESCENT:
+                    self.guidance_tick(t)
+                self.physics_step()
+                if bar is not None:
+                    bar.update(w.time_ns)
+            if bar is not None and self.seq.phase is Phase.TOUCHDOWN:
+                bar.finish()
+            if self.use_moc:
+                self.gnc.finalize()  # drain: let the last fixes arrive, so the counters are complete
+        finally:
+            if bar is not None:
+                bar.close()
+            self.close()
+        return self._summary(telemetry, wall0)
+
+    def _height(self) -> float:
+        """The vehicle's true height above the target, m (the progress bar's measure)."""
+        return float(self.world.r_BN_N[2] - self.target_N[2])
+
+    def _summary(self, telemetry, wall0: float) -> RunSummary:
+        """Close the telemetry (MOC frames, counters, touchdown), write it, and summarise the run."""
+        from edl.truth.phases import Phase
+
+        s, w, nav, law, rec = self.state, self.world, self.nav, self.law, self.rec
+        moc_frames = moc_locked = 0
+        if self.use_moc:
+            for res_t, res, nsched in self.processor.results:
+                moc_frames += 1
+                moc_locked += bool(res.locked)
+                rec.moc_frame(res_t, res, nsched, s.frames_truth)
+        est = nav.estimate()
+        landed = self.seq.phase is Phase.TOUCHDOWN
+        td = self.seq.event("touchdown")
+        r_end = w.r_BN_N
+        used = int(nav.counters["landmark_accepted"])
+        rec.finish(
+            counters=dict(nav.counters),
+            moc=None if self.moc is None else asdict(self.moc.counters),
+            gnc=None if self.gnc is None else self.gnc.stats.summary(),
+            faults=None if self.moc_bus is None and self.moc is None else _fault_counts(self.moc),
+            guidance={
+                "solve_count": law.solve_count,
+                "fallback_count": law.fallback_count,
+                "fallback_reasons": dict(law.fallback_reasons),
+            },
+            touchdown=None if td is None else {"time_ns": td.time_ns, "r_N": r_end.tolist()},
+        )
+        sha = rec.write(telemetry) if telemetry is not None else None
+        return RunSummary(
+            scenario=self.scenario.name,
+            seed=self.scenario.seed,
+            nav_sensors=self.nav_sensors,
+            landed=landed,
+            landing_error_m=float(np.hypot(r_end[0] - self.target_N[0], r_end[1] - self.target_N[1])),
+            touchdown_speed_mps=float(abs(self.seq.touchdown_velocity_N[2])) if landed else math.nan,
+            fuel_kg=float(s.fuel_kg),
+            lock_fraction=float(moc_locked / moc_frames) if moc_frames else 0.0,
+            fixes_received=int(s.fixes_received),
+            fixes_used=used,
+            fixes_rejected=int(s.fixes_received - used),
+            nav_error_final_m=float(np.linalg.norm(est.r_BN_N - r_end)),
+            sim_s=w.time_ns * 1e-9,
+            wall_s=time.perf_counter() - wall0,
+            telemetry_sha256=sha,
+        )
+
+
+def _fault_counts(moc) -> dict:
+    counts = getattr(moc.bus, "counts", {})
+    return {f"{e}:{i:#x}": int(n) for (e, i), n in sorted(counts.items())}
+
+
+def fly(
+    scenario: Scenario | str,
+    *,
+    bank=None,
+    seed: int | None = None,
+    overrides: Mapping | None = None,
+    nav_sensors: str = "imu+alt+moc",
+    telemetry: str | Path | None = None,
+    report_dir: str | Path | None = None,
+    max_sim_s: float | None = None,
+    progress: bool = False,
+) -> RunSummary:
+    """Fly ``scenario`` (a Scenario, a name or a .toml path) closed loop with ``bank`` (a
+    ``correlator.bank.FilterBank``; required with the MOC); see the module docstring.
+
+    Args:
+        seed: replaces ``[scenario] seed`` (every component's generator); None keeps the scenario's.
+        overrides: nested TOML-shaped dict laid over the scenario (``edl.config.tables.scenario_with_overrides``).
+        nav_sensors: ``"imu"``, ``"imu+alt"`` or ``"imu+alt+moc"``.
+        telemetry: HDF5 path to write (``edl.harness.telemetry``); with ``report_dir`` and no path, the
+            telemetry goes to ``report_dir/telemetry.h5``.
+        report_dir: write the report (``edl.harness.report.write_report``) there.
+        max_sim_s: stop after this many simulated seconds (default ``[sim] duration_s``).
+        progress: a progress bar over the altitude descended.
+    """
+    base = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    sc = scenario_with_overrides(base, overrides)
+    if seed is not None:
+        sc = scenario_with_overrides(sc, {"scenario": {"seed": int(seed)}})
+    if report_dir is not None and telemetry is None:
+        Path(report_dir).mkdir(parents=True, exist_ok=True)
+        telemetry = Path(report_dir) / "telemetry.h5"
+    summary = Simulation(sc, nav_sensors=nav_sensors, bank=bank, progress=progress).run(max_sim_s, telemetry)
+    if report_dir is not None:
+        from edl.harness.report import write_report
+
+        write_report(telemetry, report_dir, summary=summary)
+    return summary
+
+
+__all__ = ["NAV_SENSORS", "LoopState", "Simulation", "fly", "steps_per"]

@@ -1,0 +1,466 @@
+"""Run reports from telemetry: plots, the seed's Table 1 with measured fix errors, annotated camera video.
+
+:func:`write_report` reads one telemetry file (``edl.harness.telemetry``) and writes into a folder:
+
+- ``summary.json`` (the :class:`edl.harness.summary.RunSummary`, when given) and ``summary.txt``;
+- ``trajectory.png``: ground track (east/north) of truth and estimate, target, touchdown; and the
+  east-altitude profile;
+- ``altitude.png``: altitude above the ground against time, with the EDL events;
+- ``nav_error.png``: |estimate - truth| position (horizontal, vertical) with the filter's 3-sigma, log scale;
+- ``psr_altitude.png``: PSR of every MOC fix against the camera's height (LOCK vs other states);
+- ``table1.md`` / ``table1.csv``: the seed's Table 1 (pixel resolution ``p = 2 h tan(f/2) / N``; 30 deg,
+  512 px: 104, 50, 10, 1 m/px at 100, 50, 10, 1 km) extended with the *measured* MOC fix error: for each
+  height bin, the number of fixes and the median pixel error and metre error (pixel error x footprint)
+  against the true projection of the landmark;
+- ``tracking.md`` / ``tracking.json`` (runs with the MOC): the issue-6 tracking bars from the telemetry
+  (:func:`tracking_summary`): lock held, gaps, LOCK fix error median / p95 overall and per height band
+  beside the band top's ground sampling;
+- ``camera.mp4`` (imageio-ffmpeg; ``camera.gif`` if no ffmpeg): the MOC frame thumbnails, upscaled 2x,
+  annotated with the tracker's fixes (crosses: red in LOCK, yellow otherwise) and the landmarks' true
+  pixels (green squares).
+
+:func:`write_comparison` writes the sensor comparison (``compare.md``, ``compare.json``,
+``landing_error.png``) of several summaries.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from edl.harness.telemetry import PHASES, TRACK_STATES, read_telemetry
+
+TABLE1_HEIGHTS_M = (100_000.0, 50_000.0, 10_000.0, 5_000.0, 2_000.0, 1_000.0, 500.0, 200.0, 100.0)
+"""The seed's Table 1 heights (100, 50, 10, 1 km) plus the heights a powered descent passes through."""
+SEED_TABLE1 = {100_000.0: 104.0, 50_000.0: 50.0, 10_000.0: 10.0, 1_000.0: 1.0}
+"""Seed Table 1: resolution p (m/pixel) at terrain height h for f = 30 deg, N = 512."""
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def pixel_resolution_m(h_m: float, fov_deg: float = 30.0, n_px: int = 512) -> float:
+    """Seed §3: ``p = 2 h tan(f/2) / N`` (m/pixel)."""
+    return 2.0 * h_m * math.tan(math.radians(fov_deg) / 2.0) / n_px
+
+
+def _fix_errors(mf) -> tuple[np.ndarray, np.ndarray]:
+    """(pixel error, metre error) of every MOC fix row against its true pixel."""
+    a = {k: np.asarray(mf.get(k, []), dtype=np.float64) for k in ("u_px", "u_true_px", "v_px", "v_true_px")}
+    err_px = np.hypot(a["u_px"] - a["u_true_px"], a["v_px"] - a["v_true_px"])
+    return err_px, np.asarray(mf.get("error_m", []), dtype=np.float64)
+
+
+def table1_rows(tel, fov_deg: float, n_px: int) -> list[dict]:
+    """Table 1 rows: height, p (formula), the seed's p, fixes in the bin, median error px / m.
+
+    A fix belongs to the row whose height is nearest in log scale (bins between geometric midpoints).
+    """
+    hs = np.array(TABLE1_HEIGHTS_M)
+    mf = tel.groups.get("moc_fixes", {})
+    h = np.asarray(mf.get("height_m", []), dtype=np.float64)
+    err_px, err_m = _fix_errors(mf)
+    ok = np.isfinite(h) & (h > 0) & np.isfinite(err_px)
+    idx = (
+        np.argmin(np.abs(np.log(h[ok, None]) - np.log(hs[None, :])), axis=1)
+        if ok.any()
+        else np.array([], int)
+    )
+    rows = []
+    for j, hj in enumerate(hs):
+        sel = idx == j
+        n = int(sel.sum())
+        rows.append(
+            {
+                "height_m": hj,
+                "p_m_per_px": pixel_resolution_m(hj, fov_deg, n_px),
+                "seed_p_m_per_px": SEED_TABLE1.get(hj),
+                "fixes": n,
+                "median_error_px": float(np.median(err_px[ok][sel])) if n else None,
+                "median_error_m": float(np.median(err_m[ok][sel])) if n else None,
+            }
+        )
+    return rows
+
+
+def format_table1(rows: Sequence[dict]) -> str:
+    def f(v, fmt):
+        return "—" if v is None else format(v, fmt)
+
+    lines = [
+        "| height h | p = 2h tan(f/2)/N (m/px) | seed Table 1 (m/px) | MOC fixes | median error (px) | median error (m) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        h = r["height_m"]
+        hs = f"{h / 1000:g} km" if h >= 1000 else f"{h:g} m"
+        lines.append(
+            f"| {hs} | {r['p_m_per_px']:.3g} | {f(r['seed_p_m_per_px'], 'g')} | {r['fixes']} | "
+            f"{f(r['median_error_px'], '.2f')} | {f(r['median_error_m'], '.2f')} |"
+        )
+    return "\n".join(lines)
+
+
+TRACKING_BANDS_M = (math.inf, 6200.0, 4000.0, 2000.0, 1000.0, 500.0, 200.0, 100.0, 50.0, 20.0)
+"""Height band edges of :func:`tracking_summary` (camera above the ground), m."""
+
+
+def tracking_summary(
+    tel, *, min_height_m: float = 20.0, correct_px: float = 3.0, fov_deg: float = 30.0, n_px: int = 512
+) -> dict:
+    """The MOC tracking bars of a closed-loop run, from its telemetry (issue 6).
+
+    Covered frames: every MOC frame from the first one with a scheduled filter (first visibility of a
+    planned landmark) while the camera is at least ``min_height_m`` above the ground (the bank's lowest
+    altitude). A frame is *locked* when a fix at its exposure time is in LOCK, *correct* when such a fix is
+    within ``correct_px`` of the truth (the landmark projected with the true pose). Gaps are runs of covered
+    frames without a lock (``start_gap`` is the run before the first lock: the tracker's M-of-N
+    confirmation; the others are hand-off or loss gaps). Fix errors: every LOCK fix of the covered frames,
+    px and m (px x the ground sampling at the camera's height), overall and per band of
+    :data:`TRACKING_BANDS_M`, each with the ground sampling ``p = 2 h tan(f/2) / N`` at its top.
+    """
+    mf, fr = tel.groups.get("moc_fixes", {}), tel.groups.get("moc_frames", {})
+    t_fr = np.asarray(fr.get("t_ns", []), dtype=np.int64)
+    if not len(t_fr):
+        return {"covered_frames": 0}
+    h_fr = np.asarray(fr["height_m"], dtype=np.float64)
+    sched = np.asarray(fr["scheduled"])
+    first = int(np.argmax(sched > 0)) if (sched > 0).any() else len(t_fr)
+    cov = (np.arange(len(t_fr)) >= first) & (h_fr >= min_height_m)
+    t_fx = np.asarray(mf.get("t_ns", []), dtype=np.int64)
+    lock = np.asarray(mf.get("state", []), dtype=np.int64) == TRACK_STATES.index("lock")
+    err, err_m = _fix_errors(mf)
+    locked = np.isin(t_fr, t_fx[lock])
+    correct = np.isin(t_fr, t_fx[lock & (err <= correct_px)])
+    ci = np.flatnonzero(cov)
+    gaps: list[list[int]] = []  # [first, last] frame index of each run of covered frames without a lock
+    for k in ci:
+        if locked[k]:
+            continue
+        if gaps and gaps[-1][1] == k - 1:
+            gaps[-1][1] = k
+        else:
+            gaps.append([k, k])
+    first_lock = next((k for k in ci if locked[k]), None)
+    gap_rows = [
+        {
+            "frames": int(b - a + 1),
+            "t_s": (float(t_fr[a] * 1e-9), float(t_fr[b] * 1e-9)),
+            "height_m": (float(h_fr[a]), float(h_fr[b])),
+            "start_gap": first_lock is None or b < first_lock,
+        }
+        for a, b in gaps
+    ]
+    fx = lock & np.isin(t_fx, t_fr[cov])
+
+    def stats(sel):
+        e = err[sel]
+        return {
+            "fixes": int(sel.sum()),
+            "median_px": float(np.median(e)) if e.size else None,
+            "p95_px": float(np.percentile(e, 95)) if e.size else None,
+            "median_m": float(np.median(err_m[sel])) if e.size else None,
+        }
+
+    bands = []
+    for hi, lo in itertools.pairwise(TRACKING_BANDS_M):
+        fsel = cov & (h_fr >= lo) & (h_fr < hi)
+        if not fsel.any():
+            continue
+        top = float(h_fr[fsel].max())
+        bands.append(
+            {
+                "band_m": (lo, hi),
+                "frames": int(fsel.sum()),
+                "locked": float(locked[fsel].mean()),
+                "correct": float(correct[fsel].mean()),
+                "gsd_top_m_per_px": pixel_resolution_m(top, fov_deg, n_px),
+                **stats(fx & np.isin(t_fx, t_fr[fsel])),
+            }
+        )
+    n = int(cov.sum())
+    return {
+        "covered_frames": n,
+        "correct_px": float(correct_px),
+        "locked": float(locked[cov].mean()) if n else 0.0,
+        "correct": float(correct[cov].mean()) if n else 0.0,
+        "gaps": gap_rows,
+        "handoff_gap_frames": int(sum(g["frames"] for g in gap_rows if not g["start_gap"])),
+        **stats(fx),
+        "bands": bands,
+    }
+
+
+def format_tracking(s: dict) -> str:
+    """Markdown of :func:`tracking_summary`."""
+    if not s.get("covered_frames"):
+        return "No MOC frames in this run.\n"
+
+    def f(v, fmt):
+        return "—" if v is None else format(v, fmt)
+
+    lines = [
+        f"Covered frames (first scheduled frame down to the bank's lowest height): {s['covered_frames']}",
+        f"Lock held: {s['locked']:.1%} (a LOCK fix within {s['correct_px']:g} px: {s['correct']:.1%}); "
+        "hand-off / loss gaps: "
+        f"{s['handoff_gap_frames']} frames",
+        f"LOCK fix error: median {f(s['median_px'], '.2f')} px, p95 {f(s['p95_px'], '.2f')} px "
+        f"(median {f(s['median_m'], '.3f')} m) over {s['fixes']} fixes",
+        "",
+        "| height band | frames | locked | LOCK fixes | median (px) | p95 (px) | median (m) | p at band top (m/px) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for b in s["bands"]:
+        lo, hi = b["band_m"]
+        name = f"> {lo:.0f} m" if not math.isfinite(hi) else f"{lo:.0f}–{hi:.0f} m"
+        lines.append(
+            f"| {name} | {b['frames']} | {b['locked']:.1%} | {b['fixes']} | {f(b['median_px'], '.2f')} | "
+            f"{f(b['p95_px'], '.2f')} | {f(b['median_m'], '.3f')} | {b['gsd_top_m_per_px']:.3g} |"
+        )
+    if s["gaps"]:
+        lines += ["", "Gaps (covered frames without a lock):", ""]
+        for g in s["gaps"]:
+            kind = "M-of-N start" if g["start_gap"] else "gap"
+            lines.append(
+                f"- {g['t_s'][0]:.1f}–{g['t_s'][1]:.1f} s, {g['frames']} frames, "
+                f"{g['height_m'][0]:.0f} → {g['height_m'][1]:.0f} m ({kind})"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _events(tel):
+    ev = tel.groups.get("events", {})
+    return [
+        (n.decode() if isinstance(n, bytes) else str(n), t * 1e-9)
+        for n, t in zip(ev.get("name", []), ev.get("t_ns", []), strict=True)
+    ]
+
+
+def write_report(telemetry, out_dir, *, summary=None, video: bool = True) -> dict[str, Path]:
+    """Write the report of one run (see the module docstring); returns name -> path."""
+    plt = _plt()
+    tel = read_telemetry(telemetry)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {}
+    if summary is not None:
+        (out / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2, sort_keys=True) + "\n")
+        (out / "summary.txt").write_text(summary.format() + "\n")
+        files["summary"] = out / "summary.json"
+    tr, nv = tel["truth"], tel["nav"]
+    t = tr["t_ns"] * 1e-9
+    target = np.asarray(tel.attrs["target_N"], dtype=float)
+    title = f"{tel.attrs['scenario']} seed {tel.attrs['seed']} [{tel.attrs['nav_sensors']}]"
+    # trajectory
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax[0].plot(tr["r_BN_N"][:, 0], tr["r_BN_N"][:, 1], label="truth")
+    ax[0].plot(nv["r_BN_N"][:, 0], nv["r_BN_N"][:, 1], "--", label="estimate")
+    ax[0].plot(*target[:2], "k*", ms=12, label="target")
+    ax[0].plot(*tr["r_BN_N"][-1, :2], "rv", label="end")
+    ax[0].set(xlabel="east (m)", ylabel="north (m)", title="ground track")
+    ax[0].axis("equal")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(tr["r_BN_N"][:, 0], tr["r_BN_N"][:, 2], label="truth")
+    ax[1].plot(nv["r_BN_N"][:, 0], nv["r_BN_N"][:, 2], "--", label="estimate")
+    ax[1].set(xlabel="east (m)", ylabel="z (m)", title="profile")
+    fig.suptitle(title)
+    fig.tight_layout()
+    files["trajectory"] = _save(fig, out / "trajectory.png", plt)
+    # altitude
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(t, tr["altitude_m"])
+    for name, te in _events(tel):
+        ax.axvline(te, color="grey", lw=0.7)
+        ax.text(te, ax.get_ylim()[1] * 0.95, name, rotation=90, fontsize=7, va="top")
+    ax.set(xlabel="time (s)", ylabel="altitude above ground (m)", title=title)
+    files["altitude"] = _save(fig, out / "altitude.png", plt)
+    # nav error
+    err = nv["r_BN_N"] - tr["r_BN_N"]
+    sig = np.sqrt(np.maximum(nv["P_diag"][:, :3], 0.0))
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.semilogy(t, np.hypot(err[:, 0], err[:, 1]) + 1e-3, label="|horizontal error|")
+    ax.semilogy(t, np.abs(err[:, 2]) + 1e-3, label="|vertical error|")
+    ax.semilogy(t, 3 * np.hypot(sig[:, 0], sig[:, 1]), ":", label="3σ horizontal")
+    ax.semilogy(t, 3 * sig[:, 2], ":", label="3σ vertical")
+    ax.set(xlabel="time (s)", ylabel="navigation error (m)", title=title)
+    ax.legend(fontsize=8)
+    files["nav_error"] = _save(fig, out / "nav_error.png", plt)
+    # PSR vs altitude
+    mf = tel.groups.get("moc_fixes", {})
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if len(mf.get("psr", [])):
+        lock = mf["state"] == TRACK_STATES.index("lock")
+        ax.semilogx(mf["height_m"][lock], mf["psr"][lock], ".", ms=3, label="LOCK")
+        ax.semilogx(mf["height_m"][~lock], mf["psr"][~lock], ".", ms=3, label="acquire / coast")
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no MOC fixes in this run", ha="center", transform=ax.transAxes)
+    ax.set(xlabel="camera height above ground (m)", ylabel="PSR", title=title)
+    files["psr_altitude"] = _save(fig, out / "psr_altitude.png", plt)
+    # Table 1
+    scen = (
+        json.loads(tel.attrs["scenario_json"])
+        if isinstance(tel.attrs["scenario_json"], str)
+        else tel.attrs["scenario_json"]
+    )
+    cam = scen.get("camera", {})
+    rows = table1_rows(tel, float(cam.get("fovy_deg", 30.0)), int(cam.get("height", 512)))
+    (out / "table1.md").write_text(
+        "Seed Table 1 (pixel resolution of terrain, f = 30°, N = 512) with the measured MOC fix error\n\n"
+        + format_table1(rows)
+        + "\n"
+    )
+    with open(out / "table1.csv", "w") as fh:
+        fh.write("height_m,p_m_per_px,seed_p_m_per_px,fixes,median_error_px,median_error_m\n")
+        for r in rows:
+            fh.write(",".join("" if r[k] is None else f"{r[k]:.6g}" for k in r) + "\n")
+    files["table1"] = out / "table1.md"
+    if len(tel.groups.get("moc_frames", {}).get("t_ns", [])):
+        bank_min = float(scen.get("bank", {}).get("min_altitude_m", 20.0))
+        ts = tracking_summary(
+            tel,
+            min_height_m=bank_min,
+            fov_deg=float(cam.get("fovy_deg", 30.0)),
+            n_px=int(cam.get("height", 512)),
+        )
+        (out / "tracking.md").write_text(
+            "MOC tracking against truth (issue 6 bars)\n\n" + format_tracking(ts)
+        )
+        (out / "tracking.json").write_text(json.dumps(ts, indent=2, default=float) + "\n")
+        files["tracking"] = out / "tracking.md"
+    if video:
+        path = write_video(tel, out)
+        if path is not None:
+            files["video"] = path
+    return files
+
+
+def _save(fig, path: Path, plt) -> Path:
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _mark(img: np.ndarray, u: float, v: float, color, size: int = 4, cross: bool = True) -> None:
+    h, w, _ = img.shape
+    if not (math.isfinite(u) and math.isfinite(v)):
+        return  # no pixel (a true landmark behind the camera, a frame without a pose): nothing to draw
+    ui, vi = round(u), round(v)
+    for d in range(-size, size + 1):
+        pts = (
+            [(ui + d, vi + d), (ui + d, vi - d)]
+            if cross
+            else [(ui + d, vi - size), (ui + d, vi + size), (ui - size, vi + d), (ui + size, vi + d)]
+        )
+        for x, y in pts:
+            if 0 <= x < w and 0 <= y < h:
+                img[y, x] = color
+
+
+def annotated_frames(tel, scale: int = 2):
+    """(t_ns, RGB uint8 frame) for every stored thumbnail, with fixes and true landmark pixels drawn."""
+    fr = tel.groups.get("frames", {})
+    thumbs = fr.get("thumbnails")
+    if thumbs is None or len(thumbs) == 0:
+        return []
+    scen = (
+        json.loads(tel.attrs["scenario_json"])
+        if isinstance(tel.attrs["scenario_json"], str)
+        else tel.attrs["scenario_json"]
+    )
+    width = int(scen.get("camera", {}).get("width", 512))
+    k = thumbs.shape[-1] * scale / width  # full-frame px -> video px
+    mf = tel.groups.get("moc_fixes", {})
+    by_t: dict[int, list] = {}
+    for i in range(len(mf.get("t_ns", []))):
+        by_t.setdefault(int(mf["t_ns"][i]), []).append(i)
+    lock = TRACK_STATES.index("lock")
+    out = []
+    for j in range(len(fr["t_ns"])):
+        ti = int(fr["thumb_index"][j])
+        if ti < 0:
+            continue
+        g = np.repeat(np.repeat(thumbs[ti], scale, axis=0), scale, axis=1)
+        img = np.stack([g, g, g], axis=-1).copy()
+        for i in by_t.get(int(fr["t_ns"][j]), []):
+            _mark(img, mf["u_true_px"][i] * k, mf["v_true_px"][i] * k, (0, 255, 0), 5, cross=False)
+            color = (255, 0, 0) if mf["state"][i] == lock else (255, 255, 0)
+            _mark(img, mf["u_px"][i] * k, mf["v_px"][i] * k, color, 4)
+        out.append((int(fr["t_ns"][j]), img))
+    return out
+
+
+def write_video(tel, out: Path, fps: int = 10) -> Path | None:
+    """camera.mp4 (or camera.gif without ffmpeg) of the annotated thumbnails; None if no frames."""
+    import imageio.v2 as imageio
+
+    frames = annotated_frames(tel)
+    if not frames:
+        return None
+    try:
+        import imageio_ffmpeg  # noqa: F401
+
+        path = out / "camera.mp4"
+        with imageio.get_writer(
+            path, fps=fps, codec="libx264", macro_block_size=1, ffmpeg_log_level="error"
+        ) as wr:
+            for _, img in frames:
+                wr.append_data(img)
+    except ImportError:
+        path = out / "camera.gif"
+        imageio.mimsave(path, [img for _, img in frames], duration=1.0 / fps)
+    return path
+
+
+def write_comparison(summaries: Sequence, out_dir) -> dict[str, Path]:
+    """Sensor comparison table + landing-error plot for runs of one scenario and seed."""
+    plt = _plt()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [s.to_dict() for s in summaries]
+    (out / "compare.json").write_text(json.dumps(rows, indent=2, sort_keys=True) + "\n")
+    lines = [
+        f"Sensor comparison: {rows[0]['scenario']} seed {rows[0]['seed']}",
+        "",
+        "| sensors | landed | landing error (m) | touchdown speed (m/s) | fuel (kg) | final nav error (m) | fixes used |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        ts = "—" if r["touchdown_speed_mps"] is None else f"{r['touchdown_speed_mps']:.2f}"
+        lines.append(
+            f"| {r['nav_sensors']} | {r['landed']} | {r['landing_error_m']:.2f} | {ts} | {r['fuel_kg']:.1f} | "
+            f"{r['nav_error_final_m']:.2f} | {r['fixes_used']} |"
+        )
+    (out / "compare.md").write_text("\n".join(lines) + "\n")
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.bar([r["nav_sensors"] for r in rows], [max(r["landing_error_m"], 1e-2) for r in rows])
+    ax.set_yscale("log")
+    ax.set(ylabel="landing error (m)", title=f"{rows[0]['scenario']} seed {rows[0]['seed']}")
+    for i, r in enumerate(rows):
+        ax.text(i, max(r["landing_error_m"], 1e-2), f"{r['landing_error_m']:.1f} m", ha="center", va="bottom")
+    files = {"table": out / "compare.md", "plot": _save(fig, out / "landing_error.png", plt)}
+    return files
+
+
+__all__ = [
+    "PHASES",
+    "SEED_TABLE1",
+    "annotated_frames",
+    "format_table1",
+    "pixel_resolution_m",
+    "table1_rows",
+    "write_comparison",
+    "write_report",
+    "write_video",
+]

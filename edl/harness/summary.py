@@ -1,0 +1,60 @@
+"""The outcome of one closed-loop run (:class:`RunSummary`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Outcome of one run (SI). ``to_dict()`` is JSON-safe (NaN -> None).
+
+    landing_error_m: horizontal distance touchdown -> target (or final position -> target if not landed).
+    touchdown_speed_mps: vertical speed at first footpad contact (NaN if not landed).
+    fuel_kg: propellant of the thrust produced (module docstring). lock_fraction: MOC frames with at least
+    one landmark in LOCK / MOC frames processed (0 without the MOC).
+    fixes_received: MOC fixes accepted by the link adapter; fixes_used: accepted by the nav filter;
+    fixes_rejected: received - used (not valid in the MOC's judgement, gated, stale or outside the image).
+    nav_error_final_m: |estimate - truth| position at the end. sim_s: simulated seconds; wall_s: wall time.
+    """
+
+    scenario: str
+    seed: int
+    nav_sensors: str
+    landed: bool
+    landing_error_m: float
+    touchdown_speed_mps: float
+    fuel_kg: float
+    lock_fraction: float
+    fixes_received: int
+    fixes_used: int
+    fixes_rejected: int
+    nav_error_final_m: float
+    sim_s: float
+    wall_s: float
+    telemetry_sha256: str | None
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        for k, v in out.items():
+            if isinstance(v, float) and not math.isfinite(v):
+                out[k] = None
+        return out
+
+    def format(self) -> str:
+        """Human-readable summary lines."""
+        land = (
+            f"landed {self.landing_error_m:.2f} m from the target, touchdown {self.touchdown_speed_mps:.2f} m/s"
+            if self.landed
+            else f"NOT landed (final position {self.landing_error_m:.1f} m from the target)"
+        )
+        return "\n".join(
+            [
+                f"{self.scenario} seed {self.seed} sensors {self.nav_sensors}: {land}",
+                f"  fuel {self.fuel_kg:.1f} kg, MOC lock {100 * self.lock_fraction:.1f} % of frames, fixes "
+                f"received {self.fixes_received}, used {self.fixes_used}, rejected {self.fixes_rejected}",
+                f"  final nav error {self.nav_error_final_m:.2f} m; {self.sim_s:.1f} s simulated in "
+                f"{self.wall_s:.1f} s wall ({self.sim_s / max(self.wall_s, 1e-9):.2f}x real time)",
+            ]
+        )

@@ -1,0 +1,102 @@
+"""``moc-sim view``: the non-interactive session headless, and the real passive viewer under Xvfb."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from skimage.transform import downscale_local_mean
+
+from edl.cli import main as cli_main
+from edl.config.scenario import load_scenario
+from edl.errors import RenderError
+from edl.harness.viewer import ViewerSession, thumbnail
+from edl.terrain.scene import calibration_levels
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_thumbnail_is_the_box_mean():
+    rgb = np.random.default_rng(0).integers(0, 256, (512, 512, 3), dtype=np.uint8)
+    ref = np.rint(downscale_local_mean(rgb.astype(np.float64), (2, 2, 1)))  # independent implementation
+    np.testing.assert_array_equal(thumbnail(rgb, 256), ref.astype(np.uint8))
+    with pytest.raises(RenderError, match="not a multiple of 300"):
+        thumbnail(rgb, 300)
+
+
+def test_session_ticks_on_the_camera_clock_without_camera():
+    sc = load_scenario("mars-edl")
+    s = ViewerSession(sc, "flat", camera=False)
+    for _ in range(30):
+        assert s.tick()
+    # 30 camera ticks at 10 Hz on the integer-ns clock: exactly 3 s.
+    assert s.world.time_ns == 30 * 100_000_000
+    labels, values = s.status()
+    assert "phase" in labels and "entry" in values
+    assert f"{s.world.altitude:10.1f} m" in values
+    assert s.overlay_image() is None
+
+
+@pytest.mark.gl
+def test_session_renders_the_camera_every_tick():
+    sc = load_scenario("seed-fast-descent")
+    try:
+        s = ViewerSession(sc, calibration_levels(n_levels=4, n=33, texture_factor=4))
+    except Exception as exc:  # no EGL / OSMesa
+        pytest.skip(f"no offscreen GL: {exc}")
+    try:
+        first = s.last_rgb.copy()
+        for _ in range(5):
+            s.tick()
+        assert s.frames == 6  # the initial frame + one per tick
+        img = s.overlay_image()
+        assert img.shape == (256, 256, 3) and img.dtype == np.uint8
+        # The vehicle spins at 45 deg/s: after 0.5 s the view has rotated by 22.5 deg and changed.
+        assert np.abs(s.last_rgb.astype(int) - first.astype(int)).mean() > 5.0
+        assert "prescribed" in s.status()[1]
+    finally:
+        s.close()
+
+
+def test_cli_view_headless(capsys):
+    rc = cli_main(["view", "seed-fast-descent", "--terrain", "flat", "--no-camera", "--frames", "4"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "view seed-fast-descent: t = 0.40 s" in out and "phase prescribed" in out
+    assert cli_main(["view", "no-such-scenario", "--frames", "1"]) == 2
+
+
+@pytest.mark.gl
+def test_interactive_viewer_under_xvfb(tmp_path):
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        pytest.skip("Xvfb not installed (Debian package xvfb)")
+    display = f":{90 + os.getpid() % 100}"
+    proc = subprocess.Popen(
+        [xvfb, display, "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        time.sleep(1.0)
+        if proc.poll() is not None:
+            pytest.skip(f"Xvfb could not start on {display}")
+        env = {**os.environ, "DISPLAY": display, "MUJOCO_GL": "glfw"}
+        env.pop("PYOPENGL_PLATFORM", None)
+        run = subprocess.run(
+            [sys.executable, "-m", "edl.cli", "view", "seed-fast-descent", "--terrain", "flat",
+             "--max-ticks", "8", "--realtime", "0"],
+            cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr[-2000:]
+        # 8 ticks synced with the window, camera rendered for each (plus the initial frame).
+        assert "ticks 8, camera frames 9" in run.stdout
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
