@@ -1,6 +1,6 @@
 """The pre-launch filter bank: synthesis from given views, the bank file format, and loading.
 
-The ground segment (seed §3.3) pre-synthesizes composite OT-MACH filters from the site maps along the
+The ground segment (the paper §3.3) pre-synthesizes composite OT-MACH filters from the site maps along the
 planned EDL profile; the MOC cycles them in flight. One filter covers one **landmark** over one
 **altitude band** (a scale range) and one **rotation sector** of the vehicle's spin (full 360° allowed).
 The planner that renders the training views from the terrain (pyrender) lives in ``edl``; this module
@@ -737,11 +737,11 @@ def synthesize_bank(
             reference (zeros if omitted). Every view set must have the same (H, W).
         tune: tune (α, β, γ) per view set with :func:`correlator.tuning.tune_tradeoff` on its validation
             views (required when True). False: use the spec's weights, else ``tradeoff``.
-        slm: an SLM, or a spec for :func:`correlator.slm.make_slm` (e.g. ``"bipolar_real"``, the seed's
+        slm: an SLM, or a spec for :func:`correlator.slm.make_slm` (e.g. ``"bipolar_real"``, the paper's
             8-bit real SLM), to code the filters for; None keeps the ideal filter
             as the coded one (an ideal, unconstrained filter SLM) and records ``slm: null``.
         stretch_k: histogram-stretch clip in standard deviations for :func:`correlator.slm.encode_filter`
-            (seed §3.2: ±3σ).
+            (the paper §3.2: ±3σ).
         tradeoff: default (α, β, γ) for ``tune=False`` where the spec gives none.
         preprocess: the preprocessing of views and frames (recorded in the bank).
         noise_psd: optional (H, W) input-noise PSD for OT-MACH's ONV term.

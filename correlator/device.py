@@ -9,7 +9,7 @@ landmark pixels)::
 
 This is the device as a whole, independent of how frames arrive or fixes leave (the CAN node in
 ``edl.avionics`` and the descent evaluation both drive it). The frame budget is
-``floor(filter_rate_hz / frame_rate_hz)`` (the seed's MOC: 1000 filters/s).
+``floor(filter_rate_hz / frame_rate_hz)`` (the paper's MOC: 1000 filters/s).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class DeviceConfig:
 
     Attributes:
         frame_rate_hz: camera frame rate, Hz.
-        filter_rate_hz: filter correlations per second of the device (seed: 1000).
+        filter_rate_hz: filter correlations per second of the device (the paper: 1000).
         top_k: peaks per filter passed to the tracker (> 1 lets gating pick a weaker true peak).
         use_coded: correlate with the SLM-coded filters (the device) rather than the ideal ones.
         chunk: filters per correlation chunk.

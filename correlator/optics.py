@@ -1,6 +1,6 @@
 """The 4f optical correlator as a device model: input SLM → lens FT → filter SLM → lens FT → detector.
 
-The MOC (seed §2–3.2) is a VanderLugt/4f correlator: the frame is written on an input SLM, a lens forms its
+The MOC (the paper §2–3.2) is a VanderLugt/4f correlator: the frame is written on an input SLM, a lens forms its
 Fourier transform on a filter SLM that carries the coded filter, a second lens transforms the product back
 and a detector records the intensity of the correlation plane. :class:`OpticalModel` composes one frozen
 config per stage; **every stage is off by default**, and ``OpticalModel()`` is the ideal digital correlator

@@ -1,4 +1,4 @@
-"""OT-MACH composite correlation filters (seed §3.2; Réfrégier 1991, Mahalanobis et al. 1994).
+"""OT-MACH composite correlation filters (the paper §3.2; Réfrégier 1991, Mahalanobis et al. 1994).
 
 The optimal trade-off MACH filter minimises ``E(h) = α ONV + β ACE + γ ASM − δ |ACH|`` and is, in the
 frequency domain (one value per spatial frequency, all matrices diagonal),
@@ -7,9 +7,9 @@ frequency domain (one value per spatial frequency, all matrices diagonal),
 
 with, over the N preprocessed training views ``x_i`` with spectra ``X_i = FFT(x_i)``:
 
-- ``m = (1/N) Σ X_i``                    mean training spectrum (the seed's m_x),
-- ``D = (1/N) Σ |X_i|²``                 mean power spectrum (ACE term, the seed's D_x),
-- ``S = (1/N) Σ |X_i − m|²``             similarity (ASM term, the seed's S_x),
+- ``m = (1/N) Σ X_i``                    mean training spectrum (the paper's m_x),
+- ``D = (1/N) Σ |X_i|²``                 mean power spectrum (ACE term, the paper's D_x),
+- ``S = (1/N) Σ |X_i − m|²``             similarity (ASM term, the paper's S_x),
 - ``C``                                  input noise PSD: white (constant) by default, or given.
 
 **Normalisation (scale-free α, β, γ).** Each of C, D, S is divided by its own mean over all frequencies

@@ -1,6 +1,6 @@
 """Per-frame filter scheduling: which bank filters the MOC cycles for the next frame.
 
-The MOC tests one filter per filter-SLM cycle, ``filter_rate_hz`` of them per second (seed §2: 1000 frames/s
+The MOC tests one filter per filter-SLM cycle, ``filter_rate_hz`` of them per second (the paper §2: 1000 frames/s
 for filter cycling), so at a camera frame rate ``frame_rate_hz`` it can test at most
 
     budget = floor(filter_rate_hz / frame_rate_hz)          filters per frame (1000 / 20 Hz -> 50)
@@ -189,7 +189,7 @@ class FilterScheduler:
         bank: a :class:`~correlator.bank.FilterBank` or its specs (filter order = bank index).
         frame_shape: (H, W) of the frames, px.
         frame_rate_hz: camera frame rate, Hz.
-        filter_rate_hz: filters the device tests per second (seed's MOC: 1000).
+        filter_rate_hz: filters the device tests per second (the paper's MOC: 1000).
         band_margin: fractional widening of each altitude band (altimeter/nav error), >= 0.
         angle_margin_deg: widening of each rotation sector on each side, deg, >= 0.
         edge_margin_px: a landmark predicted closer than this to the frame edge is not scheduled, px.

@@ -1,4 +1,4 @@
-"""Spatial light modulators as coding domains, and projection of ideal filters onto them (seed §3.2).
+"""Spatial light modulators as coding domains, and projection of ideal filters onto them (the paper §3.2).
 
 An SLM pixel cannot take an arbitrary complex value. Whatever its technology, its behaviour is fully
 described by its **operating curve**: the finite set of complex amplitude transmittances ``values`` (L,)
@@ -8,7 +8,7 @@ it can realise, one per drive level (code). This module models an SLM as exactly
 kind                realisable values                           codes
 ==================  ==========================================  =======================================
 ``bipolar_real``    ``c / cmax`` for ``c = -cmax..cmax``        ``-cmax..cmax``, ``cmax = 2**(bits-1)-1``
-                    (the seed's 8-bit real SLM: ±127)
+                    (the paper's 8-bit real SLM: ±127)
 ``phase_only``      ``exp(2πj k / L)``, ``k = 0..L-1``          ``0..L-1``
 ``binary_phase``    ``+1, -1`` (phase 0, π)                     ``0, 1``
 ``amplitude_only``  ``k / (L-1)``, ``k = 0..L-1``               ``0..L-1``
@@ -24,7 +24,7 @@ filter maps every frequency independently to the realisable value nearest (Eucli
 complex plane) to ``G·exp(jθ)·H(f)``, where ``H`` is the ideal filter and the global gain ``G`` and phase
 ``θ`` are free and found by searching the metric. :func:`med_project` does this search.
 
-**Histogram stretch** (seed §3.2; Chao et al.): after MED, the standard deviation σ of the coded filter's
+**Histogram stretch** (the paper §3.2; Chao et al.): after MED, the standard deviation σ of the coded filter's
 pixel histogram is computed; pixels beyond ±kσ (k = 3) are set to the SLM's extreme values (±127 for the
 8-bit real SLM), the others are stretched linearly towards the extremes, then re-quantised to the SLM's
 levels. This is a dynamic-range compression: OT-MACH filters have a heavy-tailed spectrum, and a few
@@ -100,8 +100,8 @@ class SLM:
     @classmethod
     def bipolar_real(cls, bits: int = 8) -> SLM:
         """Real bipolar SLM with ``bits`` bits: codes ``-cmax..cmax`` (``cmax = 2**(bits-1) - 1``), values
-        ``code / cmax`` on [-1, 1]. ``bits=8`` is the seed's ±127 real-valued SLM."""
-        b = _int_param(bits, "bits", 2, 16, "bits of a bipolar real SLM, e.g. 8 for the seed's ±127")
+        ``code / cmax`` on [-1, 1]. ``bits=8`` is the paper's ±127 real-valued SLM."""
+        b = _int_param(bits, "bits", 2, 16, "bits of a bipolar real SLM, e.g. 8 for the paper's ±127")
         cmax = 2 ** (b - 1) - 1
         codes = np.arange(-cmax, cmax + 1, dtype=np.int64)
         return cls(
@@ -537,9 +537,9 @@ def _grid(values, name: str, *, positive: bool) -> list[float]:
 
 # ===================================================================== histogram stretch
 def histogram_stretch(H_med, slm: SLM, k: float = 3.0) -> tuple[torch.Tensor, dict]:
-    """The seed's histogram stretch of a MED-coded filter (seed §3.2).
+    """The paper's histogram stretch of a MED-coded filter (the paper §3.2).
 
-    Real bipolar SLM (the seed's case): σ is the standard deviation of the pixel values of ``H_med``
+    Real bipolar SLM (the paper's case): σ is the standard deviation of the pixel values of ``H_med``
     (real). Pixels with |value| ≥ kσ are set to the extremes ±max (±127 codes, ±1 in value units) with their
     sign; the others are stretched linearly, ``v → v·max/(kσ)``, so that ±kσ land on the extremes; the
     result is re-quantised to the SLM's levels (nearest code). The zero of the bipolar SLM stays at zero,
@@ -555,7 +555,7 @@ def histogram_stretch(H_med, slm: SLM, k: float = 3.0) -> tuple[torch.Tensor, di
     Args:
         H_med: (H, W) or (K, H, W) MED filter(s) (complex; real values for the bipolar SLM).
         slm: the SLM the result is coded for.
-        k: clip level in standard deviations (seed: 3), > 0.
+        k: clip level in standard deviations (the paper: 3), > 0.
 
     Returns:
         ``(H_coded, info)``: coded values of the SLM, same shape; info with ``sigma`` (in H_med units),
@@ -608,7 +608,7 @@ def histogram_stretch(H_med, slm: SLM, k: float = 3.0) -> tuple[torch.Tensor, di
 def encode_filter(
     H, slm: SLM, *, stretch_k: float | None = 3.0, metric="correlation_efficiency"
 ) -> tuple[torch.Tensor, dict]:
-    """Code ideal filters for an SLM: MED projection, then the seed's histogram stretch.
+    """Code ideal filters for an SLM: MED projection, then the paper's histogram stretch.
 
     1. :func:`med_project` finds θ (and G) for ``metric``.
     2. If ``stretch_k`` is given and the SLM has an amplitude range: :func:`histogram_stretch` with
@@ -623,7 +623,7 @@ def encode_filter(
     Args:
         H: (H, W) or (K, H, W) complex ideal filters.
         slm: target SLM.
-        stretch_k: histogram-stretch clip level in σ (seed: 3), or None for MED only.
+        stretch_k: histogram-stretch clip level in σ (the paper: 3), or None for MED only.
         metric: as in :func:`med_project`.
 
     Returns:

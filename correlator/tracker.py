@@ -104,7 +104,7 @@ class TrackerConfig:
         psr_threshold: minimum PSR of a valid peak.
         lock_m, lock_n: lock after ``lock_m`` hits in the last ``lock_n`` attempts (1 <= M <= N).
         coast_timeout_ns: COAST -> LOST after this long without a hit, ns.
-        psr_sigma_c: c of σ = c / PSR, px.
+        psr_sigma_c: c of σ = c / PSR, px (50: fitted by fit_psr_sigma_c on a mars-edl descent's LOCK fixes).
         sigma_min_px, sigma_max_px: clip of σ, px.
         accel_psd: white-noise acceleration spectral density q of the CV model, px²/s³.
         init_vel_sigma_px_s: 1-σ of the unknown initial image velocity, px/s.
@@ -122,7 +122,7 @@ class TrackerConfig:
     lock_m: int = 3
     lock_n: int = 5
     coast_timeout_ns: int = 500_000_000
-    psr_sigma_c: float = 10.0
+    psr_sigma_c: float = 50.0
     sigma_min_px: float = 0.1
     sigma_max_px: float = 5.0
     accel_psd: float = 400.0

@@ -1,6 +1,6 @@
 """Automatic choice of the OT-MACH trade-off (α, β, γ) on a validation split of the training views.
 
-JPL tuned the trade-off by hand for the mission's distortions (seed §3.2: small β, high γ, α in between).
+JPL tuned the trade-off by hand for the mission's distortions (the paper §3.2: small β, high γ, α in between).
 Here it is chosen by search. Because :func:`correlator.otmach` normalises C, D and S to unit mean, scaling
 (α, β, γ) together only rescales H (and H is renormalised), so the search runs over directions: every triple
 with components in ``levels`` (default 0, 1e-3, 1e-2, 1e-1, 1) whose largest component is 1 — the three

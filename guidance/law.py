@@ -75,7 +75,7 @@ class GuidanceConfig:
     feedback (pure open-loop plan between solves).
     ipopt_max_iter / ipopt_tol: Ipopt iteration limit and tolerance. constraint_tol: accepted residual of the
     returned solution in scaled units (checked independently of Ipopt's status).
-    terminal_height_m: height above the target of the powered-descent aim point (m); 0 (default) aims at
+    terminal_height_m: height above the target of the powered-descent aim point (m; default 20); 0 aims at
     the target itself and hovers after the planned touchdown. When > 0 the fuel-optimal plan ends at rest
     ``terminal_height_m`` above the target and a **terminal descent** follows (as MSL's last ~20 m): a
     velocity-hold law ``a = −g + k (v_ref − v)`` with ``v_ref = (0, 0, −terminal_rate_mps)`` down to contact
@@ -102,7 +102,7 @@ class GuidanceConfig:
     isp_s: float
     gravity_N: np.ndarray = field(default_factory=lambda: np.array(MARS_GRAVITY_N))
     glide_slope_deg: float = 5.0
-    tilt_max_deg: float = 45.0
+    tilt_max_deg: float = 40.0
     n_intervals: int = 30
     tf_min_s: float = 1.0
     tf_max_s: float = 150.0
@@ -113,10 +113,10 @@ class GuidanceConfig:
     ipopt_max_iter: int = 300
     ipopt_tol: float = 1e-8
     constraint_tol: float = 1e-6
-    terminal_height_m: float = 0.0
+    terminal_height_m: float = 20.0
     terminal_rate_mps: float = 0.75
     terminal_gain_per_s: float = 1.0
-    plan_thrust_fraction: float = 1.0
+    plan_thrust_fraction: float = 0.9
     plan_tilt_margin_deg: float = 0.0
     terminal_reserve_factor: float = 1.25
 

@@ -1,12 +1,86 @@
 """Suite-wide test settings: headless OpenGL on the CPU for MuJoCo and pyrender (both on EGL: they share one
-process only on the same platform, see docs), and a terrain cache private to the test session."""
+process only on the same platform, see docs), a terrain cache private to the test session, one probe of
+headless GL for the ``gl`` tests, and the opt-in ``full_descent`` marker.
+
+GL: a test marked ``gl`` (or a fixture requesting the ``gl`` fixture) is skipped only when the probe (a
+tiny ``mujoco.Renderer`` in a subprocess, once per session, on this session's ``MUJOCO_GL``) cannot render.
+Where the probe renders, every exception of the test's own renderers is a failure, not a skip.
+
+full_descent: those tests run only when the ``-m`` expression names ``full_descent`` (``-m full_descent``,
+``-m "full_descent or slow"``...). This is not done with ``addopts = -m 'not full_descent'``: pytest keeps
+the last ``-m``, so any ``-m "not slow"`` given on the command line would silently opt in to them.
+"""
 
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+import re
+import subprocess
+import sys
+
 import pytest
+
+_GL_PROBE = """
+import mujoco
+m = mujoco.MjModel.from_xml_string(
+    '<mujoco><worldbody><light pos="0 0 1"/><geom type="sphere" size=".1"/></worldbody></mujoco>'
+)
+d = mujoco.MjData(m)
+mujoco.mj_forward(m, d)
+r = mujoco.Renderer(m, 16, 16)
+r.update_scene(d)
+assert r.render().shape == (16, 16, 3)
+r.close()
+"""
+
+_gl_state: dict[str, str | None] = {}
+
+
+def gl_unavailable() -> str | None:
+    """None when headless GL renders here, else why not (probed once, in a subprocess)."""
+    if "reason" not in _gl_state:
+        try:
+            res = subprocess.run(
+                [sys.executable, "-c", _GL_PROBE], capture_output=True, text=True, timeout=120
+            )
+            ok, detail = res.returncode == 0, (res.stderr.strip().splitlines() or [f"rc {res.returncode}"])[-1]
+        except subprocess.TimeoutExpired:
+            ok, detail = False, "the probe timed out"
+        _gl_state["reason"] = None if ok else f"no headless GL (MUJOCO_GL={os.environ['MUJOCO_GL']}): {detail}"
+    return _gl_state["reason"]
+
+
+@pytest.fixture(scope="session")
+def gl():
+    """Request from fixtures that open a renderer: skips when headless GL is unavailable on this host."""
+    reason = gl_unavailable()
+    if reason:
+        pytest.skip(reason)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    if item.get_closest_marker("gl") is not None:
+        reason = gl_unavailable()
+        if reason:
+            pytest.skip(reason)
+
+
+def _names_full_descent(markexpr: str) -> bool:
+    return re.search(r"\bfull_descent\b", markexpr or "") is not None
+
+
+def pytest_collection_modifyitems(config, items):
+    if _names_full_descent(config.option.markexpr):
+        return
+    keep, drop = [], []
+    for item in items:
+        (drop if item.get_closest_marker("full_descent") is not None else keep).append(item)
+    if drop:
+        config.hook.pytest_deselected(items=drop)
+        items[:] = keep
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -27,10 +27,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from edl.config.link import FD_LENGTHS  # valid CAN FD payload lengths (DLC 0..15), with FaultConfig
 from edl.errors import LinkError
-
-#: valid CAN FD payload lengths (DLC 0..15)
-FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 
 def _check_len(n_bytes: int, fd: bool) -> None:

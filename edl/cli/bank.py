@@ -4,10 +4,11 @@
     moc-sim bank show <bank dir or manifest.json> [--out PNG] [--max-filters N]
 
 ``build`` plans landmarks, bands and sectors on the scenario's terrain maps along its nominal trajectory,
-renders the training views with pyrender and writes the bank directory (``edl.ground.plan``); the optional
-altitude limits plan a segment only. ``show`` loads a bank (every check of
-:meth:`correlator.bank.FilterBank.load`: version, checksums, shapes) and writes a contact sheet of the
-filters. A bank that fails its checks is refused with exit code 2 and the loader's message on stderr.
+renders the training views with pyrender and writes the bank directory (``edl.ground.plan``), with a
+progress bar over the filters on stderr; the optional altitude limits plan a segment only. ``show`` loads
+a bank (every check of :meth:`correlator.bank.FilterBank.load`: version, checksums, shapes) and writes a
+contact sheet of the filters. A bank that fails its checks is refused with exit code 2 and the loader's
+message on stderr.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def _build(args) -> int:
     from edl.config.scenario import load_scenario
     from edl.errors import MocSimError
     from edl.ground.plan import build_bank, plan_bank, terrain_levels
+    from edl.harness.progress import StepBar
 
     _gl_env()
     try:
@@ -56,7 +58,11 @@ def _build(args) -> int:
         for line in plan.summary():
             print(line)
         print(f"{plan.n_filters} filters planned")
-        bank, plan, stats = build_bank(sc, levels, plan=plan, log=print)
+        bar = StepBar(f"bank {sc.name}", plan.n_filters)
+        try:
+            bank, plan, stats = build_bank(sc, levels, plan=plan, log=bar.write, bar=bar)
+        finally:
+            bar.close()
     except MocSimError as exc:
         print(f"moc-sim bank build: {exc}", file=sys.stderr)
         return 2

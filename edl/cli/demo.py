@@ -2,7 +2,7 @@
 
 A synthetic Mars scene is the landmark's reference map. An OT-MACH composite filter is trained over the
 descent's distortions (±15° rotation, ±10 % scale), its trade-off (α, β, γ) tuned on a validation split,
-coded for the seed's 8-bit real bipolar SLM (MED projection + 3σ histogram stretch), and correlated,
+coded for the paper's 8-bit real bipolar SLM (MED projection + 3σ histogram stretch), and correlated,
 ideally and through the full optical device model, with a held-out frame (random rotation, scale, shift
 and detector noise). Writes ``correlator_demo.png``: input frame, filter (spatial) ideal and SLM-coded,
 the coded filter's code histogram, and both correlation planes with PSR-ranked peaks.

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
+from edl.config._schema import check_dataclass_table
 from edl.errors import ScenarioError
 
 NOMINAL_FLIGHTS = ("guided", "truth")
@@ -162,12 +163,8 @@ class BankPlanConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping | None) -> BankPlanConfig:
-        """Validate a ``[bank]`` table; unknown keys are refused with the list of known ones."""
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ScenarioError(f"[bank]: unknown key(s) {unknown}; known keys: {sorted(known)}")
+        """Validate a ``[bank]`` table; an unknown key or a wrong type is refused naming the key (and the known ones)."""
+        d = check_dataclass_table("bank", cls, d or {})  # unknown keys, value types
         if "tune_levels" in d:
             d["tune_levels"] = tuple(d["tune_levels"])
         try:

@@ -17,7 +17,12 @@ Sections (units in the field names; SI):
                    (the seed's fast spinning descent as MuJoCo mocap motion, edl.truth.world.PrescribedDescent)
     [camera]       fovy, resolution, mount tilt, exposure, offscreen buffer
     [sensor], [terrain], [bank], [link], [guidance], [nav]
-                   pass-through tables (dicts), validated by their owners.
+                   kept as the plain tables given (so ``model_dump()`` is the file's data), validated at load
+                   against their schemas (edl.config.settings, .bank, .terrain, .link, .sensor); the typed
+                   versions are ``scenario.tables``.
+
+Overrides: :func:`merge_tables` is the one merge, used by ``extends``, :meth:`Scenario.with_overrides` and
+:func:`scenario_with_overrides`: tables merge key by key, every other value (arrays included) replaces.
 
 Randomness: ``scenario.rng(name)`` gives each component its own ``numpy.random.Generator`` from
 ``SeedSequence([seed, blake2b(name)])``: a component's stream depends only on the scenario seed and its
@@ -26,18 +31,30 @@ own name, so adding a component never changes another's draws.
 
 from __future__ import annotations
 
+import copy
 import hashlib
+import importlib.resources
 import math
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
+from edl.config.settings import Tables, validate_tables
 from edl.errors import ScenarioError
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+SCENARIO_DIR = Path(str(importlib.resources.files("scenarios")))  # package data, also when installed
 DEFAULT_SCENARIO = "mars-edl"
 MAX_RENDER_SIDE = 8192
 """Largest camera / offscreen side accepted, px (a conservative bound on GL renderbuffer sizes)."""
@@ -289,11 +306,19 @@ class Scenario(_Section):
     nav: dict[str, Any] = Field(default_factory=dict)
     source: str | None = Field(None, exclude=True)
     """Where the scenario came from (path), for messages."""
+    _tables: Tables | None = PrivateAttr(None)
 
     @field_validator("sensor", "terrain", "bank", "link", "guidance", "nav")
     @classmethod
     def _plain(cls, v: dict[str, Any]) -> dict[str, Any]:
         return dict(v)
+
+    @property
+    def tables(self) -> Tables:
+        """The pass-through tables, typed (:class:`edl.config.settings.Tables`; validated at load)."""
+        if self._tables is None:
+            self._tables = _tables_of(self.model_dump(), self.source or self.name)
+        return self._tables
 
     @property
     def seed(self) -> int:
@@ -311,16 +336,11 @@ class Scenario(_Section):
         return np.random.default_rng(np.random.SeedSequence([self.scenario.seed, digest]))
 
     def with_overrides(self, **sections: dict[str, Any]) -> Scenario:
-        """A copy with some sections' fields replaced (validated), e.g. ``with_overrides(wind={...})``."""
-        data = self.model_dump()
-        for section, values in sections.items():
-            if section not in type(self).model_fields:
-                raise ScenarioError(f"with_overrides: unknown section [{section}]")
-            if isinstance(data.get(section), dict) and isinstance(values, dict):
-                data[section] = {**data[section], **values}
-            else:
-                data[section] = values
-        return _validate(data, self.source or "<overrides>")
+        """A copy with some sections' fields replaced (validated), e.g. ``with_overrides(wind={...})``.
+
+        The same merge as :func:`scenario_with_overrides` (keeps ``source``, so relative paths still resolve).
+        """
+        return _overlay(self, sections, self.source or "<overrides>")
 
 
 def _format_error(exc: ValidationError, source: str) -> str:
@@ -336,9 +356,13 @@ def _format_error(exc: ValidationError, source: str) -> str:
             known = ", ".join(f"[{k}]" for k in Scenario.model_fields if k != "source")
             lines.append(f"unknown section {section} (known sections: {known})")
         elif err["type"] == "extra_forbidden":
-            lines.append(
-                f"{section}: unknown key {key!r} (value {value!r}); check the spelling, see edl/config/scenario.py"
+            model = _model_at(err["loc"][:-1])
+            known = (
+                ""
+                if model is None
+                else f", known keys: {', '.join(k for k in model.model_fields if k != 'source')}"
             )
+            lines.append(f"{section} unknown key {key!r} (value {value!r}{known}); check the spelling")
         elif err["type"] == "missing":
             lines.append(f"{section}: missing key {key!r}")
         else:
@@ -348,24 +372,87 @@ def _format_error(exc: ValidationError, source: str) -> str:
     return f"scenario {source}: " + "; ".join(lines)
 
 
-def _validate(data: dict[str, Any], source: str) -> Scenario:
+_TRAJECTORY_MODES = {"dynamic": DynamicTrajectory, "prescribed": PrescribedTrajectory}
+
+
+def _model_at(loc) -> type[BaseModel] | None:
+    """The section model at pydantic location ``loc`` (None where it is not a model)."""
+    model: type[BaseModel] | None = Scenario
+    for part in loc:
+        if part in _TRAJECTORY_MODES:
+            model = _TRAJECTORY_MODES[part]
+            continue
+        field = None if model is None else model.model_fields.get(str(part))
+        ann = None if field is None else field.annotation
+        model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+    return model
+
+
+def _base_dir(source: str | None) -> Path | None:
+    """Folder that a scenario's relative paths resolve against: its file's (as edl.terrain does)."""
+    return Path(source).parent if source else None
+
+
+def _tables_of(data: dict[str, Any], source: str) -> Tables:
     try:
-        return Scenario.model_validate({**data, "source": source})
+        return validate_tables(data, _base_dir(source))
+    except ScenarioError as exc:
+        raise ScenarioError(f"scenario {source}: {exc}") from exc
+
+
+def _validate(data: dict[str, Any], source: str) -> Scenario:
+    """Every section and table validated: the typed sections by pydantic, the pass-through tables by
+    :func:`edl.config.settings.validate_tables` (kept typed in ``scenario.tables``)."""
+    try:
+        sc = Scenario.model_validate({**data, "source": source})
     except ValidationError as exc:
         raise ScenarioError(_format_error(exc, source)) from exc
+    sc._tables = _tables_of(sc.model_dump(), source)
+    return sc
+
+
+def merge_tables(base: Mapping, over: Mapping) -> dict:
+    """``over`` laid on ``base``: tables merge key by key, every other value (arrays too) replaces.
+
+    The one merge of scenario data (``extends``, overrides). Lists and tables are deep-copied, so the result
+    shares nothing mutable with either input.
+    """
+    out = {k: copy.deepcopy(v) if isinstance(v, dict | list) else v for k, v in base.items()}
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge_tables(out[k], v)
+        elif isinstance(v, Mapping):
+            out[k] = copy.deepcopy(dict(v))
+        else:
+            out[k] = copy.deepcopy(v) if isinstance(v, list) else v
+    return out
+
+
+def _overlay(sc: Scenario, overrides: Mapping, source: str) -> Scenario:
+    if not isinstance(overrides, Mapping):
+        raise ScenarioError(f"overrides: expected a mapping of sections, got {type(overrides).__name__}")
+    known = [k for k in Scenario.model_fields if k != "source"]
+    unknown = sorted(str(k) for k in overrides if k not in known)
+    if unknown:
+        raise ScenarioError(f"overrides: unknown section(s) {unknown}; known sections: {sorted(known)}")
+    return _validate(merge_tables(sc.model_dump(), overrides), source)
+
+
+def scenario_with_overrides(scenario: Scenario | str | Path, overrides: Mapping | None) -> Scenario:
+    """Deep-merge a nested TOML-shaped dict into the scenario (:func:`merge_tables`) and re-validate.
+
+    ``overrides`` like ``{"wind": {"sigma_horizontal_mps": 3.0}, "nav": {...}}``; ``scenario`` a Scenario or
+    a path / embedded name. Unknown sections or keys raise :class:`ScenarioError` naming them.
+    """
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if not overrides:
+        return sc
+    return _overlay(sc, overrides, (sc.source or sc.name) + " + overrides")
 
 
 def available_scenarios() -> list[str]:
     """Names of the embedded scenarios."""
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
-
-
-def _merge_tables(base: dict, over: dict) -> dict:
-    """``over`` laid on ``base``: tables merge key by key, every other value replaces."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 def _resolve_path(path_or_name: str | Path) -> Path:
@@ -402,7 +489,7 @@ def _raw(text: str, source: str, seen: tuple[str, ...] = ()) -> dict[str, Any]:
     if key in seen:
         raise ScenarioError(f"scenario {source}: extends {base!r} forms a cycle ({' -> '.join(seen)})")
     base_data = _raw(path.read_text(encoding="utf-8"), str(path), (*seen, key))
-    return _merge_tables(base_data, data)
+    return merge_tables(base_data, data)
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:

@@ -19,6 +19,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from edl.config._schema import unknown_key_message
 from edl.errors import TerrainError
 
 #: Mars mean radius, metres (IAU 2015 / MOLA sphere), the backdrop sphere and geographic DEMs.
@@ -161,12 +162,11 @@ class TerrainParams(BaseModel):
                 allowed range).
         """
         d = dict(d or {})
-        allowed = set(cls.model_fields)
-        unknown = sorted(set(d) - allowed)
-        if unknown:
-            raise TerrainError(
-                f"[terrain]: unknown key(s) {unknown}; allowed keys: {sorted(allowed)} (check the spelling)"
-            )
+        for key in d:
+            if key not in cls.model_fields:
+                raise TerrainError(
+                    unknown_key_message("terrain", str(key), cls.model_fields) + " (check the spelling)"
+                )
         if base_dir is not None:
             for key in ("dem_path", "mask_path"):
                 if d.get(key) is not None and not Path(d[key]).is_absolute():

@@ -25,9 +25,9 @@ every camera tick is
 Each fix is compared with the ground truth: the landmark's map point projected with the frame's true pose
 (``CameraTruth.project``). :func:`summarize` reports lock held (fraction of frames from the first visible one
 with at least one landmark in LOCK), hand-off gaps (:func:`correlator.tracker.lock_coverage`), fix error
-median / p95 in px and in metres per altitude band beside the seed's Table 1 ground sampling
+median / p95 in px and in metres per altitude band beside the paper's Table 1 ground sampling
 ``p = 2 h tan(15°) / 512`` (for the scenario's camera: ``p = h / f_px``), and the filters used.
-:func:`write_figures` draws the seed's Fig. 2–3 analogues: a descent strip of frames with the tracked
+:func:`write_figures` draws the paper's Fig. 2–3 analogues: a descent strip of frames with the tracked
 landmarks, and PSR / fix error against altitude.
 """
 
@@ -235,7 +235,7 @@ def summarize(res: DescentResult) -> dict:
         ]
         hc = math.sqrt(lo * hi)
         p = hc / res.f_px
-        p_seed = 2.0 * hc * math.tan(math.radians(15.0)) / 512.0
+        p_paper = 2.0 * hc * math.tan(math.radians(15.0)) / 512.0
         frames = sum(1 for r in res.records if lo <= r.altitude_m < hi)
         lock_f = sum(1 for r in res.records if lo <= r.altitude_m < hi and r.locked)
         if errs:
@@ -245,7 +245,7 @@ def summarize(res: DescentResult) -> dict:
         rows.append(
             {
                 "band_m": (lo, hi), "frames": frames, "locked_frames": lock_f, "fixes": len(errs),
-                "err_med_px": med, "err_p95_px": p95, "p_m": p, "p_seed_m": p_seed,
+                "err_med_px": med, "err_p95_px": p95, "p_m": p, "p_paper_m": p_paper,
                 "err_med_m": med * p, "err_p95_m": p95 * p,
             }
         )  # fmt: skip
@@ -275,14 +275,14 @@ def format_summary(s: dict) -> str:
         f"gaps {len(s['gaps'])} {s['gaps'][:5]}, hand-offs {len(s['handoffs'])}",
         f"  fix error (LOCK fixes, n={s['fixes']}): median {s['err_med_px']:.3f} px (bar <= 0.5), "
         f"p95 {s['err_p95_px']:.3f} px (bar <= 2); filters in bank {s['filters_in_bank']}, used "
-        f"{s['filters_used']} (seed: 8); {s['wall_s']:.0f} s",
+        f"{s['filters_used']} (the paper: 8); {s['wall_s']:.0f} s",
         "  band [m]            frames  locked  fixes  med px  p95 px   p [m/px]  seed p  med m    p95 m",
     ]
     for r in s["table"]:
         lo, hi = r["band_m"]
         lines.append(
             f"  {lo:8.0f}-{hi:<8.0f} {r['frames']:7d} {r['locked_frames']:7d} {r['fixes']:6d} "
-            f"{r['err_med_px']:7.3f} {r['err_p95_px']:7.3f} {r['p_m']:9.3f} {r['p_seed_m']:7.3f} "
+            f"{r['err_med_px']:7.3f} {r['err_p95_px']:7.3f} {r['p_m']:9.3f} {r['p_paper_m']:7.3f} "
             f"{r['err_med_m']:8.3f} {r['err_p95_m']:8.3f}"
         )
     return "\n".join(lines)

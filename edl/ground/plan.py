@@ -890,7 +890,9 @@ def plan_bank(
     return plan
 
 
-def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, renderer=None, log=None):
+def build_bank(
+    scenario: Scenario, levels, *, plan: BankPlan | None = None, renderer=None, log=None, bar=None
+):
     """Render the plan's views with pyrender and synthesize the bank (module docstring, items 4-5).
 
     Args:
@@ -898,7 +900,9 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
         levels: terrain levels (coarsest first) the views are rendered from.
         plan: a :class:`BankPlan` (default: :func:`plan_bank`).
         renderer: a :class:`edl.ground.pyrender_view.PyrenderView` over these levels (default: made and closed here).
-        log: optional callable(str) for progress lines.
+        log: optional callable(str) for progress lines (one per landmark of a band).
+        bar: optional progress bar (``edl.harness.progress.StepBar``): advanced once per filter, its note
+            says which band, landmark and sector is being made.
 
     Returns:
         (FilterBank, BankPlan, stats dict: render/synthesis seconds, renders, training views, filters).
@@ -940,6 +944,8 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
         for k, (bp, secs) in enumerate(zip(plan.bands, plan.sectors, strict=True)):
             for lm in bp.landmarks:
                 t0 = time.perf_counter()
+                if bar is not None:
+                    bar.note(f"band {k} {lm.landmark_id}: rendering")
                 poses = [plan.trajectory[i] for i in bp.pose_indices]
                 if k == len(plan.bands) - 1 and bp.served_m[0] < bp.band_m[0]:
                     # the last band serves the rest of the descent by zooming out (to ~0.3): its views and
@@ -950,8 +956,10 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
                 base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg, poses)
                 renders += len(base)
                 t_render += time.perf_counter() - t0
-                for sec in secs:
+                for j, sec in enumerate(secs):
                     t0 = time.perf_counter()
+                    if bar is not None:
+                        bar.note(f"band {k} {lm.landmark_id}: sector {j + 1}/{len(secs)}")
                     train = training_views(base, sec, cfg, mask)
                     val, truth = validation_frames(
                         renderer, lm.r_LN_N, bp.band_m, sec, cfg, bp.tilt_deg, rng, intr, sensor, poses
@@ -978,6 +986,8 @@ def build_bank(scenario: Scenario, levels, *, plan: BankPlan | None = None, rend
                     ideal.append(one.ideal)
                     coded.append(one.coded)
                     t_synth += time.perf_counter() - t1
+                    if bar is not None:
+                        bar.advance()
                 if log:
                     log(
                         f"band {k} ({bp.band_m[0]:.0f}-{bp.band_m[1]:.0f} m) {lm.landmark_id}: {len(secs)} sectors"

@@ -18,7 +18,7 @@ camera's own pixels (MuJoCo). Same conventions as :mod:`edl.truth.camera`, by co
   baked texture as is, like MuJoCo's emissive, unlit materials. Level choice and clip planes come from
   :func:`edl.truth.camera.select_level` / :func:`edl.truth.camera.clip_planes`.
 
-Process rules (stack.md): MuJoCo and pyrender share a process only on the same GL platform (both ``egl``
+Process rules (docs/stack.md): MuJoCo and pyrender share a process only on the same GL platform (both ``egl``
 or both ``osmesa``). On EGL, pyrender's own ``delete()`` terminates the process-wide EGL display under every
 other renderer; :func:`import_pyrender` patches that (trap 3), so renderers may be closed in any order.
 """

@@ -85,7 +85,7 @@ class Dispersions:
       dispersions at a few degrees, 3 sigma).
     - ``spin_rate_dps``: 1.0 deg/s about the symmetry axis. Assumption (roll-rate residual after the
       entry guidance's bank reversals are over).
-      For a ``prescribed`` trajectory (the seed's fast descent) the same fields disperse
+      For a ``prescribed`` trajectory (the paper's fast descent) the same fields disperse
       ``start_east_m`` / ``start_north_m`` (along / across the direction to the site), ``start_altitude_m``,
       ``initial_descent_speed_mps`` and ``spin_rate_dps``; ``flight_path_angle_deg`` and ``heading_deg``
       do not apply there.
@@ -300,8 +300,16 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
     u = dict(zip(_UNIFORMS, rng.random(len(_UNIFORMS)), strict=True))
     draws: dict[str, float] = {}
     ov: dict[str, dict[str, Any]] = {}
+    _draw_state(scenario, d, z, u, draws, ov)
+    _draw_wind(scenario, d, z, u, draws, ov)
+    _draw_nav(scenario, d, z, u, draws, ov)
+    _draw_sensor(scenario, d, z, u, draws, ov)
+    _draw_link(scenario, d, z, u, draws, ov)
+    return ov, {k: float(v) for k, v in draws.items()}
 
-    # initial state: along/cross-track offsets rotated by the heading into east/north
+
+def _draw_state(scenario: Scenario, d: Dispersions, z: dict, u: dict, draws: dict, ov: dict) -> None:
+    """Initial state: along/cross-track offsets rotated by the heading into east/north (``ov['trajectory']``; perturbations into ``draws``)."""
     psi = math.radians(_heading_deg(scenario))
     along, cross = d.along_track_m * z["along_track"], d.cross_track_m * z["cross_track"]
     de = along * math.sin(psi) + cross * math.cos(psi)  # along = (sin psi, cos psi); cross = right of track
@@ -335,7 +343,9 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
             "spin_rate_dps": traj.spin_rate_dps + dspin,
         }
 
-    # winds: one normal per axis scales the altitude profile of the bias sigma
+
+def _draw_wind(scenario: Scenario, d: Dispersions, z: dict, u: dict, draws: dict, ov: dict) -> None:
+    """Winds: one normal per axis scales the altitude profile of the bias sigma (``ov['wind']``; perturbations into ``draws``)."""
     w = scenario.wind
     sig_w = d.wind_sigma_at(w.altitudes_m)
     be, bn = sig_w * z["wind_east"], sig_w * z["wind_north"]
@@ -351,7 +361,9 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
         "sigma_vertical_mps": w.sigma_vertical_mps * f_turb,
     }
 
-    # navigation: initial knowledge error (here); sigmas of the errors the runner draws from the run seed
+
+def _draw_nav(scenario: Scenario, d: Dispersions, z: dict, u: dict, draws: dict, ov: dict) -> None:
+    """Navigation: initial knowledge error (here); sigmas of the errors the runner draws from the run seed (``ov['nav']``; perturbations into ``draws``)."""
     nav_err = [
         d.nav_position_m * z["nav_east"],
         d.nav_position_m * z["nav_north"],
@@ -369,7 +381,9 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
     if d.nav_attitude_rad > 0:
         ov["nav"]["initial_attitude_sigma_rad"] = float(d.nav_attitude_rad)
 
-    # sensor noise: log-normal factors on the detector read noise and the jitter rate (effects left on/off)
+
+def _draw_sensor(scenario: Scenario, d: Dispersions, z: dict, u: dict, draws: dict, ov: dict) -> None:
+    """Sensor noise: log-normal factors on the detector read noise and the jitter rate (effects left on/off) (``ov['sensor']``; perturbations into ``draws``)."""
     ov["sensor"] = {}
     for effect, key, zkey, log_sigma in (
         ("detector", "read_noise_e", "read_noise", d.read_noise_log_sigma),
@@ -384,7 +398,9 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
             ov["sensor"][effect] = table
         draws[f"f_{zkey}"] = factor
 
-    # link faults: half-normal rates, one bus-off window with some probability
+
+def _draw_link(scenario: Scenario, d: Dispersions, z: dict, u: dict, draws: dict, ov: dict) -> None:
+    """Link faults: half-normal rates, one bus-off window with some probability (``ov['link']``; perturbations into ``draws``)."""
     link = dict(scenario.link.get("faults", {}) or {})
     drop = min(1.0, _scalar_or_default(link, "drop_rate", 0.0) + d.link_drop_rate * abs(z["link_drop"]))
     latency = round(_scalar_or_default(link, "latency_ns", 0) + d.link_latency_ns * abs(z["link_latency"]))
@@ -403,7 +419,6 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
             "bus_off_windows": [list(wnd) for wnd in windows],
         }
     }
-    return ov, {k: float(v) for k, v in draws.items()}
 
 
 def _effect_table(scenario: Scenario, effect: str) -> dict | None:
@@ -810,6 +825,25 @@ def campaign_statistics(runs: Sequence[RunRecord]) -> dict[str, Any]:
     return stats
 
 
+def _check_arguments(engine, nav_sensors, max_sim_s, run_fn, bank_dir, dispersions) -> Dispersions:
+    """:func:`run_campaign`'s argument checks (CampaignError naming the argument); the dispersions to use."""
+    if engine not in _ENGINES:
+        raise CampaignError(f"engine = {engine!r}: expected one of {ENGINES}")
+    if nav_sensors not in NAV_SENSORS:
+        raise CampaignError(f"nav_sensors = {nav_sensors!r}: expected one of {NAV_SENSORS}")
+    if max_sim_s is not None and (not math.isfinite(max_sim_s) or max_sim_s <= 0):
+        raise CampaignError(f"max_sim_s = {max_sim_s!r}: expected a number of seconds > 0 (or None)")
+    if run_fn is None and "moc" in nav_sensors and bank_dir is None:
+        raise CampaignError(
+            f"nav_sensors = {nav_sensors!r} needs the pre-launch bank: pass bank_dir (plan it with "
+            "edl.ground.cache.scenario_bank_dir) or call edl.mission.run_campaign, which plans it first"
+        )
+    disp = Dispersions() if dispersions is None else dispersions
+    if not isinstance(disp, Dispersions):
+        raise CampaignError(f"dispersions = {disp!r}: expected a Dispersions")
+    return disp
+
+
 def run_campaign(
     scenario: Scenario | str,
     runs: int,
@@ -847,20 +881,7 @@ def run_campaign(
     sc = load_scenario(scenario) if isinstance(scenario, str | Path) else scenario
     if not isinstance(sc, Scenario):
         raise CampaignError(f"scenario = {scenario!r}: expected a Scenario, a scenario name or a .toml path")
-    if engine not in _ENGINES:
-        raise CampaignError(f"engine = {engine!r}: expected one of {ENGINES}")
-    if nav_sensors not in NAV_SENSORS:
-        raise CampaignError(f"nav_sensors = {nav_sensors!r}: expected one of {NAV_SENSORS}")
-    if max_sim_s is not None and (not math.isfinite(max_sim_s) or max_sim_s <= 0):
-        raise CampaignError(f"max_sim_s = {max_sim_s!r}: expected a number of seconds > 0 (or None)")
-    if run_fn is None and "moc" in nav_sensors and bank_dir is None:
-        raise CampaignError(
-            f"nav_sensors = {nav_sensors!r} needs the pre-launch bank: pass bank_dir (plan it with "
-            "edl.ground.cache.scenario_bank_dir) or call edl.mission.run_campaign, which plans it first"
-        )
-    disp = Dispersions() if dispersions is None else dispersions
-    if not isinstance(disp, Dispersions):
-        raise CampaignError(f"dispersions = {disp!r}: expected a Dispersions")
+    disp = _check_arguments(engine, nav_sensors, max_sim_s, run_fn, bank_dir, dispersions)
     campaign_seed = sc.seed if seed is None else seed
     seeds = run_seeds(campaign_seed, runs)
     if workers is None:

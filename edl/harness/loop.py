@@ -75,7 +75,7 @@ from edl.config.tables import (
     settings_of,
 )
 from edl.errors import MocSimError, ScenarioError
-from edl.harness.summary import RunSummary
+from edl.harness.summary import RunSummary, covered_frames
 from edl.truth.imu import ImuTruth, RadarAltimeterTruth
 
 NAV_SENSORS = ("imu", "imu+alt", "imu+alt+moc")
@@ -624,12 +624,19 @@ class Simulation:
         from edl.truth.phases import Phase
 
         s, w, nav, law, rec = self.state, self.world, self.nav, self.law, self.rec
-        moc_frames = moc_locked = 0
+        locked, scheduled, heights = [], [], []
         if self.use_moc:
             for res_t, res, nsched in self.processor.results:
-                moc_frames += 1
-                moc_locked += bool(res.locked)
                 rec.moc_frame(res_t, res, nsched, s.frames_truth)
+                truth = s.frames_truth.get(int(res_t))
+                locked.append(bool(res.locked))
+                scheduled.append(nsched)
+                heights.append(math.nan if truth is None else float(truth.height_m))
+        from edl.config.bank import BankPlanConfig
+
+        min_h = BankPlanConfig.from_dict(self.scenario.bank).min_altitude_m
+        cov = covered_frames(scheduled, heights, min_h)
+        n_cov = int(cov.sum())
         est = nav.estimate()
         landed = self.seq.phase is Phase.TOUCHDOWN
         td = self.seq.event("touchdown")
@@ -656,7 +663,8 @@ class Simulation:
             landing_error_m=float(np.hypot(r_end[0] - self.target_N[0], r_end[1] - self.target_N[1])),
             touchdown_speed_mps=float(abs(self.seq.touchdown_velocity_N[2])) if landed else math.nan,
             fuel_kg=float(s.fuel_kg),
-            lock_fraction=float(moc_locked / moc_frames) if moc_frames else 0.0,
+            lock_fraction=float(np.asarray(locked)[cov].mean()) if n_cov else 0.0,
+            covered_frames=n_cov,
             fixes_received=int(s.fixes_received),
             fixes_used=used,
             fixes_rejected=int(s.fixes_received - used),

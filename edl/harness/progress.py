@@ -48,18 +48,33 @@ class AltitudeBar:
 
 
 class StepBar:
-    """tqdm bar over ``total`` work items (elapsed and ETA), with a status note."""
+    """tqdm bar over ``total`` work items (elapsed and ETA), with a status note.
 
-    def __init__(self, desc: str, total: int, unit: str = "filter") -> None:
+    ``total`` may be unknown at first (None: a counter while the work is being planned); :meth:`start`
+    sets it and restarts the clock once it is known. :meth:`write` prints a line without breaking the bar.
+    """
+
+    def __init__(self, desc: str, total: int | None = None, unit: str = "filter") -> None:
         from tqdm import tqdm
 
-        self.bar = tqdm(total=int(total), unit=unit, desc=desc, file=sys.stderr)
+        self.bar = tqdm(total=None if total is None else int(total), unit=unit, desc=desc, file=sys.stderr)
 
     def note(self, text: str) -> None:
         self.bar.set_postfix_str(text, refresh=True)
 
+    def start(self, total: int) -> None:
+        """The work is counted now: ``total`` items from zero, elapsed time and ETA from now."""
+        postfix = self.bar.postfix
+        self.bar.reset(total=int(total))
+        if postfix:
+            self.bar.set_postfix_str(postfix, refresh=True)
+
     def advance(self, n: int = 1) -> None:
         self.bar.update(n)
+
+    def write(self, line: str, file=None) -> None:
+        """Print ``line`` (to stdout by default) above the bar."""
+        self.bar.write(line, file=file if file is not None else sys.stdout)
 
     def close(self) -> None:
         self.bar.close()

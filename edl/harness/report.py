@@ -1,4 +1,4 @@
-"""Run reports from telemetry: plots, the seed's Table 1 with measured fix errors, annotated camera video.
+"""Run reports from telemetry: plots, the paper's Table 1 with measured fix errors, annotated camera video.
 
 :func:`write_report` reads one telemetry file (``edl.harness.telemetry``) and writes into a folder:
 
@@ -8,7 +8,7 @@
 - ``altitude.png``: altitude above the ground against time, with the EDL events;
 - ``nav_error.png``: |estimate - truth| position (horizontal, vertical) with the filter's 3-sigma, log scale;
 - ``psr_altitude.png``: PSR of every MOC fix against the camera's height (LOCK vs other states);
-- ``table1.md`` / ``table1.csv``: the seed's Table 1 (pixel resolution ``p = 2 h tan(f/2) / N``; 30 deg,
+- ``table1.md`` / ``table1.csv``: the paper's Table 1 (pixel resolution ``p = 2 h tan(f/2) / N``; 30 deg,
   512 px: 104, 50, 10, 1 m/px at 100, 50, 10, 1 km) extended with the *measured* MOC fix error: for each
   height bin, the number of fixes and the median pixel error and metre error (pixel error x footprint)
   against the true projection of the landmark;
@@ -33,12 +33,13 @@ from pathlib import Path
 
 import numpy as np
 
+from edl.harness.summary import LOCK_MIN_HEIGHT_M, covered_frames
 from edl.harness.telemetry import PHASES, TRACK_STATES, read_telemetry
 
 TABLE1_HEIGHTS_M = (100_000.0, 50_000.0, 10_000.0, 5_000.0, 2_000.0, 1_000.0, 500.0, 200.0, 100.0)
-"""The seed's Table 1 heights (100, 50, 10, 1 km) plus the heights a powered descent passes through."""
-SEED_TABLE1 = {100_000.0: 104.0, 50_000.0: 50.0, 10_000.0: 10.0, 1_000.0: 1.0}
-"""Seed Table 1: resolution p (m/pixel) at terrain height h for f = 30 deg, N = 512."""
+"""The paper's Table 1 heights (100, 50, 10, 1 km) plus the heights a powered descent passes through."""
+PAPER_TABLE1 = {100_000.0: 104.0, 50_000.0: 50.0, 10_000.0: 10.0, 1_000.0: 1.0}
+"""The paper's Table 1: resolution p (m/pixel) at terrain height h for f = 30 deg, N = 512."""
 
 
 def _plt():
@@ -51,7 +52,7 @@ def _plt():
 
 
 def pixel_resolution_m(h_m: float, fov_deg: float = 30.0, n_px: int = 512) -> float:
-    """Seed §3: ``p = 2 h tan(f/2) / N`` (m/pixel)."""
+    """The paper §3: ``p = 2 h tan(f/2) / N`` (m/pixel)."""
     return 2.0 * h_m * math.tan(math.radians(fov_deg) / 2.0) / n_px
 
 
@@ -63,7 +64,7 @@ def _fix_errors(mf) -> tuple[np.ndarray, np.ndarray]:
 
 
 def table1_rows(tel, fov_deg: float, n_px: int) -> list[dict]:
-    """Table 1 rows: height, p (formula), the seed's p, fixes in the bin, median error px / m.
+    """Table 1 rows: height, p (formula), the paper's p, fixes in the bin, median error px / m.
 
     A fix belongs to the row whose height is nearest in log scale (bins between geometric midpoints).
     """
@@ -85,7 +86,7 @@ def table1_rows(tel, fov_deg: float, n_px: int) -> list[dict]:
             {
                 "height_m": hj,
                 "p_m_per_px": pixel_resolution_m(hj, fov_deg, n_px),
-                "seed_p_m_per_px": SEED_TABLE1.get(hj),
+                "paper_p_m_per_px": PAPER_TABLE1.get(hj),
                 "fixes": n,
                 "median_error_px": float(np.median(err_px[ok][sel])) if n else None,
                 "median_error_m": float(np.median(err_m[ok][sel])) if n else None,
@@ -99,14 +100,14 @@ def format_table1(rows: Sequence[dict]) -> str:
         return "—" if v is None else format(v, fmt)
 
     lines = [
-        "| height h | p = 2h tan(f/2)/N (m/px) | seed Table 1 (m/px) | MOC fixes | median error (px) | median error (m) |",
+        "| height h | p = 2h tan(f/2)/N (m/px) | the paper's Table 1 (m/px) | MOC fixes | median error (px) | median error (m) |",
         "|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         h = r["height_m"]
         hs = f"{h / 1000:g} km" if h >= 1000 else f"{h:g} m"
         lines.append(
-            f"| {hs} | {r['p_m_per_px']:.3g} | {f(r['seed_p_m_per_px'], 'g')} | {r['fixes']} | "
+            f"| {hs} | {r['p_m_per_px']:.3g} | {f(r['paper_p_m_per_px'], 'g')} | {r['fixes']} | "
             f"{f(r['median_error_px'], '.2f')} | {f(r['median_error_m'], '.2f')} |"
         )
     return "\n".join(lines)
@@ -117,13 +118,13 @@ TRACKING_BANDS_M = (math.inf, 6200.0, 4000.0, 2000.0, 1000.0, 500.0, 200.0, 100.
 
 
 def tracking_summary(
-    tel, *, min_height_m: float = 20.0, correct_px: float = 3.0, fov_deg: float = 30.0, n_px: int = 512
+    tel, *, min_height_m: float = LOCK_MIN_HEIGHT_M, correct_px: float = 3.0, fov_deg: float = 30.0, n_px: int = 512
 ) -> dict:
     """The MOC tracking bars of a closed-loop run, from its telemetry (issue 6).
 
-    Covered frames: every MOC frame from the first one with a scheduled filter (first visibility of a
-    planned landmark) while the camera is at least ``min_height_m`` above the ground (the bank's lowest
-    altitude). A frame is *locked* when a fix at its exposure time is in LOCK, *correct* when such a fix is
+    Covered frames: :func:`edl.harness.summary.covered_frames` (every MOC frame from the first one with a
+    scheduled filter while the camera is at least ``min_height_m`` above the ground; the run summary's MOC
+    lock counts the same frames). A frame is *locked* when a fix at its exposure time is in LOCK, *correct* when such a fix is
     within ``correct_px`` of the truth (the landmark projected with the true pose). Gaps are runs of covered
     frames without a lock (``start_gap`` is the run before the first lock: the tracker's M-of-N
     confirmation; the others are hand-off or loss gaps). Fix errors: every LOCK fix of the covered frames,
@@ -135,9 +136,7 @@ def tracking_summary(
     if not len(t_fr):
         return {"covered_frames": 0}
     h_fr = np.asarray(fr["height_m"], dtype=np.float64)
-    sched = np.asarray(fr["scheduled"])
-    first = int(np.argmax(sched > 0)) if (sched > 0).any() else len(t_fr)
-    cov = (np.arange(len(t_fr)) >= first) & (h_fr >= min_height_m)
+    cov = covered_frames(fr["scheduled"], h_fr, min_height_m)
     t_fx = np.asarray(mf.get("t_ns", []), dtype=np.int64)
     lock = np.asarray(mf.get("state", []), dtype=np.int64) == TRACK_STATES.index("lock")
     err, err_m = _fix_errors(mf)
@@ -258,11 +257,33 @@ def write_report(telemetry, out_dir, *, summary=None, video: bool = True) -> dic
         (out / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2, sort_keys=True) + "\n")
         (out / "summary.txt").write_text(summary.format() + "\n")
         files["summary"] = out / "summary.json"
-    tr, nv = tel["truth"], tel["nav"]
-    t = tr["t_ns"] * 1e-9
-    target = np.asarray(tel.attrs["target_N"], dtype=float)
     title = f"{tel.attrs['scenario']} seed {tel.attrs['seed']} [{tel.attrs['nav_sensors']}]"
-    # trajectory
+    files["trajectory"] = _plot_trajectory(tel, title, out, plt)
+    files["altitude"] = _plot_altitude(tel, title, out, plt)
+    files["nav_error"] = _plot_nav_error(tel, title, out, plt)
+    files["psr_altitude"] = _plot_psr(tel, title, out, plt)
+    scen = tel.attrs["scenario_json"]
+    scen = json.loads(scen) if isinstance(scen, str) else scen
+    cam = scen.get("camera", {})
+    fov, n_px = float(cam.get("fovy_deg", 30.0)), int(cam.get("height", 512))
+    files["table1"] = _write_table1(tel, fov, n_px, out)
+    if len(tel.groups.get("moc_frames", {}).get("t_ns", [])):
+        bank_min = float(scen.get("bank", {}).get("min_altitude_m", LOCK_MIN_HEIGHT_M))
+        ts = tracking_summary(tel, min_height_m=bank_min, fov_deg=fov, n_px=n_px)
+        (out / "tracking.md").write_text("MOC tracking against truth\n\n" + format_tracking(ts))
+        (out / "tracking.json").write_text(json.dumps(ts, indent=2, default=float) + "\n")
+        files["tracking"] = out / "tracking.md"
+    if video:
+        path = write_video(tel, out)
+        if path is not None:
+            files["video"] = path
+    return files
+
+
+def _plot_trajectory(tel, title: str, out: Path, plt) -> Path:
+    """Ground track and profile, truth vs estimate."""
+    tr, nv = tel["truth"], tel["nav"]
+    target = np.asarray(tel.attrs["target_N"], dtype=float)
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
     ax[0].plot(tr["r_BN_N"][:, 0], tr["r_BN_N"][:, 1], label="truth")
     ax[0].plot(nv["r_BN_N"][:, 0], nv["r_BN_N"][:, 1], "--", label="estimate")
@@ -276,16 +297,25 @@ def write_report(telemetry, out_dir, *, summary=None, video: bool = True) -> dic
     ax[1].set(xlabel="east (m)", ylabel="z (m)", title="profile")
     fig.suptitle(title)
     fig.tight_layout()
-    files["trajectory"] = _save(fig, out / "trajectory.png", plt)
-    # altitude
+    return _save(fig, out / "trajectory.png", plt)
+
+
+def _plot_altitude(tel, title: str, out: Path, plt) -> Path:
+    """Altitude above ground against time, with the EDL events."""
+    tr = tel["truth"]
     fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(t, tr["altitude_m"])
+    ax.plot(tr["t_ns"] * 1e-9, tr["altitude_m"])
     for name, te in _events(tel):
         ax.axvline(te, color="grey", lw=0.7)
         ax.text(te, ax.get_ylim()[1] * 0.95, name, rotation=90, fontsize=7, va="top")
     ax.set(xlabel="time (s)", ylabel="altitude above ground (m)", title=title)
-    files["altitude"] = _save(fig, out / "altitude.png", plt)
-    # nav error
+    return _save(fig, out / "altitude.png", plt)
+
+
+def _plot_nav_error(tel, title: str, out: Path, plt) -> Path:
+    """Horizontal and vertical navigation error against the filter's 3-sigma."""
+    tr, nv = tel["truth"], tel["nav"]
+    t = tr["t_ns"] * 1e-9
     err = nv["r_BN_N"] - tr["r_BN_N"]
     sig = np.sqrt(np.maximum(nv["P_diag"][:, :3], 0.0))
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -295,8 +325,11 @@ def write_report(telemetry, out_dir, *, summary=None, video: bool = True) -> dic
     ax.semilogy(t, 3 * sig[:, 2], ":", label="3σ vertical")
     ax.set(xlabel="time (s)", ylabel="navigation error (m)", title=title)
     ax.legend(fontsize=8)
-    files["nav_error"] = _save(fig, out / "nav_error.png", plt)
-    # PSR vs altitude
+    return _save(fig, out / "nav_error.png", plt)
+
+
+def _plot_psr(tel, title: str, out: Path, plt) -> Path:
+    """PSR of the MOC's fixes against the camera's height, LOCK vs the others."""
     mf = tel.groups.get("moc_fixes", {})
     fig, ax = plt.subplots(figsize=(7, 4))
     if len(mf.get("psr", [])):
@@ -307,43 +340,22 @@ def write_report(telemetry, out_dir, *, summary=None, video: bool = True) -> dic
     else:
         ax.text(0.5, 0.5, "no MOC fixes in this run", ha="center", transform=ax.transAxes)
     ax.set(xlabel="camera height above ground (m)", ylabel="PSR", title=title)
-    files["psr_altitude"] = _save(fig, out / "psr_altitude.png", plt)
-    # Table 1
-    scen = (
-        json.loads(tel.attrs["scenario_json"])
-        if isinstance(tel.attrs["scenario_json"], str)
-        else tel.attrs["scenario_json"]
-    )
-    cam = scen.get("camera", {})
-    rows = table1_rows(tel, float(cam.get("fovy_deg", 30.0)), int(cam.get("height", 512)))
+    return _save(fig, out / "psr_altitude.png", plt)
+
+
+def _write_table1(tel, fov_deg: float, n_px: int, out: Path) -> Path:
+    """The paper's Table 1 with the measured MOC fix error: ``table1.md`` and ``table1.csv``."""
+    rows = table1_rows(tel, fov_deg, n_px)
     (out / "table1.md").write_text(
-        "Seed Table 1 (pixel resolution of terrain, f = 30°, N = 512) with the measured MOC fix error\n\n"
+        "The paper's Table 1 (pixel resolution of terrain, f = 30°, N = 512) with the measured MOC fix error\n\n"
         + format_table1(rows)
         + "\n"
     )
     with open(out / "table1.csv", "w") as fh:
-        fh.write("height_m,p_m_per_px,seed_p_m_per_px,fixes,median_error_px,median_error_m\n")
+        fh.write("height_m,p_m_per_px,paper_p_m_per_px,fixes,median_error_px,median_error_m\n")
         for r in rows:
             fh.write(",".join("" if r[k] is None else f"{r[k]:.6g}" for k in r) + "\n")
-    files["table1"] = out / "table1.md"
-    if len(tel.groups.get("moc_frames", {}).get("t_ns", [])):
-        bank_min = float(scen.get("bank", {}).get("min_altitude_m", 20.0))
-        ts = tracking_summary(
-            tel,
-            min_height_m=bank_min,
-            fov_deg=float(cam.get("fovy_deg", 30.0)),
-            n_px=int(cam.get("height", 512)),
-        )
-        (out / "tracking.md").write_text(
-            "MOC tracking against truth (issue 6 bars)\n\n" + format_tracking(ts)
-        )
-        (out / "tracking.json").write_text(json.dumps(ts, indent=2, default=float) + "\n")
-        files["tracking"] = out / "tracking.md"
-    if video:
-        path = write_video(tel, out)
-        if path is not None:
-            files["video"] = path
-    return files
+    return out / "table1.md"
 
 
 def _save(fig, path: Path, plt) -> Path:
@@ -454,8 +466,8 @@ def write_comparison(summaries: Sequence, out_dir) -> dict[str, Path]:
 
 
 __all__ = [
+    "PAPER_TABLE1",
     "PHASES",
-    "SEED_TABLE1",
     "annotated_frames",
     "format_table1",
     "pixel_resolution_m",

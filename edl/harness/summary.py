@@ -5,6 +5,23 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
+LOCK_MIN_HEIGHT_M = 20.0
+"""The lowest camera height over the ground at which MOC frames count as covered, m (the banks' lowest
+altitude, ``[bank] min_altitude_m``'s default)."""
+
+
+def covered_frames(scheduled, height_m, min_height_m: float = LOCK_MIN_HEIGHT_M) -> np.ndarray:
+    """Which MOC frames are *covered* (bool per frame, in time order): every frame from the first one with a
+    scheduled filter (the first visibility of a planned landmark) while the camera is at least
+    ``min_height_m`` above the ground. "MOC lock" everywhere (run summary, ``tracking.md``, docs) is the
+    fraction of covered frames with a fix in LOCK."""
+    sched = np.asarray(scheduled)
+    h = np.asarray(height_m, dtype=np.float64)
+    first = int(np.argmax(sched > 0)) if (sched > 0).any() else len(sched)
+    return (np.arange(len(sched)) >= first) & (h >= min_height_m)
+
 
 @dataclass(frozen=True)
 class RunSummary:
@@ -12,8 +29,9 @@ class RunSummary:
 
     landing_error_m: horizontal distance touchdown -> target (or final position -> target if not landed).
     touchdown_speed_mps: vertical speed at first footpad contact (NaN if not landed).
-    fuel_kg: propellant of the thrust produced (module docstring). lock_fraction: MOC frames with at least
-    one landmark in LOCK / MOC frames processed (0 without the MOC).
+    fuel_kg: propellant of the thrust produced (module docstring). lock_fraction: the MOC lock, covered
+    frames (:func:`covered_frames`) with a fix in LOCK / covered frames (0 without the MOC);
+    covered_frames: their number.
     fixes_received: MOC fixes accepted by the link adapter; fixes_used: accepted by the nav filter;
     fixes_rejected: received - used (not valid in the MOC's judgement, gated, stale or outside the image).
     nav_error_final_m: |estimate - truth| position at the end. sim_s: simulated seconds; wall_s: wall time.
@@ -34,6 +52,7 @@ class RunSummary:
     sim_s: float
     wall_s: float
     telemetry_sha256: str | None
+    covered_frames: int = 0
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -52,7 +71,8 @@ class RunSummary:
         return "\n".join(
             [
                 f"{self.scenario} seed {self.seed} sensors {self.nav_sensors}: {land}",
-                f"  fuel {self.fuel_kg:.1f} kg, MOC lock {100 * self.lock_fraction:.1f} % of frames, fixes "
+                f"  fuel {self.fuel_kg:.1f} kg, MOC lock {100 * self.lock_fraction:.1f} % of {self.covered_frames} "
+                f"covered frames, fixes "
                 f"received {self.fixes_received}, used {self.fixes_used}, rejected {self.fixes_rejected}",
                 f"  final nav error {self.nav_error_final_m:.2f} m; {self.sim_s:.1f} s simulated in "
                 f"{self.wall_s:.1f} s wall ({self.sim_s / max(self.wall_s, 1e-9):.2f}x real time)",

@@ -16,7 +16,7 @@ calibration pyramid); ``--terrain flat`` a flat plane (camera image from a plain
 ``--frames N`` runs the session without a window for N camera ticks and prints a summary (CI, no display).
 
 The interactive viewer needs a display: on a headless machine run it under a virtual X server
-(``Xvfb :99 &``, ``DISPLAY=:99 MUJOCO_GL=glfw``), see /work/shared/notes/stack.md.
+(``Xvfb :99 &``, ``DISPLAY=:99 MUJOCO_GL=glfw``), see docs/stack.md.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Multi-resolution crater terrain of the landing site (seed §3.1): nested DEM levels with albedo,
+"""Multi-resolution crater terrain of the landing site (the paper §3.1): nested DEM levels with albedo,
 baked shading and cast shadows, a planetary backdrop, cached on disk.
 
 Public API:

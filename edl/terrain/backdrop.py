@@ -1,4 +1,4 @@
-"""The planetary backdrop: a coarse Mars texture on a patch of a sphere of Mars radius (seed §3.1).
+"""The planetary backdrop: a coarse Mars texture on a patch of a sphere of Mars radius (the paper §3.1).
 
 The seed mapped a 30° x 45° picture of the Martian surface onto the matching patch of a sphere of
 Martian radius, so that high-altitude views and the horizon are filled and coincide with the DEM. No

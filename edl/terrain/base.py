@@ -94,7 +94,7 @@ def valley_height(params: TerrainParams, x: np.ndarray, y: np.ndarray, wiggle: n
 
 
 def synthetic_base(params: TerrainParams, half_extent_m: float, rng: np.random.Generator) -> BaseDEM:
-    """The seed's site: a ~40 km wide valley, the landing site on its floor, on a coarse grid."""
+    """The paper's site: a ~40 km wide valley, the landing site on its floor, on a coarse grid."""
     s = params.base_spacing_m
     half = half_extent_m + 4 * s
     n = 2 * math.ceil(half / s) + 1

@@ -8,7 +8,7 @@ unit scale at the site), and the tags carry the site-frame origin, spacing, leve
 texture_factor and the level's meta (JSON).
 
 MuJoCo hfield (MuJoCo normalises elevation data to [0, 1] and scales it by size[2]; so each level gets
-its own size[2] = max - min and pos.z = min, see notes/stack.md): ``data[i * ncol + j]`` is the grid
+its own size[2] = max - min and pos.z = min, see docs/stack.md): ``data[i * ncol + j]`` is the grid
 point at row i (north) and column j (east), which is MuJoCo's order (the first sample is at (-x, -y),
 verified with ``mj_ray`` in the tests).
 """

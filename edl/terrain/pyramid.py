@@ -1,6 +1,6 @@
 """The multi-resolution terrain pyramid: nested levels built coarse to fine, cached by content hash.
 
-Construction (seed §3.1, made consistent). Every level is computed at texel resolution (grid spacing
+Construction (the paper §3.1, made consistent). Every level is computed at texel resolution (grid spacing
 / ``texture_factor``) as
 
     h = B + M · (T + C),        albedo = A0 + M · (A + Ca),
@@ -70,7 +70,7 @@ log = logging.getLogger(__name__)
 
 _CODE_FILES = (
     "level.py",
-    "params.py",
+    "../config/terrain.py",
     "fbm.py",
     "craters.py",
     "base.py",

@@ -4,7 +4,7 @@ What this module builds (``terrain_mjcf``) is spliced into the full scene by ``e
 fragment, a ``<worldbody>`` fragment and a dict of in-memory asset files (binary hfields, PNG textures) to
 pass to ``mujoco.MjModel.from_xml_string(xml, assets=...)``.
 
-Heights (stack.md, measured): MuJoCo normalises each hfield's elevation data to [0, 1] and rescales it by
+Heights (docs/stack.md, measured): MuJoCo normalises each hfield's elevation data to [0, 1] and rescales it by
 ``size[2]``. Heights are only consistent across levels if every level gets its own
 ``size[2] = max - min`` and the geom sits at ``pos.z = min``; this module does exactly that. Elevation is
 written as MuJoCo's binary hfield format (int32 nrow, int32 ncol, float32 data, row-major), already
@@ -17,9 +17,9 @@ texture covers ``n * spacing`` (half a cell beyond the outer grid points on ever
 ``(n - 1) * spacing``: the raster is cropped (even ``texture_factor``) or resampled (odd) to the grid
 extent so texels stay registered to the ground. Materials are emissive (``emission=1``) and the camera
 renderer draws with no lights, so the rendered colour is the baked radiance factor itself (albedo x
-shading x cast shadows, as in the seed's texture maps); real-time shadows would cost ~3x (stack.md).
+shading x cast shadows, as in the paper's texture maps); real-time shadows would cost ~3x (docs/stack.md).
 
-Z-fighting (stack.md): two overlapping nested hfields z-fight. Every level except the finest therefore
+Z-fighting (docs/stack.md): two overlapping nested hfields z-fight. Every level except the finest therefore
 exists twice: ``full`` and ``sunk`` (its vertices lying at least one of its cells inside the next finer
 level's footprint are lowered below that level's minimum). Per frame the camera draws the *level set*
 ``k`` = {level k full, level k-1 sunk, backdrop}; see :meth:`TerrainScene.level_set`. The choice is made

@@ -6,7 +6,7 @@ Intrinsics (pinhole, square pixels, no distortion), from MuJoCo's vertical field
     (c_u, c_v) = (W / 2, H / 2)               principal point
     p = 2 h tan(fovy / 2) / H = h / f_px      ground sampling (pixel footprint) at height h, nadir view
 
-(the seed's ``p = 2 h tan(f/2) / N``: f = 30 deg, N = 512 gives p = 1.047e-3 h).
+(the paper's ``p = 2 h tan(f/2) / N``: f = 30 deg, N = 512 gives p = 1.047e-3 h).
 
 Pixel coordinates ``(u, v)`` are continuous, origin at the top-left *corner* of the image, u to the right
 (columns), v down (rows); the centre of pixel (row i, column j) is (j + 0.5, i + 0.5). Camera frame C is
@@ -27,7 +27,7 @@ side, the parent shown just before a switch has texels ``r * coverage * N / m`` 
 as fine as the camera's footprint when ``m >= r * coverage * N`` (``required_texels``). Below the finest
 level's own limit (texel > p) frames are coarser than p: :func:`sampling_margin` reports it.
 
-Clipping (stack.md: near ~0.3 h and far ~4 h kept every frame complete from 55 km to 30 m): the near
+Clipping (docs/stack.md: near ~0.3 h and far ~4 h kept every frame complete from 55 km to 30 m): the near
 plane is ``0.3 * clearance * cos(tilt)`` (clearance = camera height above the highest terrain inside the
 coverage box), the far plane ``1.5 x`` the largest boresight depth of the corner rays' hits on the plane of
 the lowest terrain (a ray above the horizon uses the horizon distance). Both are set on the scene's GL

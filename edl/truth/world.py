@@ -25,7 +25,7 @@ Loads, applied before every physics step through ``data.xfrc_applied`` at each a
     mass as the engines burn (:meth:`World.set_lander_mass`, inertia scaled with the mass: the propellant is
     taken as distributed like the vehicle, centre of mass fixed); MSL burned ~390 kg over powered descent.
 
-Prescribed motion (``trajectory.mode = "prescribed"``, the seed's run)
+Prescribed motion (``trajectory.mode = "prescribed"``, the paper's run)
     The vehicle body becomes a MuJoCo mocap body driven by :class:`PrescribedDescent`; the separable parts,
     the parachute and the tether are removed. MuJoCo's IMU sensors do not see mocap motion, so in this mode
     :meth:`World.accelerometer` and :meth:`World.gyro` return the profile's analytic specific force and
@@ -44,6 +44,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+import models
 from edl.config.scenario import PrescribedTrajectory, Scenario
 from edl.errors import MocSimError, RenderError, WorldError
 from edl.truth.environment import (
@@ -53,7 +54,7 @@ from edl.truth.environment import (
     WindField,
 )
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+MODELS_DIR = Path(models.__file__).resolve().parent
 SCENE_TEMPLATE = MODELS_DIR / "edl" / "scene.xml"
 CAMERA_NAME = "nav_camera"
 N_ENGINES = 8
@@ -106,7 +107,7 @@ class PrescribedState:
 
 
 class PrescribedDescent:
-    """The seed's fast spinning descent as an analytic motion (mocap), see PrescribedTrajectory.
+    """The paper's fast spinning descent as an analytic motion (mocap), see PrescribedTrajectory.
 
     Position: ``r(t) = r0 * exp(-t / tau)`` for all three components (altitude and horizontal offset),
     ``tau = h0 / v0``, so the initial downward speed is ``v0`` and the relative descent rate hdot / h = -1/tau

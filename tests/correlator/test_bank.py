@@ -132,7 +132,8 @@ def test_synthesis_input_errors():
 
 
 def test_tuned_synthesis_uses_tune_tradeoff_result():
-    tuning = pytest.importorskip("correlator.tuning")
+    from correlator import tuning
+
     spec = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32))
     ref = texture(5)
     train, val = rotated_views(ref, [0, 10, 20]), rotated_views(ref, [5, 15])
@@ -147,7 +148,8 @@ def test_tuned_synthesis_uses_tune_tradeoff_result():
 
 
 def test_slm_coded_synthesis_matches_encode_filter(tmp_path):
-    slm_mod = pytest.importorskip("correlator.slm")
+    from correlator import slm as slm_mod
+
     spec = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32))
     views = rotated_views(texture(6), [0, 20])
     device = slm_mod.make_slm("bipolar_real")  # the seed's 8-bit real SLM

@@ -20,7 +20,15 @@ from guidance.rotation import dcm_NB
 T_MAX_ENGINES = 6 * 3100.0 * np.cos(np.radians(27.0))
 VEHICLE = dict(m_wet_kg=1905.0, m_dry_kg=1505.0, thrust_min_N=0.3 * T_MAX_ENGINES, thrust_max_N=0.8 * T_MAX_ENGINES,
                isp_s=225.0)  # fmt: skip
+# the law's defaults before they became the flown ones (edl.config.tables.GuidanceSettings): passed explicitly
+LAW = dict(tilt_max_deg=45.0, terminal_height_m=0.0, plan_thrust_fraction=1.0)
 VE = 225.0 * 9.80665
+
+
+def _config(**kw) -> GuidanceConfig:
+    return GuidanceConfig(**{**VEHICLE, **LAW, **kw})
+
+
 G = 3.711
 
 
@@ -49,7 +57,7 @@ def test_vertical_descent_matches_the_bang_bang_optimum():
 
     ts, tb = fsolve(residual, [10.0, 20.0], xtol=1e-12)
     fuel = (lo * ts + hi * tb) / VE
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, n_intervals=40))
+    law = PoweredDescentGuidance(_config(n_intervals=40))
     plan = law.solve(0, (0, 0, h0), (0, 0, v0), m0, warm=False)
     print(f"analytic: coast {ts:.3f} s, burn {tb:.3f} s, fuel {fuel:.3f} kg; "
           f"NLP: tf {plan.tf_s:.3f} s, fuel {plan.fuel_kg:.3f} kg")  # fmt: skip
@@ -71,7 +79,7 @@ def test_vertical_descent_matches_the_bang_bang_optimum():
 @pytest.fixture(scope="module")
 def constrained():
     """A divert where the glide slope (25 deg), the tilt limit (45 deg) and both throttle bounds bind."""
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, glide_slope_deg=25.0, tilt_max_deg=45.0))
+    law = PoweredDescentGuidance(_config(glide_slope_deg=25.0, tilt_max_deg=45.0))
     r0, v0 = np.array([1500.0, 600.0, 1000.0]), np.array([20.0, -10.0, -30.0])
     return law, law.solve(0, r0, v0, 1905.0, warm=False), r0, v0
 
@@ -125,7 +133,7 @@ def test_constraints_change_the_solution(constrained):
     # Without the glide slope / tilt limits the same divert dips below 25 deg and tilts beyond 45 deg:
     # the constraints above are active, not vacuous.
     _, plan, r0, v0 = constrained
-    free = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, glide_slope_deg=0.0, tilt_max_deg=90.0))
+    free = PoweredDescentGuidance(_config(glide_slope_deg=0.0, tilt_max_deg=90.0))
     p = free.solve(0, r0, v0, 1905.0, warm=False)
     d = p.r_N[1:-1]
     assert np.degrees(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))).min() < 24.0
@@ -136,7 +144,7 @@ def test_constraints_change_the_solution(constrained):
 def test_mpc_lands_on_target_on_a_point_mass():
     # Perfect navigation, no disturbance: RK4 truth at 50 Hz with the commanded thrust. Residuals come
     # only from the 20 ms command sampling versus the plan's interval boundaries; the bar is 1 m / 0.1 m/s.
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+    law = PoweredDescentGuidance(_config())
     t, r, v, m, cmds = fly_point_mass(law, (1500.0, 500.0, 2000.0), (-75.0, 0.0, -100.0), 1905.0)
     print(f"landed after {t / 1e9:.2f} s: |dr| {np.linalg.norm(r):.2e} m, |dv| {np.linalg.norm(v):.2e} m/s, "
           f"fuel {1905 - m:.1f} kg, {law.solve_count} solves")  # fmt: skip
@@ -158,7 +166,7 @@ def test_mpc_with_disturbances_lands_within_bounds():
     # ~0.3 m/s (checked below by disabling the feedback).
     def run(floor_s):
         rng = np.random.default_rng(42)
-        law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, tracking_tgo_floor_s=floor_s))
+        law = PoweredDescentGuidance(_config(tracking_tgo_floor_s=floor_s))
         out = fly_point_mass(
             law, (1400.0, 650.0, 2100.0), (-70.0, 8.0, -95.0), 1905.0, thrust_error=0.01,
             disturbance=lambda t: np.array([0.05, -0.03, 0.02]) + 0.02 * rng.standard_normal(3),
@@ -177,7 +185,7 @@ def test_plan_thrust_margin_is_left_to_the_tracking_loop():
     # The plan's upper thrust bound is plan_thrust_fraction x the maximum; the commands (plan + tracking
     # feedback) may use the rest. With engines 2 % weak (an unmodelled shortfall) the 90 % plan still lands
     # within the brief's 1 m / 0.1 m/s, its plans never exceed 90 %, and the feedback commands above 90 %.
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, plan_thrust_fraction=0.9))
+    law = PoweredDescentGuidance(_config(plan_thrust_fraction=0.9))
     plans = []
     solve = law.solve
 
@@ -209,7 +217,7 @@ def test_recovery_comes_to_rest_as_near_the_target_as_the_propellant_allows():
     # target. Independent checks: (1) it spends the propellant down to the dry mass (a reachable boundary
     # point uses it all), (2) the minimum-fuel problem aimed at that end point is feasible, with the same
     # fuel to 0.5 %, and (3) closed loop, the MPC flies the recovery plans and stops there, at rest.
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+    law = PoweredDescentGuidance(_config())
     r0, v0 = (15000.0, 0.0, 1500.0), (-20.0, 0.0, -60.0)
     with pytest.raises(GuidanceSolveError):
         law.solve(0, r0, v0, 1905.0, warm=False)
@@ -222,10 +230,10 @@ def test_recovery_comes_to_rest_as_near_the_target_as_the_propellant_allows():
     assert 1000.0 < np.linalg.norm(end[:2]) < 15000.0
     assert abs(end[2]) < 1e-6 and np.allclose(rec.v_N[-1], 0.0, atol=1e-6)
     assert rec.m_kg[-1] == pytest.approx(VEHICLE["m_dry_kg"], abs=0.5)
-    shifted = PoweredDescentGuidance(GuidanceConfig(**VEHICLE), target_N=end)
+    shifted = PoweredDescentGuidance(_config(), target_N=end)
     to_end = shifted.solve(0, r0, v0, 1905.0, warm=False)
     assert to_end.fuel_kg == pytest.approx(rec.fuel_kg, rel=5e-3)
-    mpc = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+    mpc = PoweredDescentGuidance(_config())
     _, r, v, _m, cmds = fly_point_mass(mpc, r0, v0, 1905.0)
     print(
         f"closed loop: stops at {r.round(1).tolist()}, |v| {np.linalg.norm(v):.3f} m/s, {mpc.recovery_count} recovery plans"
@@ -261,7 +269,7 @@ def test_zem_zev_profile_lands_open_loop():
 
 def test_fallback_without_a_plan_is_counted_and_flies_zem_zev():
     # tf_max = 10 s cannot stop 100 m/s from 2 km (needs > 30 s): Ipopt reports infeasibility.
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, tf_max_s=10.0))
+    law = PoweredDescentGuidance(_config(tf_max_s=10.0))
     with pytest.raises(GuidanceSolveError) as info:
         law.solve(0, (1500.0, 500.0, 2000.0), (-75.0, 0.0, -100.0), 1905.0)
     assert info.value.status != "Solve_Succeeded"
@@ -281,12 +289,12 @@ def test_fallback_without_a_plan_is_counted_and_flies_zem_zev():
 
 
 def test_fallback_to_previous_plan_on_iteration_limit():
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+    law = PoweredDescentGuidance(_config())
     first = law.step(0, (1500.0, 500.0, 2000.0), (-75.0, 0.0, -100.0), 1905.0)
     assert first.source == "plan" and law.solve_count == 1
     plan = law.plan
     # cripple the solver (one iteration cannot converge) to force a failed re-solve at t = 1 s
-    crippled = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, ipopt_max_iter=1))
+    crippled = PoweredDescentGuidance(_config(ipopt_max_iter=1))
     law._problems = crippled._problems  # same problem shapes, iteration limit 1 (both problems)
     r1, v1 = plan.state_at(1_000_000_000, law.config.gravity_N)
     assert plan.dt_s > 1.0  # t = 1 s lies in interval 0, where m(t) = m0 exp(-sigma_0 t / ve)
@@ -311,16 +319,16 @@ def test_attitude_for_thrust():
 
 def test_bad_config_and_inputs():
     with pytest.raises(GuidanceInputError, match="m_dry_kg"):
-        GuidanceConfig(**{**VEHICLE, "m_dry_kg": 2000.0})
+        _config(**{"m_dry_kg": 2000.0})
     with pytest.raises(GuidanceInputError, match="thrust_min_N"):
-        GuidanceConfig(**{**VEHICLE, "thrust_min_N": 20000.0})
+        _config(**{"thrust_min_N": 20000.0})
     with pytest.raises(GuidanceInputError, match="tilt_max_deg"):
-        GuidanceConfig(**VEHICLE, tilt_max_deg=0.0)
+        _config(tilt_max_deg=0.0)
     with pytest.raises(GuidanceInputError, match="gravity_N"):
-        GuidanceConfig(**VEHICLE, gravity_N=(0.1, 0.0, -3.7))
+        _config(gravity_N=(0.1, 0.0, -3.7))
     with pytest.raises(GuidanceInputError, match="n_intervals"):
-        GuidanceConfig(**VEHICLE, n_intervals=2)
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+        _config(n_intervals=2)
+    law = PoweredDescentGuidance(_config())
     with pytest.raises(GuidanceInputError, match="m_kg"):
         law.step(0, (0, 0, 100.0), (0, 0, 0.0), 2500.0)
     with pytest.raises(GuidanceInputError, match="r_BN_N must be finite"):
@@ -351,25 +359,25 @@ def test_terminal_descent_makes_touchdown_speed_independent_of_altitude_error(bi
     # With a 20 m terminal gate the vehicle meets the ground at the terminal rate (0.75 m/s) whatever the
     # navigation's altitude error below 20 m; 0.1 m/s covers the velocity loop's settling (k = 1/s over
     # >= 12 s of terminal descent) and the 50 Hz integration.
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, terminal_height_m=20.0, terminal_rate_mps=0.75))
+    law = PoweredDescentGuidance(_config(terminal_height_m=20.0, terminal_rate_mps=0.75))
     vz, source = _fly_biased(law, (300.0, 100.0, 600.0), (-10.0, 0.0, -40.0), 1905.0, bias)
     assert source == "terminal"
     assert vz == pytest.approx(0.75, abs=0.1)
     # without the terminal phase the same +8 m error (navigation thinks it is higher than it is) crashes:
     # the plan ends 8 m below the ground, at speed
     if bias > 0:
-        hard = PoweredDescentGuidance(GuidanceConfig(**VEHICLE))
+        hard = PoweredDescentGuidance(_config())
         vz_hard, _ = _fly_biased(hard, (300.0, 100.0, 600.0), (-10.0, 0.0, -40.0), 1905.0, bias)
         assert vz_hard > 2.0
 
 
 def test_terminal_config_validated():
     with pytest.raises(GuidanceInputError, match="plan_thrust_fraction"):
-        GuidanceConfig(**VEHICLE, plan_thrust_fraction=0.3)  # 0.3 x max is below the 0.375 x max minimum
+        _config(plan_thrust_fraction=0.3)  # 0.3 x max is below the 0.375 x max minimum
     with pytest.raises(GuidanceInputError, match="plan_thrust_fraction"):
-        GuidanceConfig(**VEHICLE, plan_thrust_fraction=1.2)
+        _config(plan_thrust_fraction=1.2)
     with pytest.raises(GuidanceInputError, match="terminal_rate_mps"):
-        GuidanceConfig(**VEHICLE, terminal_height_m=20.0, terminal_rate_mps=0.0)
-    law = PoweredDescentGuidance(GuidanceConfig(**VEHICLE, terminal_height_m=20.0), target_N=(5.0, 0.0, 1.0))
+        _config(terminal_height_m=20.0, terminal_rate_mps=0.0)
+    law = PoweredDescentGuidance(_config(terminal_height_m=20.0), target_N=(5.0, 0.0, 1.0))
     np.testing.assert_allclose(law.target_N, [5.0, 0.0, 21.0])  # aim point = terminal gate
     np.testing.assert_allclose(law.landing_target_N, [5.0, 0.0, 1.0])

@@ -62,11 +62,14 @@ def test_unknown_keys_are_named(text, section, key):
 
 
 def test_pass_through_tables_kept_as_dicts():
+    # kept as given (model_dump() is the file's data), validated at load (tests/edl/config/test_tables.py)
     sc = parse_scenario(
-        MINIMAL + '[sensor]\nread_noise_e = 5.0\n[bank]\nfile = "b.bank"\n[nav]\nq = [1, 2]\n'
+        MINIMAL
+        + "[sensor.detector]\nread_noise_e = 5.0\n[bank]\nn_val = 4\n"
+        + "[nav]\ninitial_position_sigma_m = [1, 2, 3]\n"
     )
-    assert sc.sensor == {"read_noise_e": 5.0}
-    assert sc.bank == {"file": "b.bank"} and sc.nav == {"q": [1, 2]}
+    assert sc.sensor == {"detector": {"read_noise_e": 5.0}}
+    assert sc.bank == {"n_val": 4} and sc.nav == {"initial_position_sigma_m": [1, 2, 3]}
 
 
 def test_rate_that_does_not_divide_the_step_is_refused():
@@ -113,7 +116,7 @@ def test_bad_values_name_field_and_value():
 
 def test_component_rngs_depend_on_seed_and_name_only():
     a = parse_scenario(MINIMAL)
-    b = parse_scenario(MINIMAL + "[sensor]\nx = 1\n")  # a different scenario body, same seed
+    b = parse_scenario(MINIMAL + "[sensor]\nthumbnail_every = 3\n")  # a different scenario body, same seed
     np.testing.assert_array_equal(a.rng("wind").standard_normal(8), b.rng("wind").standard_normal(8))
     assert not np.array_equal(a.rng("wind").standard_normal(8), a.rng("sensor").standard_normal(8))
     c = parse_scenario(MINIMAL.replace("seed = 1", "seed = 2"))

@@ -8,6 +8,7 @@ on the terrain surface (bilinear height of the finest level containing it).
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -15,8 +16,6 @@ from edl.errors import RenderError
 from edl.ground.pyrender_view import check_gl_platform, grid_mesh, import_pyrender
 from edl.terrain.scene import calibration_levels, camera_rig_xml, terrain_mjcf
 from edl.truth.camera import CameraRenderer, terrain_height
-
-mujoco = pytest.importorskip("mujoco")
 
 BG, AMP, SIGMA = 0.2, 0.7, 1.5
 # jittered 80 m grid: landmarks never overlap (>= 40 m apart = 55 px at the highest pose)
@@ -34,7 +33,8 @@ def _dots(x, y, texel):
 
 
 @pytest.fixture(scope="module")
-def both():
+def both(gl):
+    pytest.importorskip("pyrender", reason="pyrender is not installed (scripts/setup.sh)")
     from edl.ground.pyrender_view import PyrenderView
 
     levels = calibration_levels(
@@ -43,11 +43,8 @@ def both():
     scene = terrain_mjcf(levels)
     model = mujoco.MjModel.from_xml_string(camera_rig_xml(scene), assets=scene.assets)
     data = mujoco.MjData(model)
-    try:
-        cam = CameraRenderer(model, scene, "nav_cam")
-        view = PyrenderView(scene, cam.intrinsics)
-    except Exception as exc:  # no headless GL here
-        pytest.skip(f"no offscreen GL: {exc}")
+    cam = CameraRenderer(model, scene, "nav_cam")
+    view = PyrenderView(scene, cam.intrinsics)
     yield model, data, cam, view, levels
     cam.close()  # MuJoCo first: on EGL pyrender's delete() terminates the shared display
     view.close()
@@ -139,6 +136,7 @@ def test_import_restores_the_numpy_infty_alias():
     np.testing.assert_allclose(m.bounds, [[0, 0, 0], [1, 1, 1]])
 
 
+@pytest.mark.gl
 def test_closing_a_pyrender_view_leaves_other_renderers_working():
     # pyrender's own delete() calls eglTerminate on the process-wide display; import_pyrender patches it.
     # Before the patch the second view below failed with EGL_NOT_INITIALIZED.
@@ -146,6 +144,7 @@ def test_closing_a_pyrender_view_leaves_other_renderers_working():
 
     if os.environ.get("PYOPENGL_PLATFORM") != "egl":
         pytest.skip("the trap is EGL's; this session renders on another platform")
+    pytest.importorskip("pyrender", reason="pyrender is not installed (scripts/setup.sh)")
     from edl.ground.pyrender_view import PyrenderView
     from edl.terrain.scene import calibration_levels, terrain_mjcf
     from edl.truth.camera import CameraIntrinsics

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from edl.harness.report import (
-    SEED_TABLE1,
+    PAPER_TABLE1,
     annotated_frames,
     pixel_resolution_m,
     table1_rows,
@@ -18,10 +18,10 @@ from edl.harness.telemetry import read_telemetry
 from tests.edl.harness.telemetry_fake import fake_writer
 
 
-@pytest.mark.parametrize("h, p_seed", sorted(SEED_TABLE1.items()))
-def test_formula_reproduces_the_seed_table_1(h, p_seed):
+@pytest.mark.parametrize("h, p_paper", sorted(PAPER_TABLE1.items()))
+def test_formula_reproduces_the_seed_table_1(h, p_paper):
     # the seed rounds: 104.7 -> 104, 52.3 -> 50, 10.47 -> 10, 1.047 -> 1 (within 5 %)
-    assert pixel_resolution_m(h) == pytest.approx(p_seed, rel=0.05)
+    assert pixel_resolution_m(h) == pytest.approx(p_paper, rel=0.05)
     assert pixel_resolution_m(h) == pytest.approx(2 * h * np.tan(np.radians(15)) / 512, rel=1e-12)
 
 

@@ -120,34 +120,3 @@ def test_run_command_prints_the_summary_and_writes_the_report(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "mars-edl seed 20260412 sensors imu" in out and "NOT landed" in out  # 2 s of an 11.5 km entry
     assert (tmp_path / "summary.json").is_file() and (tmp_path / "altitude.png").is_file()
-
-
-def test_bank_key_follows_what_the_planner_reads_not_its_prose(tmp_path):
-    """The bank cache key (edl.ground.cache.bank_key): docstrings and comments of a hashed module do not change a
-    module's digest, a changed expression does; with the guided nominal (default) the [guidance] table is
-    part of the key (the nominal flies the guidance law) and [nav] / [link] are not (the nominal flies on
-    the true state, without the MOC); with ``nominal = "truth"`` neither table is."""
-    from pathlib import Path
-
-    import edl.ground.plan
-    from edl.ground.cache import _code_digest, bank_key
-
-    src = Path(edl.ground.plan.__file__).read_text()
-    prose = tmp_path / "prose.py"
-    prose.write_text(
-        src.replace("1. **Nominal trajectory**", "1. **The nominal**").replace("# candidate", "# a")
-    )
-    code = tmp_path / "code.py"
-    code.write_text(
-        src.replace("min_sep = 2.0 * cfg.patch_radius_px * p_c", "min_sep = 2.5 * cfg.patch_radius_px * p_c")
-    )
-    ref = _code_digest(Path(edl.ground.plan.__file__))
-    assert _code_digest(prose) == ref and _code_digest(code) != ref
-    base = load_scenario("mars-edl")
-    k0 = bank_key(base)
-    assert bank_key(scenario_with_overrides(base, {"guidance": {"tilt_max_deg": 30.0}})) != k0
-    assert bank_key(scenario_with_overrides(base, {"nav": {"altimeter_sigma_m": 2.0}})) == k0
-    assert bank_key(scenario_with_overrides(base, {"link": {"psr_threshold": 9.0}})) == k0
-    truth = scenario_with_overrides(base, {"bank": {"nominal": "truth"}})
-    assert bank_key(truth) != k0
-    assert bank_key(scenario_with_overrides(truth, {"guidance": {"tilt_max_deg": 30.0}})) == bank_key(truth)

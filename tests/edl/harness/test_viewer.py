@@ -46,10 +46,7 @@ def test_session_ticks_on_the_camera_clock_without_camera():
 @pytest.mark.gl
 def test_session_renders_the_camera_every_tick():
     sc = load_scenario("seed-fast-descent")
-    try:
-        s = ViewerSession(sc, calibration_levels(n_levels=4, n=33, texture_factor=4))
-    except Exception as exc:  # no EGL / OSMesa
-        pytest.skip(f"no offscreen GL: {exc}")
+    s = ViewerSession(sc, calibration_levels(n_levels=4, n=33, texture_factor=4))
     try:
         first = s.last_rgb.copy()
         for _ in range(5):

@@ -60,7 +60,8 @@ def test_default_cache_dir_from_env(tmp_path, monkeypatch, small_params):
 
 
 def test_hfield_data_reproduces_heights_in_mujoco(small_pyramid):
-    mujoco = pytest.importorskip("mujoco")
+    import mujoco
+
     lv = small_pyramid.levels[1]
     hf = hfield_data(lv)
     assert hf["data"].min() == 0.0 and hf["data"].max() == 1.0

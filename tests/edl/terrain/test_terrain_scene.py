@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -19,8 +20,6 @@ from edl.terrain.scene import (
     sunk_heights,
     terrain_mjcf,
 )
-
-mujoco = pytest.importorskip("mujoco")
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -25,8 +26,6 @@ from edl.truth.camera import (
     terrain_height,
 )
 
-mujoco = pytest.importorskip("mujoco")
-
 PATTERN = GratingPattern(min_texels=2.0)
 
 
@@ -39,8 +38,8 @@ def test_intrinsics_match_the_seed_table():
     intr = CameraIntrinsics(512, 512, 30.0)
     assert intr.f_px == pytest.approx(256.0 / math.tan(math.radians(15.0)), rel=1e-12)
     assert intr.principal_point == (256.0, 256.0)
-    for h, p_seed, tol in ((100e3, 104.0, 0.01), (10e3, 10.0, 0.05), (1e3, 1.0, 0.05)):
-        assert intr.footprint_m(h) == pytest.approx(p_seed, rel=tol)
+    for h, p_paper, tol in ((100e3, 104.0, 0.01), (10e3, 10.0, 0.05), (1e3, 1.0, 0.05)):
+        assert intr.footprint_m(h) == pytest.approx(p_paper, rel=tol)
     # the image half-width seen at 1 m depth is tan(15 deg) -> 256 px
     uv, depth = intr.project_camera([[math.tan(math.radians(15.0)), 0.0, -1.0]])
     assert uv[0, 0] == pytest.approx(512.0, abs=1e-9) and depth[0] == 1.0
@@ -144,14 +143,11 @@ def test_clip_planes_bracket_the_visible_ground(levels):
 
 
 @pytest.fixture(scope="module")
-def rig(levels):
+def rig(levels, gl):
     scene = terrain_mjcf(levels)
     model = mujoco.MjModel.from_xml_string(camera_rig_xml(scene), assets=scene.assets)
     data = mujoco.MjData(model)
-    try:
-        cam = CameraRenderer(model, scene, "nav_cam")
-    except Exception as exc:  # no headless GL on this host
-        pytest.skip(f"no offscreen GL: {exc}")
+    cam = CameraRenderer(model, scene, "nav_cam")
     yield model, data, cam, levels
     cam.close()
 
@@ -354,6 +350,7 @@ def test_finest_level_alone_when_it_fills_the_frame_gives_the_same_image(rig):
     data.mocap_quat[0] = side
 
 
+@pytest.mark.gl
 def test_flight_camera_does_not_see_the_radar_altimeter_ray(levels):
     # MuJoCo draws rangefinder rays by default; the altimeter's lies on the boresight and put a bright line
     # through the centre of every flight frame (its site sits beside the camera, 0.6 m here). Same frame with

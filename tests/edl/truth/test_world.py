@@ -305,10 +305,7 @@ def test_vehicle_camera_renders_the_terrain():
         trajectory={"start_altitude_m": 5000.0, "coning_deg": 0.0}
     )
     world = World(sc, small_terrain())
-    try:
-        cam = CameraRenderer(world.model, world.terrain_scene, World.CAMERA)
-    except Exception as exc:  # no EGL / OSMesa on this machine
-        pytest.skip(f"no offscreen GL: {exc}")
+    cam = CameraRenderer(world.model, world.terrain_scene, World.CAMERA)
     with cam:
         frame = cam.render(world.data)
     assert frame.rgb.shape == (512, 512, 3)

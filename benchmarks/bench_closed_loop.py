@@ -7,18 +7,10 @@ baseline of the same segment in the same process (no camera, no MOC). A third ru
 8 correlations on every MOC frame (``DeviceConfig.fill_budget``: the scheduler offers fewer eligible
 filters; the padding correlates in a call of its own and its peaks are discarded), the bar's workload.
 
-    .venv/bin/python benchmarks/closed_loop.py [--scenario NAME] [--quick]   # --quick: the first 40 s only
+    .venv/bin/python benchmarks/bench_closed_loop.py [--scenario NAME] [--quick]   # --quick: the first 40 s only
 """
 
 from __future__ import annotations
-
-import os as _os
-import sys as _sys
-
-# Run as a path, Python puts benchmarks/ first on sys.path, where correlator.py and guidance.py (the
-# benchmarks of those packages) would shadow the packages themselves: drop that entry first.
-_here = _os.path.dirname(_os.path.abspath(__file__))
-_sys.path[:] = [p for p in _sys.path if _os.path.abspath(p or _os.curdir) != _here]
 
 import argparse
 import sys

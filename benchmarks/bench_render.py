@@ -10,18 +10,10 @@ Sensor chain: haze, spin blur (``--spin-rate`` rad/s about the boresight, ``--ex
 pillbox defocus, window specks, detector; also timed without spin blur (its cost grows with the arc
 length at the image corner, one resampling per ``arc_step_px``).
 
-Run: MUJOCO_GL=egl .venv/bin/python benchmarks/render.py [--frames 15] [--threads N]
+Run: MUJOCO_GL=egl .venv/bin/python benchmarks/bench_render.py [--frames 15] [--threads N]
 """
 
 from __future__ import annotations
-
-import os as _os
-import sys as _sys
-
-# Run as a path, Python puts benchmarks/ first on sys.path, where correlator.py and guidance.py (the
-# benchmarks of those packages) would shadow the packages themselves: drop that entry first.
-_here = _os.path.dirname(_os.path.abspath(__file__))
-_sys.path[:] = [p for p in _sys.path if _os.path.abspath(p or _os.curdir) != _here]
 
 import argparse
 import statistics

@@ -6,22 +6,14 @@ Prints, in one process so the ratios share the machine's state:
   iterations, and the ratio against the first cold solve; plus cold solves of the same states for reference;
 - navigation: µs per IMU propagation, per MOC frame of 6 fixes, per fix arriving 150 ms late (replay).
 
-Usage: ``python benchmarks/guidance.py [--quick]`` or ``python -m benchmarks.guidance [--quick]``.
+Usage: ``python benchmarks/bench_guidance.py [--quick]`` or ``python -m benchmarks.bench_guidance [--quick]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
-import sys
 import time
-
-if __name__ == "__main__" and not __package__:
-    # Run as a path, Python puts benchmarks/ first on sys.path, where this file (guidance.py) would shadow
-    # the ``guidance`` package it measures. Drop that entry; the package comes from the installed project.
-    _here = os.path.dirname(os.path.abspath(__file__))
-    sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 
 import numpy as np
 

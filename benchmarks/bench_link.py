@@ -2,18 +2,10 @@
 GN&C classification), against the raw virtual bus in the same process; and the bus load the message set
 puts on a real CAN FD bus at 1000 filter cycles per second with worst-case bit stuffing.
 
-Run: .venv/bin/python benchmarks/link.py [--fixes 50000]
+Run: .venv/bin/python benchmarks/bench_link.py [--fixes 50000]
 """
 
 from __future__ import annotations
-
-import os as _os
-import sys as _sys
-
-# Run as a path, Python puts benchmarks/ first on sys.path, where correlator.py and guidance.py (the
-# benchmarks of those packages) would shadow the packages themselves: drop that entry first.
-_here = _os.path.dirname(_os.path.abspath(__file__))
-_sys.path[:] = [p for p in _sys.path if _os.path.abspath(p or _os.curdir) != _here]
 
 import argparse
 import time

@@ -1,6 +1,6 @@
 """Rendered-descent evaluation of both scenarios: plan + build the bank on a segment, fly, print the table.
 
-    MUJOCO_GL=egl PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/descent.py [--segment LO HI] [--out DIR]
+    MUJOCO_GL=egl PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/bench_descent.py [--segment LO HI] [--out DIR]
 
 The full descents need more filters than [bank] max_filters (see docs/bank_planning.md: ~420 filters for
 seed-fast-descent at the tolerances measured there), so by default each scenario is evaluated on one
@@ -10,14 +10,6 @@ and writes the figures.
 """
 
 from __future__ import annotations
-
-import os as _os
-import sys as _sys
-
-# Run as a path, Python puts benchmarks/ first on sys.path, where correlator.py and guidance.py (the
-# benchmarks of those packages) would shadow the packages themselves: drop that entry first.
-_here = _os.path.dirname(_os.path.abspath(__file__))
-_sys.path[:] = [p for p in _sys.path if _os.path.abspath(p or _os.curdir) != _here]
 
 import argparse
 import os
@@ -31,9 +23,9 @@ SEGMENTS = {"seed-fast-descent": (3000.0, 5000.0), "mars-edl": (1000.0, 2000.0)}
 
 
 def main() -> None:
-    from edl.ground import plan as bp
-    from edl.ground import descent_eval as de
     from edl.config.scenario import load_scenario
+    from edl.ground import descent_eval as de
+    from edl.ground import plan as bp
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", action="append", default=None)

@@ -4,18 +4,10 @@ Prints the per-stage times of the build, the cached load time, the ratios to the
 cached load <= 2 s) and, as an in-process baseline, the time of one 2048² float64 FFT round trip
 (the unit of work of a level's fBm), so numbers from different machines can be compared.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/terrain.py [--set KEY=VALUE ...]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_terrain.py [--set KEY=VALUE ...]
 """
 
 from __future__ import annotations
-
-import os as _os
-import sys as _sys
-
-# Run as a path, Python puts benchmarks/ first on sys.path, where correlator.py and guidance.py (the
-# benchmarks of those packages) would shadow the packages themselves: drop that entry first.
-_here = _os.path.dirname(_os.path.abspath(__file__))
-_sys.path[:] = [p for p in _sys.path if _os.path.abspath(p or _os.curdir) != _here]
 
 import argparse
 import resource

@@ -1,0 +1,7 @@
+"""``python -m edl.cli``: the ``moc-sim`` command line."""
+
+import sys
+
+from edl.cli import main
+
+sys.exit(main())

@@ -1,0 +1,237 @@
+"""The schemas of the runner's scenario tables ``[nav]``, ``[guidance]``, ``[link]``, ``[sensor]`` (typed, SI),
+and :func:`validate_tables`, which checks them with ``[bank]``, ``[terrain]``, ``[link.faults]`` and the
+``[sensor]`` effects at load (called by ``edl.config.scenario``; re-exported by ``edl.config.tables``).
+
+One default per knob: a setting that the harness hands to a flight-software class takes its default from
+that class (``guidance.law.GuidanceConfig``, ``guidance.nav.NavConfig``, ``correlator.tracker.TrackerConfig``,
+``correlator.device.DeviceConfig``), so the two cannot disagree.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from correlator.device import DeviceConfig
+from correlator.tracker import TrackerConfig
+from edl.config._schema import check_dataclass_table, check_mapping, check_model_table
+from edl.config.bank import BankPlanConfig
+from edl.config.link import FaultConfig
+from edl.config.sensor import (
+    DefocusConfig,
+    DetectorConfig,
+    HazeConfig,
+    JitterConfig,
+    SpeckConfig,
+    SpinBlurConfig,
+)
+from edl.config.terrain import TerrainParams
+from edl.errors import MocSimError, ScenarioError
+from guidance.law import GuidanceConfig
+from guidance.nav import NavConfig
+
+Vec3 = tuple[float, float, float]
+
+
+def _default(cls: type, name: str, scale: float = 1.0) -> Any:
+    """The default of dataclass field ``cls.name`` (times ``scale``, for a unit change): the one default."""
+    value = cls.__dataclass_fields__[name].default
+    if value is dataclasses.MISSING:
+        raise TypeError(f"{cls.__name__}.{name} has no default")
+    return value * scale if scale != 1.0 else value
+
+
+class _Table(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class NavSettings(_Table):
+    """The scenario's ``[nav]`` table: sensor truth models and the filter's tuning (SI)."""
+
+    initial_position_error_m: Vec3 = (2400.0, -1800.0, 0.0)
+    """Truth minus estimate at the start, N frame, m (3 km horizontal by default, the bar's case)."""
+    initial_position_sigma_m: Vec3 = (2000.0, 2000.0, 300.0)
+    initial_velocity_sigma_mps: float = Field(1.0, gt=0)
+    initial_attitude_sigma_rad: float = Field(2e-3, gt=0)
+    accel_noise_density: float = Field(2e-3, gt=0)
+    """m/s^2/sqrt(Hz) (velocity random walk), truth and filter."""
+    gyro_noise_density: float = Field(1e-4, gt=0)
+    accel_bias_rw: float = Field(1e-4, gt=0)
+    gyro_bias_rw: float = Field(1e-6, gt=0)
+    accel_bias_sigma_mps2: float = Field(5e-3, ge=0)
+    gyro_bias_sigma_radps: float = Field(1e-5, ge=0)
+    altimeter_rate_hz: float = Field(10.0, gt=0)
+    altimeter_sigma_m: float = Field(1.0, gt=0)
+    altimeter_min_range_m: float = Field(5.0, ge=0)
+    altimeter_max_range_m: float = Field(20_000.0, gt=0)
+    altimeter_terrain: Literal["map", "flat"] = "map"
+    """Flight software's ground model for the range: "map" = the onboard site map (the terrain levels with a
+    grid of ``altimeter_map_spacing_m`` or coarser, bilinear), "flat" = flat ground at the target's height."""
+    altimeter_map_spacing_m: float = Field(32.0, gt=0)
+    altimeter_map_sigma_m: float = Field(1.5, ge=0)
+    """Height error of the onboard map (measured: the 32 m level is 1.1 m rms from the 2 m truth)."""
+    gate_probability: float = Field(_default(NavConfig, "gate_probability"), gt=0, lt=1)
+    history_s: float = Field(_default(NavConfig, "history_ns", 1e-9), gt=0)
+    iterations: int = Field(_default(NavConfig, "iterations"), ge=1, le=50)
+    psr_sigma_c_px: float = Field(_default(TrackerConfig, "psr_sigma_c"), gt=0)
+    """Fix pixel sigma = clip(c / PSR, 0.1, 5) px (correlator.tracker; PSR frame-referred), used by the
+    navigation and the MOC's tracker alike. Calibrated with ``correlator.tracker.fit_psr_sigma_c`` on the
+    LOCK fixes of a mars-edl descent against truth (seed 20260412, 2514 fixes: c = 50; per-axis rms 0.14 /
+    0.39 / 1.0 / 1.5 px at PSR > 200 / 100-200 / 50-100 / 20-50 vs c/PSR 0.18 / 0.33 / 0.63 / 1.4). The old
+    c = 10 made the fixes 5x over-confident: the filter converged 20-30 m off at 8 km with a 5 m sigma."""
+    acquisition_sigma_px: float = Field(_default(NavConfig, "acquisition_sigma_px"), gt=0)
+    """Fixes predicted more uncertain than this (px) need a consistent set of landmarks (guidance.nav);
+    ``inf`` = gate each fix alone."""
+    acquisition_min_landmarks: int = Field(_default(NavConfig, "acquisition_min_landmarks"), ge=2)
+
+
+class GuidanceSettings(_Table):
+    """The scenario's ``[guidance]`` table: target, powered-descent law and attitude control (SI)."""
+
+    target_east_m: float = 0.0
+    target_north_m: float = 0.0
+    isp_s: float = Field(225.0, gt=0)
+    propellant_kg: float = Field(400.0, gt=0)
+    thrust_min_fraction: float = Field(0.2, gt=0, lt=1)
+    # The plan may use this fraction of the engines' maximum thrust; the tracking loop, the fallbacks and the
+    # terminal descent may use all of it (guidance.law.GuidanceConfig.plan_thrust_fraction).
+    plan_thrust_fraction: float = Field(_default(GuidanceConfig, "plan_thrust_fraction"), gt=0, le=1)
+    plan_tilt_margin_deg: float = Field(_default(GuidanceConfig, "plan_tilt_margin_deg"), ge=0, lt=90)
+    """The plan's tilt cone is tilt_max_deg minus this; the commands may use the full cone."""
+    glide_slope_deg: float = Field(_default(GuidanceConfig, "glide_slope_deg"), ge=0, le=89)
+    tilt_max_deg: float = Field(_default(GuidanceConfig, "tilt_max_deg"), gt=0, le=90)
+    n_intervals: int = Field(_default(GuidanceConfig, "n_intervals"), ge=5, le=400)
+    solve_period_s: float = Field(_default(GuidanceConfig, "solve_period_ns", 1e-9), gt=0)
+    freeze_tgo_s: float = Field(_default(GuidanceConfig, "freeze_tgo_s"), ge=0)
+    tf_max_s: float = Field(_default(GuidanceConfig, "tf_max_s"), gt=1)
+    attitude_bandwidth_radps: float = Field(2.0, gt=0)
+    attitude_damping: float = Field(0.9, gt=0)
+    touchdown_settle_fraction: float = Field(0.85, gt=0, lt=1)
+    terminal_height_m: float = Field(_default(GuidanceConfig, "terminal_height_m"), ge=0)
+    terminal_rate_mps: float = Field(_default(GuidanceConfig, "terminal_rate_mps"), gt=0, le=5)
+
+
+class LinkSettings(_Table):
+    """The scenario's ``[link]`` table: link tick and the fault mix on the MOC's transmit side."""
+
+    rate_hz: float | None = Field(None, gt=0)
+    """Link tick (MocNode.step + GncAdapter.poll); None = every physics step."""
+    psr_threshold: float = Field(7.0, ge=0, le=655.35)
+    faults: dict[str, Any] = Field(default_factory=dict)
+    """edl.avionics.FaultConfig fields (times in ns), e.g. ``bus_off_windows = [[30_000_000_000, 200_000_000]]``."""
+    max_fix_age_ms: float = Field(50.0, gt=0)
+    predict_pixels: bool = True
+    """The MOC predicts landmark pixels from the hint's position estimate (gating, scheduling); False = blind."""
+    moc_filter_rate_hz: float = Field(_default(DeviceConfig, "filter_rate_hz"), gt=0)
+    """Filter correlations per second of the MOC device (seed: 1000); budget = rate / moc_rate_hz per frame."""
+    moc_min_safe_tracks: int = Field(2, ge=0, le=8)
+    """The MOC schedules acquisition while fewer locks are *safe* (correlator.tracker, hand-off): 2 keeps a
+    second landmark locked beside the first, so a lock lost to a manoeuvre (the powered-descent pitch-over
+    drops one landmark's PSR 167 -> 44 within 0.4 s) or at its band's end leaves no gap."""
+    moc_zoom_sigma_m: float = Field(1.0, ge=0)
+    """Height error of the hint the MOC's virtual camera brackets (correlator.device.DeviceConfig.zoom_sigma_m;
+    0 = off): at 20 m the nav's height is 0.4-1 m off, a 2-5 % zoom error that moved the site's fixes by
+    0.9-1.8 px (median, mars-edl 20-50 m)."""
+
+
+class SensorSettings(_Table):
+    """The scenario's ``[sensor]`` table: which edl.truth.sensor effects act on the flight frames.
+
+    Each sub-table is the keyword arguments of the edl.truth.sensor config of that name (``haze``, ``spin``,
+    ``jitter``, ``defocus``, ``specks``, ``detector``); ``false`` disables one. Defaults: spin blur and the
+    detector on, the rest off (edl.truth.sensor.SensorConfig).
+    """
+
+    haze: dict | bool = False
+    spin: dict | bool = True
+    jitter: dict | bool = False
+    defocus: dict | bool = False
+    specks: dict | bool = False
+    detector: dict | bool = True
+    thumbnail_every: int = Field(5, ge=1)
+    """Every n-th MOC frame is kept as a 128 px thumbnail in the telemetry (video)."""
+
+
+SENSOR_EFFECTS: dict[str, type] = {
+    "haze": HazeConfig,
+    "spin": SpinBlurConfig,
+    "jitter": JitterConfig,
+    "defocus": DefocusConfig,
+    "specks": SpeckConfig,
+    "detector": DetectorConfig,
+}
+"""The ``[sensor]`` sub-tables and the edl.truth.sensor config each one holds the keyword arguments of."""
+
+
+@dataclass(frozen=True)
+class Tables:
+    """Every pass-through table of a scenario, typed (built once, at load: ``Scenario.tables``)."""
+
+    nav: NavSettings
+    guidance: GuidanceSettings
+    link: LinkSettings
+    sensor: SensorSettings
+    faults: FaultConfig
+    """``[link.faults]``."""
+    sensor_effects: dict[str, Any]
+    """``[sensor]``'s effect sub-tables: name -> its edl.truth.sensor config, or None where disabled."""
+    bank: BankPlanConfig
+    terrain: TerrainParams
+
+
+def _effect(name: str, value: dict | bool) -> Any:
+    cls = SENSOR_EFFECTS[name]
+    if value is False:
+        return None
+    if value is True:
+        return cls()
+    data = check_dataclass_table(f"sensor.{name}", cls, value)
+    try:
+        return cls(**data)
+    except (MocSimError, TypeError, ValueError) as exc:
+        raise ScenarioError(f"[sensor.{name}] {exc}") from exc
+
+
+def validate_tables(data: dict[str, Any], base_dir: str | Path | None) -> Tables:
+    """Validate the pass-through tables ``[nav] [guidance] [link] (+ faults) [sensor] (+ effects) [bank]
+    [terrain]`` of a scenario's data; :class:`ScenarioError` naming the table and the key (the caller adds
+    the scenario's name). ``base_dir``: where ``[terrain]``'s relative paths resolve."""
+    link = check_model_table("link", LinkSettings, data.get("link", {}))
+    faults_data = check_dataclass_table("link.faults", FaultConfig, link.faults)
+    try:
+        faults = FaultConfig.from_mapping(faults_data)
+    except MocSimError as exc:
+        raise ScenarioError(f"[link.faults] {exc}") from exc
+    sensor = check_model_table("sensor", SensorSettings, data.get("sensor", {}))
+    try:
+        bank = BankPlanConfig.from_dict(check_mapping("bank", data.get("bank", {})))
+        terrain = TerrainParams.from_dict(
+            check_mapping("terrain", data.get("terrain", {})), base_dir=base_dir
+        )
+    except MocSimError as exc:
+        raise ScenarioError(str(exc)) from exc
+    return Tables(
+        nav=check_model_table("nav", NavSettings, data.get("nav", {})),
+        guidance=check_model_table("guidance", GuidanceSettings, data.get("guidance", {})),
+        link=link,
+        sensor=sensor,
+        faults=faults,
+        sensor_effects={name: _effect(name, getattr(sensor, name)) for name in SENSOR_EFFECTS},
+        bank=bank,
+        terrain=terrain,
+    )
+
+
+__all__ = [
+    "SENSOR_EFFECTS",
+    "GuidanceSettings",
+    "LinkSettings",
+    "NavSettings",
+    "SensorSettings",
+    "Tables",
+    "validate_tables",
+]
