@@ -45,10 +45,15 @@ def gl_unavailable() -> str | None:
             res = subprocess.run(
                 [sys.executable, "-c", _GL_PROBE], capture_output=True, text=True, timeout=120
             )
-            ok, detail = res.returncode == 0, (res.stderr.strip().splitlines() or [f"rc {res.returncode}"])[-1]
+            ok, detail = (
+                res.returncode == 0,
+                (res.stderr.strip().splitlines() or [f"rc {res.returncode}"])[-1],
+            )
         except subprocess.TimeoutExpired:
             ok, detail = False, "the probe timed out"
-        _gl_state["reason"] = None if ok else f"no headless GL (MUJOCO_GL={os.environ['MUJOCO_GL']}): {detail}"
+        _gl_state["reason"] = (
+            None if ok else f"no headless GL (MUJOCO_GL={os.environ['MUJOCO_GL']}): {detail}"
+        )
     return _gl_state["reason"]
 
 

@@ -236,7 +236,9 @@ def test_no_import_cycles():
     assert not cycles, f"{len(cycles)} import cycle(s):\n  " + "\n  ".join(report)
 
 
-@pytest.mark.parametrize(("pkg", "forbidden"), [("correlator", ("edl", "guidance")), ("guidance", ("edl", "correlator"))])
+@pytest.mark.parametrize(
+    ("pkg", "forbidden"), [("correlator", ("edl", "guidance")), ("guidance", ("edl", "correlator"))]
+)
 def test_correlator_and_guidance_stand_alone(pkg, forbidden):
     bad = sorted(
         str(e) for e in IMPORTS if e.importer.split(".")[0] == pkg and e.name.split(".")[0] in forbidden

@@ -49,8 +49,18 @@ def wheel(tmp_path_factory) -> Path:
             shutil.copy2(p, src / name)
     dist = tmp / "dist"
     _run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index", src,
-         "-w", dist],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            src,
+            "-w",
+            dist,
+        ],
         cwd=tmp,
     )
     (whl,) = dist.glob("moc_sim-*.whl")
@@ -71,30 +81,52 @@ def test_cli_runs_from_a_fresh_venv_with_only_the_wheel(wheel, tmp_path):
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", venv], cwd=tmp_path)
     py = venv / "bin" / "python"
-    site = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"], cwd=tmp_path)
-                .stdout.strip())
+    site = Path(
+        _run(
+            [py, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"], cwd=tmp_path
+        ).stdout.strip()
+    )
     # dependencies (and pip itself) from the project venv, appended after the fresh venv's own site-packages
     (site / "_moc_sim_test_deps.pth").write_text(sysconfig.get_path("purelib") + "\n")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
     # --ignore-installed: pip sees the editable moc-sim's metadata through the .pth and must not touch it
-    _run([py, "-m", "pip", "install", "--no-deps", "--no-index", "--ignore-installed", "-q", wheel],
-         cwd=tmp_path, env=env)
+    _run(
+        [py, "-m", "pip", "install", "--no-deps", "--no-index", "--ignore-installed", "-q", wheel],
+        cwd=tmp_path,
+        env=env,
+    )
     work = tmp_path / "elsewhere"
     work.mkdir()
     where = _run(
-        [py, "-c", "import edl, scenarios, models; print(edl.__file__); print(scenarios.__file__); "
-         "print(models.__file__)"],
-        cwd=work, env=env,
+        [
+            py,
+            "-c",
+            "import edl, scenarios, models; print(edl.__file__); print(scenarios.__file__); "
+            "print(models.__file__)",
+        ],
+        cwd=work,
+        env=env,
     ).stdout.split()
     for f in where:
         assert Path(f).resolve().is_relative_to(site.resolve()), f"{f} is not the installed wheel's"
         assert not Path(f).resolve().is_relative_to(ROOT), f
     out = tmp_path / "out"
     res = _run(
-        [venv / "bin" / "moc-sim", "run", "mars-edl-terminal", "--max-sim-s", "5", "--sensors", "imu+alt",
-         "--no-progress", "--out", out],
-        cwd=work, env=env,
+        [
+            venv / "bin" / "moc-sim",
+            "run",
+            "mars-edl-terminal",
+            "--max-sim-s",
+            "5",
+            "--sensors",
+            "imu+alt",
+            "--no-progress",
+            "--out",
+            out,
+        ],
+        cwd=work,
+        env=env,
     )
     assert f"report: {out}" in res.stdout, res.stdout
     summary = json.loads((out / "summary.json").read_text())

@@ -118,7 +118,12 @@ TRACKING_BANDS_M = (math.inf, 6200.0, 4000.0, 2000.0, 1000.0, 500.0, 200.0, 100.
 
 
 def tracking_summary(
-    tel, *, min_height_m: float = LOCK_MIN_HEIGHT_M, correct_px: float = 3.0, fov_deg: float = 30.0, n_px: int = 512
+    tel,
+    *,
+    min_height_m: float = LOCK_MIN_HEIGHT_M,
+    correct_px: float = 3.0,
+    fov_deg: float = 30.0,
+    n_px: int = 512,
 ) -> dict:
     """The MOC tracking bars of a closed-loop run, from its telemetry (issue 6).
 

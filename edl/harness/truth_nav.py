@@ -10,10 +10,10 @@ from edl.errors import MocSimError
 class TruthNavigation:
     """Perfect navigation, for the planned nominal flight (``Simulation(truth_nav=True)``,
     ``edl.ground.plan``): the calls the closed loop makes on ``guidance.nav.NavFilter``, with the estimate
-    the world's true state (zero biases and covariance); sensor updates are ignored. Measured why: the
-    IMU + altimeter flight with ideal sensors (no bias, 1000x less noise, no initial error) still ended
-    44 m off on mars-edl (130 s of dead reckoning horizontally; the cause of that drift was not
-    investigated), so its low bands' footprints missed the target."""
+    the world's true state (zero biases and covariance); sensor updates are ignored. The bank is planned on
+    the flight guidance would fly with perfect knowledge: any navigation drift in the nominal itself would
+    move the low bands' footprints off the target (an IMU + altimeter nominal with ideal sensors ends
+    ~44 m off on mars-edl after 130 s of horizontal dead reckoning)."""
 
     def __init__(self, world, counters) -> None:
         self.world = world

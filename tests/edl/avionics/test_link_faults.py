@@ -14,7 +14,6 @@ import math
 import can
 import numpy as np
 import pytest
-from tests.edl.avionics.link_scripted import FRAME_PERIOD_NS, IMAGE, N_FIX, ScriptedProcessor, expected_fix, quantised
 
 from edl.avionics import (
     FaultConfig,
@@ -29,6 +28,14 @@ from edl.avionics import (
 from edl.avionics.codec import ID_MOC_FIX
 from edl.avionics.demo import combined_faults, run_link
 from edl.errors import LinkError
+from tests.edl.avionics.link_scripted import (
+    FRAME_PERIOD_NS,
+    IMAGE,
+    N_FIX,
+    ScriptedProcessor,
+    expected_fix,
+    quantised,
+)
 
 CODEC = default_codec()
 FIX_ONLY = frozenset({ID_MOC_FIX})

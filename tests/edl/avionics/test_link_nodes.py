@@ -9,7 +9,6 @@ import can
 import numpy as np
 import pytest
 from conftest import leaked_buses
-from tests.edl.avionics.link_scripted import FRAME_PERIOD_NS, IMAGE, ScriptedProcessor
 
 from edl.avionics import (
     CorrelatorProcessor,
@@ -32,6 +31,7 @@ from edl.avionics import (
 )
 from edl.avionics.demo import combined_faults, fourier_shift, run_link, synthetic_scene
 from edl.errors import LinkError
+from tests.edl.avionics.link_scripted import FRAME_PERIOD_NS, IMAGE, ScriptedProcessor
 
 CODEC = default_codec()
 

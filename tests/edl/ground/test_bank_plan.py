@@ -8,12 +8,12 @@ import shutil
 
 import numpy as np
 import pytest
-from tests.edl.ground._bank_cases import H_HI, H_LO, TOML
 
-from edl.ground import plan as bp
 from edl.errors import ScenarioError
+from edl.ground import plan as bp
 from edl.terrain.level import TerrainLevel
 from edl.truth.camera import CameraIntrinsics
+from tests.edl.ground._bank_cases import H_HI, H_LO, TOML
 
 
 def test_bands_cover_the_range_with_equal_ratios_no_wider_than_asked():

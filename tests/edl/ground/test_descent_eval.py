@@ -24,6 +24,7 @@ from __future__ import annotations
 import os
 
 import pytest
+
 from tests.edl.ground._bank_cases import H_HI, H_LO, TOML
 
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
@@ -35,9 +36,9 @@ def descent(tmp_path_factory):
     os.environ.setdefault("MOC_SIM_CACHE", str(d / "cache"))
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-    from edl.ground import plan as bp
-    from edl.ground import descent_eval as de
     from edl.config.scenario import parse_scenario
+    from edl.ground import descent_eval as de
+    from edl.ground import plan as bp
 
     sc = parse_scenario(TOML, "tiny")
     levels = bp.terrain_levels(sc)

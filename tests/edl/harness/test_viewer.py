@@ -19,7 +19,7 @@ from edl.errors import RenderError
 from edl.harness.viewer import ViewerSession, thumbnail
 from edl.terrain.scene import calibration_levels
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def test_thumbnail_is_the_box_mean():

@@ -1,9 +1,9 @@
 """Shared small pyramids for the terrain tests (built once per session, without the disk cache)."""
 
 import pytest
-from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL, SMALL
 
 from edl.terrain import TerrainParams, build_pyramid
+from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL, SMALL
 
 
 @pytest.fixture(scope="session")

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
-from tests.edl.terrain._terrain_cases import SMALL
 
 from edl.terrain import TerrainParams, build_pyramid
 from edl.terrain.export import backdrop_mesh, hfield_data, level_mesh
+from tests.edl.terrain._terrain_cases import SMALL
 
 ARRAYS = ("height_m", "albedo", "shaded", "mask")
 

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from tests.edl.terrain._terrain_cases import SMALL
 
 from edl.terrain import TerrainParams, build_pyramid
 from edl.terrain.craters import (
@@ -16,6 +15,7 @@ from edl.terrain.craters import (
     production_cumulative_km2,
     sample_diameters,
 )
+from tests.edl.terrain._terrain_cases import SMALL
 
 
 def _fit_cumulative_slope(diameters, d_lo, d_hi, area=1.0, law=None):

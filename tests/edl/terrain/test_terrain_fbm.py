@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL, SMALL
 
 from edl.terrain import TerrainParams, build_pyramid
 from edl.terrain.fbm import (
@@ -14,6 +13,7 @@ from edl.terrain.fbm import (
     structure_per_unit_c,
     structure_per_unit_c_analytic,
 )
+from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL, SMALL
 
 
 @pytest.mark.parametrize("hurst", [0.5, 0.8])

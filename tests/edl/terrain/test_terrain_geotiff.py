@@ -6,7 +6,6 @@ import warnings
 import numpy as np
 import pytest
 import rasterio
-from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL
 from rasterio.crs import CRS
 from rasterio.errors import NotGeoreferencedWarning
 from rasterio.transform import Affine
@@ -14,6 +13,7 @@ from rasterio.transform import Affine
 from edl.errors import TerrainError
 from edl.terrain import TerrainParams, build_pyramid
 from edl.terrain.export import level_to_geotiff, read_level_geotiff
+from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL
 
 MARS_TMERC = CRS.from_proj4(
     "+proj=tmerc +lat_0=-11 +lon_0=-41 +k=1 +x_0=0 +y_0=0 +R=3389500 +units=m +no_defs"

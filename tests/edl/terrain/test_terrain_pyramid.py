@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from tests.edl.terrain._terrain_cases import SMALL
 
 from edl.errors import TerrainError
 from edl.terrain import TerrainParams, build_pyramid
 from edl.terrain.pyramid import block_mean
+from tests.edl.terrain._terrain_cases import SMALL
 
 
 def _parent_window(parent, child, r):

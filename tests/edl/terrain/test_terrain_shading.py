@@ -4,11 +4,11 @@ import math
 
 import numpy as np
 import pytest
-from tests.edl.terrain._terrain_cases import SMALL
 
 from edl.cli import main
 from edl.terrain.craters import TexelGrid
 from edl.terrain.shading import ShadowContext, cast_shadows, shade
+from tests.edl.terrain._terrain_cases import SMALL
 
 
 def _shadow_length(lit, grid, az, start=3.0):
