@@ -31,8 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--scenario", default="mars-edl", help="embedded scenario (default mars-edl)")
     args = ap.parse_args(argv)
-    from edl.config.scenario import load_scenario
-    from edl.config.tables import scenario_with_overrides
+    from edl.config.scenario import load_scenario, scenario_with_overrides
     from edl.ground.cache import scenario_bank
     from edl.harness.loop import Simulation
 

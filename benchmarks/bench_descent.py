@@ -5,7 +5,7 @@
 The full descents need more filters than [bank] max_filters (see docs/bank_planning.md: ~420 filters for
 seed-fast-descent at the tolerances measured there), so by default each scenario is evaluated on one
 segment of its visible descent (seed-fast-descent 3000-5000 m, mars-edl 1000-2000 m). Prints the bank
-build cost, the lock / hand-off / fix-error table per altitude band beside the seed's Table 1 sampling,
+build cost, the lock / hand-off / fix-error table per altitude band beside the paper's Table 1 sampling,
 and writes the figures.
 """
 

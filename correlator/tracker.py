@@ -1,4 +1,4 @@
-"""Multi-landmark tracking on correlation peaks: acquisition, lock, coast, loss, and hand-off (seed §3.3).
+"""Multi-landmark tracking on correlation peaks: acquisition, lock, coast, loss, and hand-off (the paper §3.3).
 
 Per landmark a track runs the state machine
 
@@ -51,7 +51,7 @@ correlated on a virtual frame, :mod:`correlator.warp`; 1 otherwise).
 because the localisation error of a correlation peak scales as its width over its signal-to-noise
 ratio (Cramér–Rao bound for a peak position; Kumar, Mahalanobis & Juday, *Correlation Pattern
 Recognition*, 2005, §6), and PSR is that SNR measured on the plane. ``c`` (px) absorbs the peak width;
-the default ``c = 10`` px gives σ = 1 px at PSR 10 (the seed's 1–3 px at typical PSR), clipped to
+the default ``c = 10`` px gives σ = 1 px at PSR 10 (the paper's 1–3 px at typical PSR), clipped to
 [0.1, 5] px. Calibrate ``c`` for a bank and a sensor with :func:`fit_psr_sigma_c` on (PSR, error) pairs
 from rendered frames with ground truth.
 

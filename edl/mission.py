@@ -23,20 +23,18 @@ from edl.harness.summary import RunSummary
 def run_scenario(
     scenario: Scenario | str,
     *,
-    seed: int | None = None,
     overrides: Mapping | None = None,
     nav_sensors: str = "imu+alt+moc",
-    telemetry: str | Path | None = None,
-    report_dir: str | Path | None = None,
-    max_sim_s: float | None = None,
     progress: bool = False,
     bank=None,
+    **fly_options,
 ) -> RunSummary:
-    """Fly ``scenario`` (a Scenario, a name or a .toml path) closed loop (``edl.harness.loop.fly``).
+    """Fly ``scenario`` (a Scenario, a name or a .toml path) closed loop: :func:`edl.harness.loop.fly`, whose
+    other keyword arguments (``seed``, ``telemetry``, ``report_dir``, ``max_sim_s``) pass through.
 
     ``bank``: a ``correlator.bank.FilterBank`` to fly instead of the scenario's planned one (tests,
     studies); with the MOC and no bank, the nominal's bank comes from the cache (planned on first use,
-    with progress when ``progress``). The other arguments are :func:`edl.harness.loop.fly`'s.
+    with a progress bar when ``progress``).
     """
     if nav_sensors not in NAV_SENSORS:
         raise ScenarioError(f"nav_sensors = {nav_sensors!r}: expected one of {list(NAV_SENSORS)}")
@@ -44,15 +42,7 @@ def run_scenario(
     if "moc" in nav_sensors and bank is None:
         bank = scenario_bank(bank_scenario(base, overrides), progress=progress)
     return fly(
-        base,
-        bank=bank,
-        seed=seed,
-        overrides=overrides,
-        nav_sensors=nav_sensors,
-        telemetry=telemetry,
-        report_dir=report_dir,
-        max_sim_s=max_sim_s,
-        progress=progress,
+        base, bank=bank, overrides=overrides, nav_sensors=nav_sensors, progress=progress, **fly_options
     )
 
 

@@ -14,7 +14,7 @@ Sections (units in the field names; SI):
     [environment]  gravity and atmosphere;  [wind]  mean profile and Dryden turbulence
     [phases]       EDL event triggers and the truth-side descent controller (edl.truth.phases)
     [trajectory]   initial state: ``mode = "dynamic"`` (physics from a state) or ``"prescribed"``
-                   (the seed's fast spinning descent as MuJoCo mocap motion, edl.truth.world.PrescribedDescent)
+                   (the paper's fast spinning descent as MuJoCo mocap motion, edl.truth.world.PrescribedDescent)
     [camera]       fovy, resolution, mount tilt, exposure, offscreen buffer
     [sensor], [terrain], [bank], [link], [guidance], [nav]
                    kept as the plain tables given (so ``model_dump()`` is the file's data), validated at load
@@ -229,7 +229,7 @@ class DynamicTrajectory(_Section):
 
 
 class PrescribedTrajectory(_Section):
-    """The seed's run as prescribed (mocap) motion: see edl.truth.world.PrescribedDescent.
+    """The paper's run as prescribed (mocap) motion: see edl.truth.world.PrescribedDescent.
 
     The altitude decays exponentially from ``start_altitude_m`` to ``end_altitude_m`` with initial downward
     speed ``initial_descent_speed_mps`` (constant relative rate hdot / (h - h_end)); the horizontal offset
@@ -260,7 +260,7 @@ Trajectory = Annotated[DynamicTrajectory | PrescribedTrajectory, Field(discrimin
 
 
 class CameraConfig(_Section):
-    """Down-looking navigation camera (seed Table 1: 30 deg, 512 x 512)."""
+    """Down-looking navigation camera (the paper's Table 1: 30 deg, 512 x 512)."""
 
     fovy_deg: float = Field(30.0, gt=0.0, lt=180.0)
     width: int = Field(512, ge=8, le=MAX_RENDER_SIDE)

@@ -1,6 +1,6 @@
 """The schemas of the runner's scenario tables ``[nav]``, ``[guidance]``, ``[link]``, ``[sensor]`` (typed, SI),
 and :func:`validate_tables`, which checks them with ``[bank]``, ``[terrain]``, ``[link.faults]`` and the
-``[sensor]`` effects at load (called by ``edl.config.scenario``; re-exported by ``edl.config.tables``).
+``[sensor]`` effects at load (called by ``edl.config.scenario``; re-exported by ``edl.config.settings``).
 
 One default per knob: a setting that the harness hands to a flight-software class takes its default from
 that class (``guidance.law.GuidanceConfig``, ``guidance.nav.NavConfig``, ``correlator.tracker.TrackerConfig``,
@@ -127,7 +127,7 @@ class LinkSettings(_Table):
     predict_pixels: bool = True
     """The MOC predicts landmark pixels from the hint's position estimate (gating, scheduling); False = blind."""
     moc_filter_rate_hz: float = Field(_default(DeviceConfig, "filter_rate_hz"), gt=0)
-    """Filter correlations per second of the MOC device (seed: 1000); budget = rate / moc_rate_hz per frame."""
+    """Filter correlations per second of the MOC device (the paper: 1000); budget = rate / moc_rate_hz per frame."""
     moc_min_safe_tracks: int = Field(2, ge=0, le=8)
     """The MOC schedules acquisition while fewer locks are *safe* (correlator.tracker, hand-off): 2 keeps a
     second landmark locked beside the first, so a lock lost to a manoeuvre (the powered-descent pitch-over
@@ -226,6 +226,13 @@ def validate_tables(data: dict[str, Any], base_dir: str | Path | None) -> Tables
     )
 
 
+def settings_of(scenario) -> dict[str, Any]:
+    """The runner's typed tables ``{"nav", "guidance", "link", "sensor"}`` of a loaded scenario (validated at
+    load: :func:`validate_tables`)."""
+    t = scenario.tables
+    return {"nav": t.nav, "guidance": t.guidance, "link": t.link, "sensor": t.sensor}
+
+
 __all__ = [
     "SENSOR_EFFECTS",
     "GuidanceSettings",
@@ -233,5 +240,6 @@ __all__ = [
     "NavSettings",
     "SensorSettings",
     "Tables",
+    "settings_of",
     "validate_tables",
 ]

@@ -1,6 +1,6 @@
 """Parameters of the terrain pyramid: the scenario's ``[terrain]`` table, validated once at load.
 
-Every length is in metres, every angle in degrees, the crater age in Gyr. The defaults describe the seed's
+Every length is in metres, every angle in degrees, the crater age in Gyr. The defaults describe the paper's
 site (Kuo et al., §3.1): the floor of a ~40 km wide valley like Eos Chasma (VM41A2), the landing ellipse in
 the middle, four nested 512² levels refined by 4 from 128 m down to a 2 m grid carrying a 0.5 m/texel
 texture over the last ~1 km.
@@ -101,8 +101,8 @@ class TerrainParams(BaseModel):
     ambient: float = Field(0.1, ge=0.0, le=1.0, description="diffuse skylight, fraction of direct")
 
     # --- planetary backdrop --------------------------------------------------------------------------------
-    backdrop_lat_span_deg: float = Field(30.0, gt=0.0, le=90.0, description="latitude span (seed: 30)")
-    backdrop_lon_span_deg: float = Field(45.0, gt=0.0, le=120.0, description="longitude span (seed: 45)")
+    backdrop_lat_span_deg: float = Field(30.0, gt=0.0, le=90.0, description="latitude span (the paper: 30)")
+    backdrop_lon_span_deg: float = Field(45.0, gt=0.0, le=120.0, description="longitude span (the paper: 45)")
     backdrop_width_px: int = Field(1024, ge=32, le=8192, description="backdrop texture width")
 
     seed: int = Field(0, ge=0, description="root seed of every random draw")

@@ -31,8 +31,7 @@ import sys
 from collections.abc import Mapping
 from pathlib import Path
 
-from edl.config.scenario import Scenario
-from edl.config.tables import scenario_with_overrides
+from edl.config.scenario import Scenario, scenario_with_overrides
 from edl.errors import MocSimError
 
 PROJECT_PACKAGES = ("edl", "correlator", "guidance", "models")

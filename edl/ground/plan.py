@@ -1,6 +1,6 @@
 """Pre-launch filter-bank planning from the terrain maps and the nominal EDL profile (the ground segment).
 
-Seed §3.3: composite filters are pre-synthesized from the site maps along the planned descent; the MOC
+The paper §3.3: composite filters are pre-synthesized from the site maps along the planned descent; the MOC
 cycles them in flight and hands off from one landmark to the next. This module turns a scenario into a
 :class:`correlator.bank.FilterBank`:
 
@@ -40,7 +40,7 @@ cycles them in flight and hands off from one landmark to the next. This module t
    the azimuthal mean for a full-rotation filter), is correlated (zero-mean, normalised) with the map
    around it over a region of ``search_factor`` patch radii; the score is the correlation's PSR at the true
    place (exclusion disk of ``patch_radius_px / 4``), zero if the strongest peak is elsewhere (the patch
-   is ambiguous). The site is taken first when trackable and not ambiguous (the seed's target); then a
+   is ambiguous). The site is taken first when trackable and not ambiguous (the paper's target); then a
    greedy cover: each step takes, of the candidates at least two patch radii from those chosen, the ones in
    view in the most poses that still see fewer than ``landmarks_per_band`` chosen landmarks, and of those
    the best-scoring, up to ``max_landmarks_per_band``. Where landmarks stay in view over the whole band
@@ -63,7 +63,7 @@ cycles them in flight and hands off from one landmark to the next. This module t
    ``scenario.rng("bank")``), for the trade-off search.
 5. :func:`correlator.bank.synthesize_bank` tunes (α, β, γ) per filter on the validation views
    (``tune_levels``), synthesizes OT-MACH, codes it for the scenario's filter SLM (``[bank] slm``, default
-   the seed's 8-bit bipolar real SLM) and the bank is written with :meth:`FilterBank.save`.
+   the paper's 8-bit bipolar real SLM) and the bank is written with :meth:`FilterBank.save`.
 
 Rotation convention (as :mod:`correlator.views`): a view at angle ``a`` shows the scene rotated by ``a``
 counter-clockwise as displayed. :func:`scene_rotation_deg` is the angle of north's image direction at the

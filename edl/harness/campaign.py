@@ -102,7 +102,7 @@ class Dispersions:
       ``sigma_vertical_mps`` are multiplied by one log-normal factor ``exp(0.3 z)`` (turbulence intensity
       is a positive scale with a spread of tens of percent between sols; assumption).
 
-    Navigation (``[nav]`` of edl.config.tables.NavSettings; truth-side errors, the filter's tuning is unchanged):
+    Navigation (``[nav]`` of edl.config.settings.NavSettings; truth-side errors, the filter's tuning is unchanged):
 
     - ``nav_position_m``: 1000 m per horizontal axis, ``nav_altitude_m``: 50 m: the initial knowledge error
       ``initial_position_error_m`` (truth minus estimate) is drawn here, zero-mean (it replaces the
@@ -290,7 +290,7 @@ def _scalar_or_default(section: Mapping[str, Any], key: str, default: float) -> 
 def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Generator) -> tuple[dict, dict]:
     """One run's dispersions: ``(overrides, draws)``.
 
-    ``overrides`` is the TOML-shaped nested dict for :func:`edl.config.tables.scenario_with_overrides` (absolute
+    ``overrides`` is the TOML-shaped nested dict for :func:`edl.config.scenario.scenario_with_overrides` (absolute
     values: nominal + perturbation). ``draws`` is the flat dict of the perturbations themselves in SI
     units (``d_*``: offsets, ``f_*``: log-normal factors), for the per-run table and the statistics tests.
     Consumes exactly ``len(_NORMALS)`` standard normals then ``len(_UNIFORMS)`` uniforms from ``rng``.
@@ -425,7 +425,7 @@ def _effect_table(scenario: Scenario, effect: str) -> dict | None:
     """The scenario's ``[sensor] <effect>`` keyword table (``true``/absent -> defaults), or None if off."""
     v = scenario.sensor.get(
         effect, effect == "detector"
-    )  # edl.config.tables.SensorSettings: detector on, jitter off
+    )  # edl.config.settings.SensorSettings: detector on, jitter off
     if v is False:
         return None
     if v is True:

@@ -65,15 +65,8 @@ from typing import Any
 
 import numpy as np
 
-from edl.config.scenario import Scenario, load_scenario
-from edl.config.tables import (
-    GuidanceSettings,
-    LinkSettings,
-    NavSettings,
-    SensorSettings,
-    scenario_with_overrides,
-    settings_of,
-)
+from edl.config.scenario import Scenario, load_scenario, scenario_with_overrides
+from edl.config.settings import GuidanceSettings, LinkSettings, NavSettings, SensorSettings, settings_of
 from edl.errors import MocSimError, ScenarioError
 from edl.harness.summary import RunSummary, covered_frames
 from edl.truth.imu import ImuTruth, RadarAltimeterTruth
@@ -697,7 +690,7 @@ def fly(
 
     Args:
         seed: replaces ``[scenario] seed`` (every component's generator); None keeps the scenario's.
-        overrides: nested TOML-shaped dict laid over the scenario (``edl.config.tables.scenario_with_overrides``).
+        overrides: nested TOML-shaped dict laid over the scenario (``edl.config.scenario.scenario_with_overrides``).
         nav_sensors: ``"imu"``, ``"imu+alt"`` or ``"imu+alt+moc"``.
         telemetry: HDF5 path to write (``edl.harness.telemetry``); with ``report_dir`` and no path, the
             telemetry goes to ``report_dir/telemetry.h5``.

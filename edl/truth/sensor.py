@@ -42,9 +42,7 @@ import torch
 import torch.nn.functional as F
 
 from edl.config.sensor import (
-    DefocusConfig,
     DetectorConfig,
-    HazeConfig,
     JitterConfig,
     SensorConfig,
     SpeckConfig,
@@ -322,17 +320,12 @@ class SensorModel:
 
 
 def sensor_config(settings, scenario, f_px: float):
-    """:class:`SensorConfig` from the ``[sensor]`` table (``edl.config.tables.SensorSettings``; (exposure from ``[camera] exposure_s``)."""
-    kinds = {
-        "haze": HazeConfig,
-        "spin": SpinBlurConfig,
-        "jitter": JitterConfig,
-        "defocus": DefocusConfig,
-        "specks": SpeckConfig,
-        "detector": DetectorConfig,
-    }
+    """:class:`SensorConfig` from the ``[sensor]`` table (``edl.config.settings.SensorSettings``), the exposure
+    from ``[camera] exposure_s``."""
+    from edl.config.settings import SENSOR_EFFECTS
+
     kw = {}
-    for name, cls in kinds.items():
+    for name, cls in SENSOR_EFFECTS.items():
         v = getattr(settings, name)
         if v is False:
             kw[name] = None

@@ -152,7 +152,7 @@ def test_slm_coded_synthesis_matches_encode_filter(tmp_path):
 
     spec = FilterSpec("s", (0, 0, 0), (10.0, 20.0), ref_px=(32, 32))
     views = rotated_views(texture(6), [0, 20])
-    device = slm_mod.make_slm("bipolar_real")  # the seed's 8-bit real SLM
+    device = slm_mod.make_slm("bipolar_real")  # the paper's 8-bit real SLM
     b = synthesize_bank(
         [(spec, views)], tune=False, tradeoff=(0.3, 0.05, 0.8), slm="bipolar_real", stretch_k=2.5
     )

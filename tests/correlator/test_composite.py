@@ -1,6 +1,6 @@
 """Issue bar: a composite OT-MACH filter over ±15° rotation and ±10 % scale finds held-out views (random angle,
 scale and shift in that range, with noise) within 2 px in ≥ 95 % of trials and beats a single-view matched
-filter; coded on the seed's 8-bit real SLM (MED + histogram stretch) within 2 px in ≥ 85 %."""
+filter; coded on the paper's 8-bit real SLM (MED + histogram stretch) within 2 px in ≥ 85 %."""
 
 import numpy as np
 import pytest

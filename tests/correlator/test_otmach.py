@@ -1,4 +1,4 @@
-"""OT-MACH synthesis: the seed's formula, the optimality of its three special cases, scale-freedom, gradcheck."""
+"""OT-MACH synthesis: the paper's formula, the optimality of its three special cases, scale-freedom, gradcheck."""
 
 import numpy as np
 import pytest
@@ -55,7 +55,7 @@ def test_formula_matches_independent_numpy(views):
 
 
 def test_special_cases_minimise_their_own_criterion(views):
-    # Each pure filter is the optimum of its own term for a fixed peak height (seed §3.2): MVSDF-like
+    # Each pure filter is the optimum of its own term for a fixed peak height (the paper §3.2): MVSDF-like
     # (beta=gamma=0) minimises the output noise variance, MACE-like (alpha=gamma=0) the correlation energy,
     # ACH/MACH-like (alpha=beta=0) the similarity measure. Mixed filters must not beat them on that term.
     x = c.DEFAULT_PREPROCESS(views)
@@ -84,7 +84,7 @@ def test_mvsdf_broad_and_noise_tolerant_mace_sharp_and_distortion_sensitive(view
     mace = c.otmach(views, 0, 1, 0)
     mach = c.otmach(views, 0, 0, 1)
     on_train = lambda H: c.correlate(views[:1], H)[0, 0].numpy()  # noqa: E731
-    # broad vs sharp peak (seed: MVSDF "broad peaks", MACE "sharp peaks")
+    # broad vs sharp peak (the paper: MVSDF "broad peaks", MACE "sharp peaks")
     assert peak_area(on_train(mvsdf)) > 3 * peak_area(on_train(mace))
     # noise: heavy white noise (SNR 0.5) on the reference view; MVSDF still locates it, MACE does not as often
     g = torch.Generator().manual_seed(0)

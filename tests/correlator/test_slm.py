@@ -1,4 +1,4 @@
-"""SLM coding domains, MED projection and the seed's histogram stretch (correlator.slm)."""
+"""SLM coding domains, MED projection and the paper's histogram stretch (correlator.slm)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ ALL_SLMS = [
 # ------------------------------------------------------------------ constructors
 def test_bipolar_real_is_the_seeds_8bit_slm():
     s = SLM.bipolar_real()
-    # seed §3.2: 8-bit real-valued SLM with extremes ±127
+    # the paper §3.2: 8-bit real-valued SLM with extremes ±127
     assert s.levels == 255
     assert s.codes.min() == -127 and s.codes.max() == 127
     np.testing.assert_allclose(s.values.real, s.codes / 127.0, rtol=0, atol=1e-7)
@@ -318,7 +318,7 @@ def test_encode_filter_bipolar_real_keeps_the_correlation(otmach_case):
     assert np.allclose(codes, np.rint(codes), atol=1e-4) and np.abs(codes).max() <= 127
     assert torch.all(Hc.imag == 0)
     # Stated loss: a real filter keeps at most η_max = (P + |ΣH²|)/(2P) (≈ 1/2: the 3 dB of a real SLM).
-    # MED alone must reach η_max within 1 % (8-bit quantisation only; measured 0.05 %). The seed's 3σ stretch
+    # MED alone must reach η_max within 1 % (8-bit quantisation only; measured 0.05 %). The paper's 3σ stretch
     # then saturates the ~2 % largest pixels of this heavy-tailed OT-MACH spectrum — the price of its
     # dynamic-range compression — and must stay within 15 % of η_max (measured 0.471 vs 0.521: 10 %).
     P = float((H.abs() ** 2).sum())

@@ -206,7 +206,7 @@ def test_update_input_errors():
 
 # ---- hand-off --------------------------------------------------------------------------------------------
 
-F_PX = 256.0 / math.tan(math.radians(15.0))  # 512 px over a 30 deg field of view (seed Table 1)
+F_PX = 256.0 / math.tan(math.radians(15.0))  # 512 px over a 30 deg field of view (the paper's Table 1)
 OMEGA_DEG_S = 36.0  # spin about the boresight
 
 

@@ -20,7 +20,7 @@ from guidance.rotation import dcm_NB
 T_MAX_ENGINES = 6 * 3100.0 * np.cos(np.radians(27.0))
 VEHICLE = dict(m_wet_kg=1905.0, m_dry_kg=1505.0, thrust_min_N=0.3 * T_MAX_ENGINES, thrust_max_N=0.8 * T_MAX_ENGINES,
                isp_s=225.0)  # fmt: skip
-# the law's defaults before they became the flown ones (edl.config.tables.GuidanceSettings): passed explicitly
+# the law's defaults before they became the flown ones (edl.config.settings.GuidanceSettings): passed explicitly
 LAW = dict(tilt_max_deg=45.0, terminal_height_m=0.0, plan_thrust_fraction=1.0)
 VE = 225.0 * 9.80665
 

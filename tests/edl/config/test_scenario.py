@@ -25,7 +25,7 @@ def test_embedded_scenarios_load():
     edl = load_scenario()
     assert edl.name == "mars-edl" and edl.trajectory.mode == "dynamic"
     seed = load_scenario("seed-fast-descent")
-    # The seed's numbers (paper, Fig. 2 text): start ~55 km, ~7 km/s downward; camera 30 deg, 512 x 512.
+    # The paper's numbers (paper, Fig. 2 text): start ~55 km, ~7 km/s downward; camera 30 deg, 512 x 512.
     assert seed.trajectory.mode == "prescribed"
     assert seed.trajectory.start_altitude_m == 55_000.0
     assert seed.trajectory.initial_descent_speed_mps == 7000.0

@@ -8,8 +8,14 @@ import dataclasses
 import pytest
 
 from correlator.tracker import TrackerConfig
-from edl.config.scenario import available_scenarios, load_scenario, merge_tables, parse_scenario
-from edl.config.tables import GuidanceSettings, NavSettings, scenario_with_overrides, settings_of
+from edl.config.scenario import (
+    available_scenarios,
+    load_scenario,
+    merge_tables,
+    parse_scenario,
+    scenario_with_overrides,
+)
+from edl.config.settings import GuidanceSettings, NavSettings, settings_of
 from edl.errors import ScenarioError
 from guidance.law import GuidanceConfig
 

@@ -1,6 +1,6 @@
 """A tiny scenario shared by the bank-planning and descent tests.
 
-The seed's prescribed descent without spin or coning (one rotation sector per band), over a small pyramid
+The paper's prescribed descent without spin or coning (one rotation sector per band), over a small pyramid
 (four 128² levels, 128 m -> 2 m grid, 4 texels per cell: the finest level is 254 m wide with 0.5 m texels),
 planned and flown only over the segment 300 -> 231 m: one band of ratio 1.3 (the default band ratio),
 about 20 frames at 10 Hz. There the 0.5 m texel is 1.6 px of the camera's 0.31 m/px ground sampling and the

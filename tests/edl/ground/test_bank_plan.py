@@ -347,10 +347,9 @@ def test_the_guided_nominal_pitches_over_like_the_guidance_law_and_ends_on_the_t
     """mars-edl-terminal planned on its own closed loop (``nominal = "guided"``: guidance and attitude
     control on the true state) against the truth-state controller: the minimum-fuel divert of the
     guidance law brakes on its tilt cone (tilt_max 40 deg), the truth controller on its 20 deg limit.
-    Measured 2026-12-16 at 1.7 km: guided 33 deg, the flown MOC-aided descent 34.0 deg, truth 19.2 deg.
-    On the true state the last pose must be over the target (measured 0.6 m at 20 m; the IMU + altimeter
-    flight with ideal sensors ended 26 m off here and 44 m off on mars-edl, wider than the 21 m footprint
-    at 40 m)."""
+    At 1.7 km the guided tilt is 33 deg (the flown MOC-aided descent 34 deg), the truth controller's 19 deg.
+    On the true state the last pose must be over the target (0.6 m at 20 m): a nominal flown on
+    navigation drifts wider than the 21 m footprint at 40 m (26 m off here with ideal sensors)."""
     from edl.config.scenario import load_scenario
 
     sc = load_scenario("mars-edl-terminal")

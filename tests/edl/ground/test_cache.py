@@ -17,8 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from edl.config.scenario import load_scenario
-from edl.config.tables import scenario_with_overrides
+from edl.config.scenario import load_scenario, scenario_with_overrides
 from edl.errors import MocSimError
 from edl.ground import cache as gc
 

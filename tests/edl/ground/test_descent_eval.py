@@ -8,14 +8,10 @@ pose. Bounds:
   of a blind start cannot be locked; every later frame must be (the site stays near the image centre:
   the profile's horizontal offset shrinks with the altitude, 2.6 deg off nadir). Lower bound (n - 2) / n.
 - fix error: the issue's bars, median <= 0.5 px and p95 <= 2 px, asserted as the bars themselves.
-  Measured (2026-12-16, the virtual camera pointed at the landmark by the attitude, training views
-  rendered at the finest terrain level holding the patch): with navigation's pixel predictions at 3 m 1-σ, lock 90 % of
-  20 frames (= (n - 2) / n, the M-of-N start), median 0.14 px, p95 0.35 px; blind (no position in the
-  hint: attitude and altitude only) lock 90 %, median 0.12 px, p95 0.20 px: both MET. Before, blind was a
-  strict xfail (p95 362 px: the second landmark's filter locked a look-alike): its training views,
-  pointed at a landmark 57 m south of the site, had been rendered from a 4x coarser terrain level than
-  the flight frames show there (now the finest level holding its patch, edl.ground.plan.patch_level), its
-  flight PSR 7-13.
+  Current figures (``pytest -s`` prints them): with navigation's pixel predictions at 3 m 1-σ, lock 90 %
+  of 20 frames (= (n - 2) / n, the M-of-N start), median 0.14 px, p95 0.35 px; blind (attitude and
+  altitude only in the hint) lock 90 %, median 0.12 px, p95 0.20 px. The blind case depends on training
+  views rendered at the finest terrain level holding each landmark's patch (edl.ground.plan.patch_level).
 - the schedule tests the in-band filters only: 2 filters (site + one landmark, one sector).
 """
 

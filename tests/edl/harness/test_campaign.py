@@ -169,7 +169,8 @@ def test_prescribed_trajectory_disperses_its_own_fields():
 @pytest.mark.parametrize("name", ["mars-edl", "seed-fast-descent"])
 def test_overrides_are_accepted_by_the_runner(name):
     # the runner re-validates every section (unknown keys or out-of-range values raise ScenarioError)
-    from edl.config.tables import scenario_with_overrides, settings_of
+    from edl.config.scenario import scenario_with_overrides
+    from edl.config.settings import settings_of
 
     base = load_scenario(name).with_overrides(sensor={"jitter": True})
     rng = np.random.default_rng(0)

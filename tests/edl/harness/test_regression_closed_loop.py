@@ -48,15 +48,10 @@ def test_moc_aided_lands_within_10_m_and_meets_the_tracking_bars(terminal, bank,
     the true pose (edl.harness.report.tracking_summary): lock held in >= 99 % of the frames from first visibility
     down to the bank's lowest height, no gap after the first lock (every hand-off without a gap), LOCK fix
     error median <= 0.5 px and p95 <= 2 px, over the descent and in every height band of the report
-    (edl.harness.report.TRACKING_BANDS_M) with at least 10 LOCK fixes. Measured 2026-12-16 (17-filter bank, bands
-    of ratio <= 2.83, on the five-level terrain; virtual camera pointed at the landmark by a rotation with
-    the hint's attitude, views at the patch's terrain level, zoom bracket on): landing 1.26 m at 0.71 m/s,
-    982 fixes used; 381 covered frames, lock held 99.5 % (the only gap: 2 frames of M-of-N start at
-    2.5 km), LOCK fixes median 0.12 px, p95 0.63 px; per band medians 0.07-0.24 px (20-50 m: 0.22), p95
-    0.11-1.06 px. (21 filters, ratio-2 bands: 1.54 m, 0.14 / 0.92 px.) (Planned on
-    the truth-controller nominal the lock was 82 %: a 4.5 s gap in the pitch-over; on the four-level
-    terrain the 20-50 m median was 0.82 px; unpointed, a 7-frame hand-off gap at 1.6 km; pointed by a
-    shift only, 0.20 / 0.86 px with 20-50 m at 0.37 px.)"""
+    (edl.harness.report.TRACKING_BANDS_M) with at least 10 LOCK fixes. Current figures, in-sample (the nominal flight the 17-filter bank was
+    planned on; ``moc-sim run mars-edl-terminal`` writes them to tracking.md): landing 1.26 m at 0.70 m/s,
+    982 fixes used; 381 covered frames, lock 99.5 % (the only gap: the 2-frame M-of-N start at 2.5 km),
+    LOCK fixes median 0.12 px, p95 0.63 px; per band medians 0.07-0.24 px, p95 0.11-1.06 px."""
     from edl.harness.report import tracking_summary
     from edl.harness.telemetry import read_telemetry
 
@@ -175,12 +170,10 @@ def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
     planned on the guided nominal (8 km -> 20 m) over the five-level terrain. Opt in (``-m full_descent``):
     ~6 min to plan the bank, ~2.5 min to fly on 2 cores.
 
-    Measured (seed 20260412, 2026-12-16, latest: ``moc-sim run mars-edl``, the same flight): 0.56 m,
-    touchdown 0.71 m/s; lock 99.8 %, LOCK fixes median 0.14 px, p95 0.49 px. Seeds 1 and 2: 0.54 m and
-    1.21 m. (26-filter bank, ratio-2 bands, shift-pointed virtual camera: 0.47 / 0.47 / 0.87 m; 24-filter bank on the four-level terrain: 0.91 / 0.45 / 1.02 m; 23-filter bank on the truth
-    nominal: 1.06 / 1.51 / 1.07 m.) (The 46-filter sector bank of 2026-12-12: 0.59 m; with the present bank and the
-    nav's old PSR calibration c = 10: 298 m, the nav converged off with an over-confident covariance -
-    docs/bank_planning.md.)"""
+    Current figures, in-sample (the nominal flight the bank was planned on; ``moc-sim run mars-edl``):
+    seed 20260412 0.56 m, touchdown 0.71 m/s, lock 99.8 %, LOCK fixes median 0.14 px, p95 0.49 px; seeds 1
+    and 2: 0.54 m and 1.21 m. Under dispersions (``moc-sim campaign mars-edl``) the landings scatter far
+    wider (docs/campaign.md); this test bounds the nominal only."""
     sc = load_scenario("mars-edl")
     s = run_scenario(sc, seed=SEED, nav_sensors="imu+alt+moc", bank=scenario_bank(sc))
     print(s.format())
@@ -191,9 +184,8 @@ def test_full_mars_edl_descent_moc_aided_lands_within_10_m():
 
 @pytest.mark.full_descent
 def test_full_mars_edl_descent_bus_off_200_ms_in_powered_descent_lands_within_20_m():
-    # bus-off at 110-110.2 s (powered descent, ~1.2 km). Not re-measured with the 21-filter bank; with the
-    # 26-filter bank on the five-level terrain (2026-12-16): 0.48 m, touchdown 0.71 m/s (24-filter bank: 0.95 m; 23-filter bank, truth
-    # nominal: 1.13 m; the 2026-12-12 bank: 0.95 m).
+    # bus-off at 110-110.2 s (powered descent, ~1.2 km): the navigation coasts on IMU + altimeter for
+    # 200 ms and must take the fixes again after the link resynchronises (bound 20 m: twice the landing bar).
     sc = load_scenario("mars-edl")
     faults = {"link": {"faults": {"bus_off_windows": [[110_000_000_000, 200_000_000]]}}}
     s = run_scenario(sc, seed=SEED, overrides=faults, nav_sensors="imu+alt+moc", bank=scenario_bank(sc))

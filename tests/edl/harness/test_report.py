@@ -1,4 +1,4 @@
-"""edl.harness.report: the seed's Table 1, binning of measured fix errors, report files, annotated video."""
+"""edl.harness.report: the paper's Table 1, binning of measured fix errors, report files, annotated video."""
 
 from __future__ import annotations
 

@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from edl.config.scenario import load_scenario
-from edl.config.tables import scenario_with_overrides
+from edl.config.scenario import load_scenario, scenario_with_overrides
 from edl.errors import ScenarioError
 from edl.harness.loop import Simulation, steps_per
 from edl.harness.summary import RunSummary

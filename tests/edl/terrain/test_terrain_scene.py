@@ -52,7 +52,7 @@ def test_model_compiles_steps_without_warnings_and_places_each_hfield(small):
         gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, v.geom)
         hid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, v.hfield)
         size = model.hfield_size[hid]
-        # stack.md: heights are consistent only with size[2] = max - min and pos.z = min, per level
+        # docs/stack.md: heights are consistent only with size[2] = max - min and pos.z = min, per level
         assert size[2] == pytest.approx(float(v.height_m.max() - v.height_m.min()), rel=1e-6)
         assert model.geom_pos[gid][2] == pytest.approx(float(v.height_m.min()), abs=1e-6)
         assert size[0] == size[1] == pytest.approx(levels[v.level].extent_m / 2)

@@ -216,7 +216,7 @@ def test_descent_frames_show_the_footprint_scale_within_10_percent(rig):
         for period, ratio in res:
             assert abs(ratio - 1.0) < 0.10, f"altitude {alt} m, period {period:.1f} px: p ratio {ratio:.4f}"
         # the depth buffer agrees with the camera height at the centre (hfield size[2]/pos.z per level):
-        # 0.5 % as measured in stack.md across 55 km -> 30 m
+        # 0.5 % as measured in docs/stack.md across 55 km -> 30 m
         assert float(np.median(fr.depth[250:262, 250:262])) == pytest.approx(alt, rel=5e-3)
         assert np.isfinite(fr.depth).all(), f"altitude {alt}: part of the frame clipped or empty"
     assert len(used) >= 6  # the descent really crossed the level switches
@@ -239,7 +239,7 @@ def _switch_altitude(levels, intr, k):
 @pytest.mark.gl
 def test_level_switches_leave_no_step_in_image_statistics(rig):
     # At each switch the same pose is rendered with the outgoing and the incoming level set, and compared
-    # with the change one frame of descent causes (0.4 % in altitude: the seed's ~7 km/s at 55 km sampled
+    # with the change one frame of descent causes (0.4 % in altitude: the paper's ~7 km/s at 55 km sampled
     # at 30 frames/s). Tolerances, with the measured values on this stack in brackets:
     #  - mean: |step| <= 0.005 (1.3 DN) [0.0031 at every switch: the textures' own means over the view agree
     #    to 3e-6; the texture filter minifying the incoming level's near-Nyquist gratings brightens slightly];
@@ -287,7 +287,7 @@ def test_sunk_parent_variant_removes_z_fighting(rig):
     # Level 3 (1.48 km) seen from 5.5 km fills the middle of the frame, level 2 around it. Inside level 3
     # (one level-2 cell in from its edge) the frame drawn with {L3, L2 sunk} must equal the frame with L3
     # alone (<= 1 DN: rasteriser rounding), while {L3, L2 full} shows the coarse level poking through
-    # (stack.md's z-fighting) - which proves the comparison can fail.
+    # (docs/stack.md's z-fighting) - which proves the comparison can fail.
     levels = rig[3]
     k = 3
     fr_sunk = _frame(rig, 5500.0, level=k, geoms=("terrain_L3", "terrain_L2_sunk"))

@@ -219,7 +219,7 @@ def test_prescribed_kinematics_are_consistent():
     prof = PrescribedDescent(load_scenario("seed-fast-descent").trajectory)
     assert prof.duration_s == pytest.approx(55_000 / 7000 * math.log(55_000 / 20))  # tau ln(h0 / h_end)
     s0 = prof.state(0.0)
-    assert -s0.v_BN_N[2] == pytest.approx(7000.0)  # the seed's downward speed
+    assert -s0.v_BN_N[2] == pytest.approx(7000.0)  # the paper's downward speed
     # Finite differences (central, dt = 1e-4 s: error ~ dt^2 * third derivative ~ 1e-6 relative).
     dt = 1e-4
     for t in (0.0 + 2 * dt, 5.0, 30.0):
@@ -310,7 +310,7 @@ def test_vehicle_camera_renders_the_terrain():
         frame = cam.render(world.data)
     assert frame.rgb.shape == (512, 512, 3)
     # Depth at the image centre = camera height above the ground below (nadir view), within 0.5 %
-    # (stack.md measured this agreement for the LOD hfields).
+    # (docs/stack.md measured this agreement for the LOD hfields).
     r_c, _ = world.camera_pose()
     h = r_c[2] - world.ground_height(r_c[0], r_c[1])
     assert float(np.median(frame.depth[250:262, 250:262])) == pytest.approx(h, rel=0.005)
