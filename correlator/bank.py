@@ -25,8 +25,9 @@ takes the views as plain arrays and owns everything after them:
 
 3. :meth:`FilterBank.load` — refuses (:class:`~correlator.errors.BankFileError`) a missing file, a
    format version this build does not read, a checksum mismatch of either file, a manifest that misses or
-   mistypes a field, tensors missing/extra/of another shape or dtype than the manifest says, and
-   non-finite values. Every message says what mismatched, expected vs found, and the fix (rebuild the bank
+   mistypes a field, tensors missing/extra/of another shape or dtype than the manifest says, and a
+   filter (ideal or coded) with a non-finite value, all zeros or a value above :data:`MAX_FILTER_ABS`
+   (named by index and landmark). Every message says what mismatched, expected vs found, and the fix (rebuild the bank
    with ``moc-sim bank build <scenario>``).
 
 The checksums guard against corruption and accidental mismatch (a truncated copy, a bank built for another
@@ -63,7 +64,13 @@ FORMAT_VERSION = 1
 MANIFEST_NAME = "manifest.json"
 TENSOR_FILE_NAME = "filters.safetensors"
 TENSOR_NAMES = ("ideal_re", "ideal_im", "coded_re", "coded_im")
-REBUILD_HINT = "rebuild the bank with `moc-sim bank build <scenario>`"
+REBUILD_HINT = (
+    "rebuild the bank with `moc-sim bank build <scenario> --out <bank dir>` (a bank in the moc-sim cache, "
+    "<cache>/bank/, is re-planned by the next run)"
+)
+MAX_FILTER_ABS = 1e12
+"""Largest magnitude of a filter value :meth:`FilterBank.load` accepts: planned banks hold values of order
+1-100; a frame's spectrum (up to H·W) times 1e12, squared by the peak metrics, stays inside float32."""
 
 
 def _finite_tuple(value, name: str, n: int) -> tuple[float, ...]:
@@ -511,7 +518,8 @@ class FilterBank:
         Raises:
             BankFileError: missing file, unreadable JSON, wrong format/version, checksum mismatch of the
                 manifest or the tensor file, a missing/mistyped field, tensors that do not match the
-                manifest (names, shapes, dtypes) or non-finite values.
+                manifest (names, shapes, dtypes), or a filter with non-finite values, all zeros or a
+                value above :data:`MAX_FILTER_ABS`.
         """
         p = Path(path)
         d = p.parent if p.name == MANIFEST_NAME else p
@@ -536,10 +544,13 @@ class FilterBank:
         if ver != FORMAT_VERSION:
             raise BankFileError(
                 f"bank {mpath}: format_version {ver!r} found, this build reads version {FORMAT_VERSION}; "
-                f"{REBUILD_HINT} with this build"
+                f"with this build, {REBUILD_HINT}"
             )
         stored = manifest.get("manifest_sha256")
-        actual = manifest_checksum(manifest)
+        try:
+            actual = manifest_checksum(manifest)
+        except ValueError as exc:  # NaN / Infinity tokens: no canonical JSON
+            raise BankFileError(f"bank {mpath}: not valid JSON ({exc}); {REBUILD_HINT}") from exc
         if stored != actual:
             raise BankFileError(
                 f"bank {mpath}: manifest checksum mismatch (manifest_sha256 expected {stored!r}, found "
@@ -589,11 +600,10 @@ class FilterBank:
                     f"bank {d}: tensor {name!r} has shape {list(a.shape)}, expected "
                     f"[{K} filters, *frame_shape {fs}]; {REBUILD_HINT}"
                 )
-            if not np.isfinite(a).all():
-                raise BankFileError(f"bank {d}: tensor {name!r} holds non-finite values; {REBUILD_HINT}")
         entries = [
             BankEntry.from_dict(r, f"bank {mpath}: filters[{i}]") for i, r in enumerate(manifest["filters"])
         ]
+        _check_filter_values(d, arrays, entries)
         for i, e in enumerate(entries):
             if e.preprocess != manifest.get("preprocess"):
                 raise BankFileError(
@@ -627,20 +637,20 @@ class FilterBank:
         if frame_shape is not None and tuple(int(n) for n in frame_shape) != self.frame_shape:
             raise BankFileError(
                 f"{where}: built for {list(self.frame_shape)} px frames, the device has "
-                f"{list(frame_shape)}; {REBUILD_HINT} for this camera"
+                f"{list(frame_shape)}; for this camera, {REBUILD_HINT}"
             )
         if preprocess is not None and preprocess.to_dict() != self.entries[0].preprocess:
             raise BankFileError(
                 f"{where}: built with preprocess {self.entries[0].preprocess}, the device applies "
-                f"{preprocess.to_dict()}; {REBUILD_HINT} with the device's preprocessing"
+                f"{preprocess.to_dict()}; with the device's preprocessing, {REBUILD_HINT}"
             )
         if slm is not None:
             want = _jsonable(dict(slm), "slm")
             for i, e in enumerate(self.entries):
                 if e.slm != want:
                     raise BankFileError(
-                        f"{where}: filters[{i}] coded for SLM {e.slm}, the device has {want}; {REBUILD_HINT} "
-                        "for this SLM"
+                        f"{where}: filters[{i}] coded for SLM {e.slm}, the device has {want}; for this SLM, "
+                        f"{REBUILD_HINT}"
                     )
 
     # ---- display ---------------------------------------------------------------------------------------
@@ -687,6 +697,30 @@ def contact_panels(H: torch.Tensor, H_coded: torch.Tensor) -> tuple[np.ndarray, 
     c = torch.fft.fftshift(H_coded.real).numpy()
     hc = torch.fft.fftshift(torch.fft.ifft2(H_coded).abs()).numpy()
     return h, c, hc
+
+
+def _check_filter_values(d: Path, arrays: Mapping[str, np.ndarray], entries: Sequence[BankEntry]) -> None:
+    """Refuse a filter (ideal or coded) with a non-finite value, all zeros, or a value of magnitude above
+    :data:`MAX_FILTER_ABS`; the message names the filter (index and landmark) and the tensor."""
+    for prefix in ("ideal", "coded"):
+        re, im = arrays[f"{prefix}_re"], arrays[f"{prefix}_im"]
+        for i, e in enumerate(entries):
+            what = f"bank {d}: filters[{i}] ({e.landmark_id!r}) {prefix} filter"
+            r, j = re[i], im[i]
+            bad = ~(np.isfinite(r) & np.isfinite(j))
+            if bad.any():
+                name = f"{prefix}_re" if not np.isfinite(r).all() else f"{prefix}_im"
+                raise BankFileError(
+                    f"{what}: {int(bad.sum())} non-finite value(s) in tensor {name!r}; {REBUILD_HINT}"
+                )
+            peak = max(float(np.abs(r).max(initial=0.0)), float(np.abs(j).max(initial=0.0)))
+            if peak == 0.0:
+                raise BankFileError(f"{what} is all zeros (it correlates with nothing); {REBUILD_HINT}")
+            if peak > MAX_FILTER_ABS:
+                raise BankFileError(
+                    f"{what}: a value of magnitude {peak:.3g}, above the {MAX_FILTER_ABS:.0e} a filter may "
+                    f"hold (the float32 correlation plane would overflow); {REBUILD_HINT}"
+                )
 
 
 def _read_tensors(tpath: Path) -> dict[str, np.ndarray]:

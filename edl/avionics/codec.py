@@ -87,8 +87,9 @@ class RejectReason(enum.StrEnum):
     OUT_OF_RANGE = "out_of_range"  #: a decoded value is outside its physical/plausible range
     STALE = "stale"  #: older than the receiver's freshness limit when received
     FUTURE = "future"  #: timestamped in the future of the receive time (clock fault)
-    DUPLICATE = "duplicate"  #: sequence number already seen (or older than the reorder window)
+    DUPLICATE = "duplicate"  #: a replay: seq already seen, or exposed no later than a fix already delivered
     OUT_OF_ORDER = "out_of_order"  #: arrived after a later frame of the same stream
+    SEQ_JUMP = "seq_jump"  #: seq outside the receiver's window and never confirmed by a resync
 
 
 class FrameRejected(LinkError):
@@ -399,6 +400,8 @@ class LinkCodec:
             raise FrameRejected(RejectReason.UNKNOWN_ID, f"id {arb:#x} (extended={msg.is_extended_id})")
         if msg.is_error_frame or msg.is_remote_frame:
             raise FrameRejected(RejectReason.MALFORMED, f"{name}: error/remote frame")
+        if not msg.is_fd:
+            raise FrameRejected(RejectReason.MALFORMED, f"{name}: classic CAN frame, the link is CAN FD only")
         data = bytes(msg.data)
         if len(data) != self.lengths[arb]:
             raise FrameRejected(

@@ -72,9 +72,12 @@ def accounting(
     fault wrapper's own counts, and three booleans that must all be True:
 
     - ``moc_balanced``: generated = sent + tx_failed + unencodable + overflow + still pending.
-    - ``link_balanced``: sent = accepted + rejected (by reason) + missing.
-    - ``missing_explained``: missing = dropped (random + burst) + aborted by bus-off + corrupted (caught by the
-      E2E CRC) + still in flight, from the wrapper's counts (only with a fault bus and no babble on the fix id).
+    - ``link_balanced``: sent = accepted + rejected (by reason) + missing + resync_skipped (seqs jumped
+      over by a resynchronisation after more than ``seq_window`` consecutive losses: lost, but not
+      *missing*, since the adapter cannot tell an outage from a MOC restart).
+    - ``missing_explained``: missing + resync_skipped = dropped (random + burst) + aborted by bus-off +
+      corrupted (caught by the E2E CRC) + still in flight, from the wrapper's counts (only with a fault bus
+      and no babble on the fix id).
     """
     rejected = {r.value: gnc.fix_rejected[r] for r in sorted(SEQ_REASONS) if gnc.fix_rejected[r]}
     out = {
@@ -87,6 +90,7 @@ def accounting(
         "accepted": gnc.fixes_accepted,
         "rejected": rejected,
         "missing": gnc.missing,
+        "resync_skipped": gnc.resync_skipped,
         "frame_rejects_not_seq": {
             r.value: n for r, n in sorted(gnc.fix_rejected.items()) if r not in SEQ_REASONS and n
         },
@@ -102,7 +106,9 @@ def accounting(
         )
         and moc.fixes_unaccounted >= 0
     )
-    out["link_balanced"] = moc.fixes_sent == gnc.fixes_accepted + sum(rejected.values()) + gnc.missing
+    out["link_balanced"] = (
+        moc.fixes_sent == gnc.fixes_accepted + sum(rejected.values()) + gnc.missing + gnc.resync_skipped
+    )
     if fault_bus is not None:
         cause = {
             "dropped_random": fault_bus.count("dropped_random", fix_id),
@@ -113,7 +119,9 @@ def accounting(
         }
         out["missing_by_cause"] = cause
         babble_on_fix = fault_bus.count("babble", fix_id)
-        out["missing_explained"] = babble_on_fix == 0 and gnc.missing == sum(cause.values())
+        out["missing_explained"] = babble_on_fix == 0 and gnc.missing + gnc.resync_skipped == sum(
+            cause.values()
+        )
         out["crc_explained"] = gnc.fix_rejected[RejectReason.CRC] == cause["corrupted"] + babble_on_fix
     return out
 
@@ -126,12 +134,16 @@ def format_accounting(acc: dict) -> str:
         f"   [{'OK' if acc['moc_balanced'] else 'MISMATCH'}]",
         f"LINK  sent      {acc['sent']:7d} = accepted {acc['accepted']}"
         + "".join(f" + {k} {v}" for k, v in acc["rejected"].items())
-        + f" + missing {acc['missing']}   [{'OK' if acc['link_balanced'] else 'MISMATCH'}]",
+        + f" + missing {acc['missing']}"
+        + (f" + resync_skipped {acc['resync_skipped']}" if acc.get("resync_skipped") else "")
+        + f"   [{'OK' if acc['link_balanced'] else 'MISMATCH'}]",
     ]
     if "missing_by_cause" in acc:
         c = acc["missing_by_cause"]
         lines.append(
-            f"      missing   {acc['missing']:7d} = "
+            f"      missing   {acc['missing'] + acc.get('resync_skipped', 0):7d}"
+            + (" (incl. resync_skipped)" if acc.get("resync_skipped") else "")
+            + " = "
             + " + ".join(f"{k} {v}" for k, v in c.items())
             + f"   [{'OK' if acc['missing_explained'] else 'MISMATCH'}]"
         )

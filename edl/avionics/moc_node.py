@@ -14,9 +14,31 @@ The processor is pluggable: any callable ``(image (H, W) float32, t_exposure_ns)
 command (a LinkError from it rejects the command); if it has ``on_state_hint(hint)`` the node passes every
 accepted ``GNC_STATE_HINT``. :class:`CorrelatorProcessor` is the plain device on ``correlator.match``.
 
-Bus faults never take the node down: a failed send (bus-off, controller error) drops that frame (a fix
-is worthless late), counts it, and leaves mode, bank, counters and the frame counter untouched; the seq
-counter advances only for frames actually put on the bus, so the receiver's gap count sees wire losses only.
+Bus faults never take the node down: a failed send (bus-off, controller error, ``OSError`` from the
+driver) drops that frame (a fix is worthless late), counts it, and leaves mode, bank, counters and the
+frame counter untouched; the seq counter advances only for frames actually put on the bus, so the
+receiver's gap count sees wire losses only. A ``recv`` that raises is counted (``rx_errors``) and the
+next :meth:`MocNode.step` reads again.
+
+Received frames. Every frame read off the bus is counted in exactly one outcome
+(``MocCounters.rx_frames == MocCounters.rx_accounted``):
+
+- ``rx_ignored``: not a message the MOC consumes (fixes, heartbeats, foreign identifiers);
+- ``cmd_accepted`` / ``hints_accepted``: applied;
+- ``cmd_rejected`` / ``hints_rejected``: failed decoding (CRC, length, classic frame, reserved bits,
+  range) or refused by the processor's ``configure``;
+- ``cmd_repeated``: the seq of the command last applied (GN&C re-sends), not re-applied;
+- ``cmd_old``: a seq behind the last applied one (modulo 256, half range): an older command is never
+  re-applied. A GN&C that restarted its counter is followed after ``resync_frames`` such commands with
+  consecutive seqs (each the previous + 1; the last may equal the last applied seq): the last of them is
+  applied (``cmd_resyncs``). Limitation: commands carry no time stamp or boot epoch, so a replayed run of
+  ``resync_frames`` consecutive old commands cannot be told from a restarted GN&C and is applied;
+- ``hints_old``: ``t_state_ns`` older than the hint in use; ``hints_future``: ``t_state_ns`` more than
+  ``hint_max_future_ns`` after the node clock (a clock fault must not make the hint fresh forever);
+- ``rx_internal_errors``: an unexpected exception while handling the frame (must stay 0).
+
+The heartbeat's ``cmd_rejected`` (saturating at 255) is ``cmd_rejected`` only, as the DBC defines it
+(commands that failed decoding or the processor's checks); ``cmd_repeated`` and ``cmd_old`` are not in it.
 """
 
 from __future__ import annotations
@@ -90,6 +112,8 @@ class MocConfig:
         hint_max_age_ns: a state hint older than this sets Health.HINT_STALE.
         max_pending_fixes: fixes waiting to be sent beyond this are dropped (counted ``fixes_overflow``).
         initial_mode, initial_psr_threshold: state at power-up.
+        hint_max_future_ns: a state hint stamped more than this after the node clock is refused.
+        resync_frames: consecutive consistent older-seq commands that resynchronise the command counter.
     """
 
     filter_cycle_ns: int = 1_000_000
@@ -98,12 +122,16 @@ class MocConfig:
     max_pending_fixes: int = 4096
     initial_mode: Mode = Mode.ACQUIRE
     initial_psr_threshold: float = 6.0
+    hint_max_future_ns: int = 50_000_000
+    resync_frames: int = 3
 
     def __post_init__(self):
         _check_int("MocConfig.filter_cycle_ns", self.filter_cycle_ns, 1)
         _check_int("MocConfig.heartbeat_period_ns", self.heartbeat_period_ns, 1)
         _check_int("MocConfig.hint_max_age_ns", self.hint_max_age_ns, 1)
         _check_int("MocConfig.max_pending_fixes", self.max_pending_fixes, 1)
+        _check_int("MocConfig.hint_max_future_ns", self.hint_max_future_ns, 0)
+        _check_int("MocConfig.resync_frames", self.resync_frames, 1, 64)
         object.__setattr__(self, "initial_mode", Mode(self.initial_mode))
         if not 0.0 <= self.initial_psr_threshold <= 655.35:
             raise LinkError(
@@ -130,12 +158,34 @@ class MocCounters:
     tx_failures: int = 0
     bus_off_count: int = 0
     rx_frames: int = 0
-    rx_errors: int = 0  # recv raised
+    rx_errors: int = 0  # recv raised (bus-off, controller error, OSError)
     cmd_accepted: int = 0
     cmd_rejected: int = 0
     hints_accepted: int = 0
     hints_rejected: int = 0
     rx_ignored: int = 0  # frames of other messages
+    cmd_repeated: int = 0  # the last applied command again (not re-applied)
+    cmd_old: int = 0  # older than the last applied command (never re-applied)
+    cmd_resyncs: int = 0  # command counter resynchronised (a restarted GN&C)
+    hints_old: int = 0  # t_state_ns older than the hint in use
+    hints_future: int = 0  # t_state_ns beyond the node clock + hint_max_future_ns
+    rx_internal_errors: int = 0  # must stay 0
+
+    @property
+    def rx_accounted(self) -> int:
+        """Received frames with an outcome; equals ``rx_frames`` (tested)."""
+        return (
+            self.rx_ignored
+            + self.cmd_accepted
+            + self.cmd_rejected
+            + self.cmd_repeated
+            + self.cmd_old
+            + self.hints_accepted
+            + self.hints_rejected
+            + self.hints_old
+            + self.hints_future
+            + self.rx_internal_errors
+        )
 
     @property
     def fixes_unaccounted(self) -> int:
@@ -192,6 +242,7 @@ class MocNode:
         self._fix_seq = 0
         self._status_seq = 0
         self._cmd_seq: int | None = None
+        self._cmd_chain: tuple[int, int] | None = None  # (last older seq, consecutive count)
         self._next_heartbeat = 0
         self._health = 0
         self._tx_ok_since_failure = True
@@ -218,8 +269,24 @@ class MocNode:
 
     # ------------------------------------------------------------------------------ rx
     def _on_command(self, cmd: CommandFrame) -> None:
-        if self._cmd_seq is not None and cmd.seq == self._cmd_seq:
-            return  # repeated command (GN&C re-sends on change until acknowledged by the heartbeat)
+        c = self.counters
+        if self._cmd_seq is not None:
+            d = (cmd.seq - self._cmd_seq) & 0xFF
+            chain = self._cmd_chain
+            continues = chain is not None and (cmd.seq - chain[0]) & 0xFF == 1
+            if d == 0 and not continues:
+                c.cmd_repeated += 1  # GN&C re-sends on change until acknowledged by the heartbeat
+                return
+            if d >= 0x80 or d == 0:
+                # behind (or the last seq again, right after older ones): a restarted GN&C counts
+                # 1, 2, 3, ... again; its commands are followed once resync_frames consecutive seqs came
+                n = chain[1] + 1 if continues else 1
+                self._cmd_chain = (cmd.seq, n)
+                if n < self.config.resync_frames:
+                    c.cmd_old += 1
+                    return
+                c.cmd_resyncs += 1
+        self._cmd_chain = None
         configure = getattr(self.processor, "configure", None)
         if configure is not None:
             configure(cmd.bank, cmd.filter_first, cmd.filter_count, cmd.psr_threshold)
@@ -231,13 +298,32 @@ class MocNode:
         self.psr_threshold = cmd.psr_threshold
         self.counters.cmd_accepted += 1
 
-    def _receive(self) -> None:
+    def _on_hint(self, hint: StateHintFrame, now: int) -> None:
+        c = self.counters
+        if hint.t_state_ns > now + self.config.hint_max_future_ns:
+            c.hints_future += 1
+            return
+        if self.hint is not None and hint.t_state_ns < self.hint.t_state_ns:
+            c.hints_old += 1
+            return
+        hook = getattr(self.processor, "on_state_hint", None)
+        if hook is not None:
+            hook(hint)
+        self.hint = hint
+        c.hints_accepted += 1
+
+    def _receive(self, now: int) -> None:
         c = self.counters
         while True:
             try:
                 msg = self.bus.recv(timeout=0)
-            except can.CanError:
+            except (can.CanError, OSError) as exc:
                 c.rx_errors += 1
+                LOG.debug("MOC rx error (%s); retrying on the next step", exc)
+                return
+            except Exception:  # a driver bug must not take the box down either
+                c.rx_errors += 1
+                LOG.exception("MOC rx failed")
                 return
             if msg is None:
                 return
@@ -251,17 +337,16 @@ class MocNode:
                 if is_cmd:
                     self._on_command(frame)
                 else:
-                    hook = getattr(self.processor, "on_state_hint", None)
-                    if hook is not None:
-                        hook(frame)
-                    self.hint = frame
-                    c.hints_accepted += 1
+                    self._on_hint(frame, now)
             except (FrameRejected, LinkError) as exc:
                 LOG.debug("MOC rejected %s: %s", "command" if is_cmd else "state hint", exc)
                 if is_cmd:
                     c.cmd_rejected += 1
                 else:
                     c.hints_rejected += 1
+            except Exception:
+                c.rx_internal_errors += 1
+                LOG.exception("MOC failed on %s", msg)
 
     # ------------------------------------------------------------------------------ processing
     def _process(self, now: int) -> None:
@@ -324,7 +409,7 @@ class MocNode:
     def _send(self, msg: can.Message) -> bool:
         try:
             self.bus.send(msg, timeout=0)
-        except can.CanError as exc:
+        except (can.CanError, OSError) as exc:
             self.counters.tx_failures += 1
             if self._tx_ok_since_failure:
                 self.counters.bus_off_count += 1
@@ -388,7 +473,7 @@ class MocNode:
     def step(self) -> None:
         """One scheduler pass at the clock's current time: receive, process, send due fixes, heartbeat."""
         now = self.clock()
-        self._receive()
+        self._receive(now)
         self._process(now)
         self._send_fixes(now)
         if now >= self._next_heartbeat:

@@ -8,15 +8,18 @@ renders the training views with pyrender and writes the bank directory (``edl.gr
 progress bar over the filters on stderr; the optional altitude limits plan a segment only. ``show`` loads
 a bank (every check of :meth:`correlator.bank.FilterBank.load`: version, checksums, shapes) and writes a
 contact sheet of the filters. A bank that fails its checks is refused with exit code 2 and the loader's
-message on stderr.
+message on stderr (``moc-sim bank show: error: refused: ...``); every other expected failure (scenario,
+altitudes, an output folder that cannot be written, checked before the work) exits 2 with one line too
+(``edl.cli``).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
+
+from edl.cli.options import NONNEGATIVE, OptionError, integer, writable_dir, writable_file
 
 
 def register(subparsers) -> None:
@@ -25,13 +28,19 @@ def register(subparsers) -> None:
     b = sub.add_parser("build", help="plan, render and synthesize the bank of a scenario")
     b.add_argument("scenario", help="embedded scenario name or .toml path")
     b.add_argument("--out", default=None, help="bank directory (default: out/bank-<scenario>)")
-    b.add_argument("--min-altitude", type=float, default=None, help="plan only down to this altitude, m")
-    b.add_argument("--max-altitude", type=float, default=None, help="plan only up from this altitude, m")
+    b.add_argument(
+        "--min-altitude", type=NONNEGATIVE, default=None, help="plan only down to this altitude, m (>= 0)"
+    )
+    b.add_argument(
+        "--max-altitude", type=NONNEGATIVE, default=None, help="plan only up from this altitude, m (>= 0)"
+    )
     b.set_defaults(func=_build)
     s = sub.add_parser("show", help="check a bank file and write a contact sheet of its filters")
     s.add_argument("bank", help="bank directory or its manifest.json")
     s.add_argument("--out", default=None, help="contact sheet PNG (default: <bank>/contact_sheet.png)")
-    s.add_argument("--max-filters", type=int, default=24, help="filters drawn (default 24)")
+    s.add_argument(
+        "--max-filters", type=integer(1, 10_000), default=24, help="filters drawn, 1..10000 (default 24)"
+    )
     s.set_defaults(func=_show)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -43,30 +52,29 @@ def _gl_env() -> None:
 
 def _build(args) -> int:
     from edl.config.scenario import load_scenario
-    from edl.errors import MocSimError
     from edl.ground.plan import build_bank, plan_bank, terrain_levels
     from edl.harness.progress import StepBar
 
     _gl_env()
-    try:
-        sc = load_scenario(args.scenario)
-        levels = terrain_levels(sc)
-        rng = None
-        if args.min_altitude is not None or args.max_altitude is not None:
-            rng = (args.min_altitude or 0.0, args.max_altitude or float("inf"))
-        plan = plan_bank(sc, levels, altitude_range_m=rng)
-        for line in plan.summary():
-            print(line)
-        print(f"{plan.n_filters} filters planned")
-        bar = StepBar(f"bank {sc.name}", plan.n_filters)
-        try:
-            bank, plan, stats = build_bank(sc, levels, plan=plan, log=bar.write, bar=bar)
-        finally:
-            bar.close()
-    except MocSimError as exc:
-        print(f"moc-sim bank build: {exc}", file=sys.stderr)
-        return 2
+    lo, hi = args.min_altitude, args.max_altitude
+    if lo is not None and hi is not None and lo >= hi:
+        raise OptionError(f"--min-altitude {lo:g} must be below --max-altitude {hi:g}")
+    sc = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("out") / f"bank-{sc.name}"
+    writable_dir(out, "--out")  # before the renders, not after them
+    levels = terrain_levels(sc)
+    rng = None
+    if lo is not None or hi is not None:
+        rng = (lo or 0.0, float("inf") if hi is None else hi)
+    plan = plan_bank(sc, levels, altitude_range_m=rng)
+    for line in plan.summary():
+        print(line)
+    print(f"{plan.n_filters} filters planned")
+    bar = StepBar(f"bank {sc.name}", plan.n_filters)
+    try:
+        bank, plan, stats = build_bank(sc, levels, plan=plan, log=bar.write, bar=bar)
+    finally:
+        bar.close()
     bank.save(out)
     print(
         f"wrote {out}: {len(bank)} filters, {stats['renders']} pyrender renders + {stats['train_views']} "
@@ -82,11 +90,11 @@ def _show(args) -> int:
     try:
         bank = FilterBank.load(args.bank)
     except BankFileError as exc:
-        print(f"moc-sim bank show: refused: {exc}", file=sys.stderr)
-        return 2
+        raise BankFileError(f"refused: {exc}") from exc
     src = Path(args.bank)
     d = src.parent if src.name == "manifest.json" else src
     out = Path(args.out) if args.out else d / "contact_sheet.png"
+    writable_file(out, "--out")
     bank.contact_sheet(out, max_filters=args.max_filters)
     print(f"{bank!r}")
     for i, e in enumerate(bank.entries[: args.max_filters]):

@@ -1,14 +1,28 @@
-"""``moc-sim bench correlator [--json] [--device cpu|cuda] [--ks ...]``: speed benchmarks."""
+"""``moc-sim bench correlator [--json] [--device cpu|cuda] [--ks ...]``: speed benchmarks.
+
+Options checked at parse time: ``--ks`` integers 1..65536, ``--size`` 16..8192 px, ``--chunk`` >= 1,
+``--min-time`` finite in (0, 3600] s, ``--device`` cpu, cuda or cuda:N (cuda refused with exit 2 where
+torch sees no GPU). Errors exit 2 with one line (``edl.cli``).
+"""
 
 from __future__ import annotations
 
 import json
 import sys
 
+from edl.cli.options import OptionError, device, integer, number
+
 
 def _correlator(args) -> int:
     from correlator import bench
 
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise OptionError(
+                f"--device {args.device}: torch sees no CUDA device on this machine; use --device cpu"
+            )
     result = bench.run(
         tuple(args.ks),
         size=args.size,
@@ -28,11 +42,22 @@ def register(sub) -> None:
         "correlator", help="filter correlations per second at 512² (ideal, optics, scipy loop)"
     )
     c.add_argument("--json", action="store_true", help="print the result as JSON")
-    c.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
-    c.add_argument("--ks", type=int, nargs="+", default=[1, 8, 64, 1024], help="bank sizes K")
-    c.add_argument("--size", type=int, default=512, help="frame size in px (default 512)")
-    c.add_argument("--chunk", type=int, default=None, help="filters per chunk (default 8 CPU, 64 CUDA)")
-    c.add_argument("--min-time", type=float, default=1.5, help="seconds per measurement (default 1.5)")
+    c.add_argument("--device", type=device, default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    c.add_argument(
+        "--ks", type=integer(1, 65536), nargs="+", default=[1, 8, 64, 1024], help="bank sizes K, 1..65536"
+    )
+    c.add_argument(
+        "--size", type=integer(16, 8192), default=512, help="frame size in px, 16..8192 (default 512)"
+    )
+    c.add_argument(
+        "--chunk", type=integer(1), default=None, help="filters per chunk (default 8 CPU, 64 CUDA)"
+    )
+    c.add_argument(
+        "--min-time",
+        type=number(0.0, 3600.0, lo_open=True),
+        default=1.5,
+        help="seconds per measurement (default 1.5)",
+    )
     c.add_argument("--no-optics", action="store_true", help="skip the full optical model column")
     c.set_defaults(func=_correlator)
 

@@ -1,37 +1,38 @@
-"""``moc-sim campaign``: a Monte Carlo campaign over dispersions (``edl.mission.run_campaign``)."""
+"""``moc-sim campaign``: a Monte Carlo campaign over dispersions (``edl.mission.run_campaign``).
+
+Options are checked before any run: ``--runs`` >= 1, ``--workers`` 1..4096, ``--scale`` finite in
+[0, 100], ``--max-sim-s`` finite in (0, 1e6], ``--seed`` in [0, 2**63), ``--out`` writable (created).
+Errors exit 2 with one line (``edl.cli``); exit 1 when some runs failed.
+"""
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from edl.errors import MocSimError
+from edl.cli.options import SIM_SECONDS, integer, number, seed, writable_dir
 from edl.harness.campaign import ENGINES, NAV_SENSORS, Dispersions, format_summary, write_outputs
 
 
 def _cli(args: argparse.Namespace) -> int:
-    try:
-        disp = Dispersions.from_toml(args.dispersions) if args.dispersions else Dispersions()
-        if args.scale != 1.0:
-            disp = disp.scaled(args.scale)
-        from edl.mission import run_campaign
+    disp = Dispersions.from_toml(args.dispersions) if args.dispersions else Dispersions()
+    if args.scale != 1.0:
+        disp = disp.scaled(args.scale)
+    writable_dir(args.out, "--out")  # before the runs, not after them
+    from edl.mission import run_campaign
 
-        result = run_campaign(
-            args.scenario,
-            args.runs,
-            engine=args.engine,
-            workers=args.workers,
-            seed=args.seed,
-            dispersions=disp,
-            nav_sensors=args.sensors,
-            max_sim_s=args.max_sim_s,
-            telemetry_dir=(Path(args.out) / "telemetry") if args.telemetry else None,
-            progress=not args.quiet,
-        )
-    except MocSimError as exc:  # configuration errors: the message names the field and the fix
-        print(f"moc-sim campaign: error: {exc}", file=sys.stderr)
-        return 2
+    result = run_campaign(
+        args.scenario,
+        args.runs,
+        engine=args.engine,
+        workers=args.workers,
+        seed=args.seed,
+        dispersions=disp,
+        nav_sensors=args.sensors,
+        max_sim_s=args.max_sim_s,
+        telemetry_dir=(Path(args.out) / "telemetry") if args.telemetry else None,
+        progress=not args.quiet,
+    )
     paths = write_outputs(result, args.out)
     print(format_summary(result))
     print(f"written: {', '.join(str(p) for p in paths.values())}")
@@ -46,22 +47,30 @@ def register(subparsers) -> None:
         "link faults) on a local process pool or Ray; writes campaign.json, runs.csv and landing_scatter.png.",
     )
     p.add_argument("scenario", help="embedded scenario name (mars-edl, ...) or a .toml path")
-    p.add_argument("--runs", type=int, required=True, help="number of runs N")
+    p.add_argument("--runs", type=integer(1), required=True, help="number of runs N (>= 1)")
     p.add_argument(
         "--engine", choices=ENGINES, default="local", help="local process pool (default), ray, serial"
     )
-    p.add_argument("--workers", type=int, default=None, help="processes / Ray CPUs (default: all cores)")
-    p.add_argument("--seed", type=int, default=None, help="campaign seed (default: the scenario's seed)")
+    p.add_argument(
+        "--workers", type=integer(1, 4096), default=None, help="processes / Ray CPUs (default: all cores)"
+    )
+    p.add_argument("--seed", type=seed, default=None, help="campaign seed (default: the scenario's seed)")
     p.add_argument("--sensors", choices=NAV_SENSORS, default="imu+alt+moc", help="navigation sensors")
     p.add_argument("--out", default="campaign-out", help="output folder (default ./campaign-out)")
     p.add_argument(
         "--dispersions", default=None, help="TOML file with a [dispersions] table (see docs/campaign.md)"
     )
     p.add_argument(
-        "--scale", type=float, default=1.0, help="multiply every sigma by this factor (0: nominal runs)"
+        "--scale",
+        type=number(0.0, 100.0),
+        default=1.0,
+        help="multiply every sigma by this factor, 0..100 (0: nominal runs)",
     )
     p.add_argument(
-        "--max-sim-s", type=float, default=None, help="stop each run after this many simulated seconds"
+        "--max-sim-s",
+        type=SIM_SECONDS,
+        default=None,
+        help="stop each run after this many simulated seconds (finite, > 0, <= 1e6)",
     )
     p.add_argument(
         "--telemetry", action="store_true", help="also write each run's HDF5 telemetry to OUT/telemetry"

@@ -14,6 +14,8 @@ import json
 import time
 from pathlib import Path
 
+from edl.cli.options import integer, seed, writable_dir
+
 
 def run_correlator_demo(out_dir: Path, *, size: int = 512, seed: int = 0) -> dict:
     import matplotlib
@@ -127,7 +129,8 @@ def run_correlator_demo(out_dir: Path, *, size: int = 512, seed: int = 0) -> dic
 
 
 def _demo(args) -> int:
-    s = run_correlator_demo(Path(args.out), size=args.size, seed=args.seed)
+    out = writable_dir(args.out, "--out")
+    s = run_correlator_demo(out, size=args.size, seed=args.seed)
     print(f"truth (dx, dy) = ({s['truth_px'][0]:+.2f}, {s['truth_px'][1]:+.2f}) px")
     print(
         f"tuned trade-off: alpha={s['tradeoff']['alpha']:g} beta={s['tradeoff']['beta']:g} gamma={s['tradeoff']['gamma']:g}"
@@ -149,6 +152,8 @@ def register(sub) -> None:
         "correlator", help="OT-MACH + 8-bit SLM + optical correlation on a synthetic Mars scene"
     )
     c.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    c.add_argument("--size", type=int, default=512, help="frame size, px (default 512)")
-    c.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    c.add_argument(
+        "--size", type=integer(128, 4096), default=512, help="frame size, px, 128..4096 (default 512)"
+    )
+    c.add_argument("--seed", type=seed, default=0, help="random seed, in [0, 2**63) (default 0)")
     c.set_defaults(func=_demo)

@@ -1,11 +1,21 @@
-"""``moc-sim link demo``: the MOC and GN&C nodes on a faulty bus, with the fix accounting printed."""
+"""``moc-sim link demo``: the MOC and GN&C nodes on a faulty bus, with the fix accounting printed.
+
+Options checked at parse time (probabilities in [0, 1], times finite and >= 0, sizes and counts in range,
+``--log`` an .asc or .blf file whose folder can be written); link errors (a CAN interface that cannot be
+opened, a bad fault mix) exit 2 with one line (``edl.cli``). Exit 1 when the accounting does not balance.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
+
+from edl.cli.options import PROBABILITY, OptionError, integer, number, seed, writable_file
+
+_MS = number(0.0, 60_000.0)  # a duration or an instant in ms, finite, up to a minute
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -14,6 +24,10 @@ def _demo(args: argparse.Namespace) -> int:
     from edl.avionics.faults import FaultConfig
     from edl.avionics.moc_node import CorrelatorProcessor
 
+    if args.log:
+        if Path(args.log).suffix.lower() not in (".asc", ".blf"):
+            raise OptionError(f"--log {args.log!r}: expected an .asc or .blf file name")
+        writable_file(args.log, "--log")
     base = combined_faults() if not args.no_faults else FaultConfig()
     overrides = {
         k: v
@@ -85,22 +99,37 @@ def register(subparsers) -> None:
     sub = p.add_subparsers(dest="link_command", metavar="SUBCOMMAND", required=True)
     d = sub.add_parser("demo", help="run MOC and GN&C nodes with faults on and print the fix accounting")
     d.add_argument(
-        "--seconds", type=float, default=2.0, help="simulated time with video frames (default 2 s)"
+        "--seconds",
+        type=number(0.0, 3600.0, lo_open=True),
+        default=2.0,
+        help="simulated time with video frames, (0, 3600] (default 2 s)",
     )
-    d.add_argument("--seed", type=int, default=1)
-    d.add_argument("--size", type=int, default=128, help="image size in px (default 128)")
-    d.add_argument("--landmarks", type=int, default=20, help="filters = fixes per frame (default 20)")
-    d.add_argument("--frame-period-ms", type=float, default=20.0, help="video frame period (default 20 ms)")
+    d.add_argument("--seed", type=seed, default=1, help="random seed, in [0, 2**63) (default 1)")
+    d.add_argument(
+        "--size", type=integer(32, 2048), default=128, help="image size in px, 32..2048 (default 128)"
+    )
+    d.add_argument(
+        "--landmarks",
+        type=integer(1, 1000),
+        default=20,
+        help="filters = fixes per frame, 1..1000 (default 20)",
+    )
+    d.add_argument(
+        "--frame-period-ms",
+        type=number(0.0, 10_000.0, lo_open=True),
+        default=20.0,
+        help="video frame period, (0, 10000] ms (default 20 ms)",
+    )
     d.add_argument(
         "--no-faults", action="store_true", help="start from a clean link instead of the combined mix"
     )
-    d.add_argument("--drop", type=float, help="independent drop probability (default 0.10)")
-    d.add_argument("--corrupt", type=float, help="payload corruption probability (default 0.01)")
-    d.add_argument("--latency-ms", type=float)
-    d.add_argument("--jitter-ms", type=float)
-    d.add_argument("--reorder", type=float, help="reorder probability")
-    d.add_argument("--bus-off-ms", type=float, help="bus-off duration (default 200 ms; 0 = none)")
-    d.add_argument("--bus-off-at-ms", type=float, default=600.0)
+    d.add_argument("--drop", type=PROBABILITY, help="independent drop probability, 0..1 (default 0.10)")
+    d.add_argument("--corrupt", type=PROBABILITY, help="payload corruption probability, 0..1 (default 0.01)")
+    d.add_argument("--latency-ms", type=_MS, help="added latency, ms (>= 0)")
+    d.add_argument("--jitter-ms", type=_MS, help="latency jitter, ms (>= 0)")
+    d.add_argument("--reorder", type=PROBABILITY, help="reorder probability, 0..1")
+    d.add_argument("--bus-off-ms", type=_MS, help="bus-off duration (default 200 ms; 0 = none)")
+    d.add_argument("--bus-off-at-ms", type=_MS, default=600.0, help="bus-off start, ms (default 600)")
     d.add_argument("--interface", default="virtual", help="python-can interface (virtual, socketcan, ...)")
     d.add_argument("--channel", default="moc-link", help="channel (e.g. vcan0 for socketcan)")
     d.add_argument("--log", help="record the GN&C side to this .asc or .blf file")

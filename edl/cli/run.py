@@ -4,6 +4,9 @@
 [--max-sim-s S] [--no-progress]``. ``scenario`` is an embedded name (default ``mars-edl``) or a ``.toml``
 path. ``--compare`` flies the same scenario and seed with the three sensor sets and writes
 ``compare.md`` and ``landing_error.png`` (each run's report in ``DIR/<sensors>/``).
+
+Options are checked before anything flies: ``--max-sim-s`` finite in (0, 1e6], ``--seed`` in [0, 2**63),
+``--out`` a folder that can be written (created). Errors exit 2 with one line (``edl.cli``).
 """
 
 from __future__ import annotations
@@ -11,7 +14,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from edl.config.scenario import DEFAULT_SCENARIO
+from edl.cli.options import SIM_SECONDS, seed, writable_dir
+
+# = edl.config.scenario.DEFAULT_SCENARIO (tests/edl/cli/test_cli_errors.py checks), not imported here: that
+# module loads the whole stack (torch, CasADi), and `moc-sim run --help` or a bad option should answer at once.
+DEFAULT_SCENARIO = "mars-edl"
 
 
 def register(subparsers) -> None:
@@ -23,46 +30,47 @@ def register(subparsers) -> None:
         help=f"embedded scenario name or .toml path (default {DEFAULT_SCENARIO}: the full descent from 11.5 km, "
         "MOC in the loop; its bank is planned on the first run, ~6 min, then cached)",
     )
-    p.add_argument("--seed", type=int, default=None, help="replace the scenario's seed")
+    p.add_argument("--seed", type=seed, default=None, help="replace the scenario's seed, in [0, 2**63)")
     p.add_argument("--out", type=Path, default=None, help="report folder (default runs/<scenario>-<seed>)")
     p.add_argument("--sensors", choices=("imu", "imu+alt", "imu+alt+moc"), default="imu+alt+moc")
     p.add_argument("--compare", action="store_true", help="fly the three sensor sets and compare them")
-    p.add_argument("--max-sim-s", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument(
+        "--max-sim-s",
+        type=SIM_SECONDS,
+        default=None,
+        help="stop after this many simulated seconds (finite, > 0, <= 1e6)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
     from edl.config.scenario import load_scenario
-    from edl.errors import MocSimError
     from edl.harness.loop import NAV_SENSORS
     from edl.harness.report import write_comparison
     from edl.mission import run_scenario
 
-    try:
-        sc = load_scenario(args.scenario)
-        seed = sc.seed if args.seed is None else args.seed
-        out = args.out if args.out is not None else Path("runs") / f"{sc.name}-{seed}"
-        sets = NAV_SENSORS if args.compare else (args.sensors,)
-        summaries = []
-        for sensors in sets:
-            where = out / sensors if args.compare else out
-            s = run_scenario(
-                sc,
-                seed=seed,
-                nav_sensors=sensors,
-                report_dir=where,
-                max_sim_s=args.max_sim_s,
-                progress=not args.no_progress,
-            )
-            summaries.append(s)
-            print(s.format())
-            print(f"  report: {where}")
-        if args.compare:
-            files = write_comparison(summaries, out)
-            print((out / "compare.md").read_text())
-            print(f"comparison: {files['table']}, {files['plot']}")
-    except MocSimError as exc:
-        print(f"moc-sim run: {exc}")
-        return 2
+    sc = load_scenario(args.scenario)
+    seed_ = sc.seed if args.seed is None else args.seed
+    out = args.out if args.out is not None else Path("runs") / f"{sc.name}-{seed_}"
+    writable_dir(out, "--out")  # now, not after the flight
+    sets = NAV_SENSORS if args.compare else (args.sensors,)
+    summaries = []
+    for sensors in sets:
+        where = out / sensors if args.compare else out
+        s = run_scenario(
+            sc,
+            seed=seed_,
+            nav_sensors=sensors,
+            report_dir=where,
+            max_sim_s=args.max_sim_s,
+            progress=not args.no_progress,
+        )
+        summaries.append(s)
+        print(s.format())
+        print(f"  report: {where}")
+    if args.compare:
+        files = write_comparison(summaries, out)
+        print((out / "compare.md").read_text())
+        print(f"comparison: {files['table']}, {files['plot']}")
     return 0

@@ -1,21 +1,37 @@
 """``moc-sim terrain build|preview``: build (or load from the cache) the pyramid, export or picture it.
 
-Parameters come from a scenario / parameter TOML file (its ``[terrain]`` table, or the top level of a
-terrain-only file) and ``--set KEY=VALUE`` overrides (VALUE parsed as a TOML value).
+Parameters come from a scenario (``--scenario``: an embedded name or a ``.toml`` path, loaded by
+:func:`edl.config.scenario.load_scenario`, so ``extends`` is resolved and the whole file validated; its
+``[terrain]`` table is used) or from a parameter file (``--params``: a TOML file with a ``[terrain]`` table
+or a terrain-only file whose top level is that table; a file that is a scenario, one with ``extends`` or a
+``[scenario]`` table, is loaded as ``--scenario``), and ``--set KEY=VALUE`` overrides (VALUE parsed as a
+TOML value). Relative ``dem_path``/``mask_path`` resolve against the file's folder.
 
+    moc-sim terrain build --scenario mars-edl [--set grid_size=256] [--export DIR]
     moc-sim terrain build --params scenarios/x.toml [--set grid_size=256] [--export DIR]
-    moc-sim terrain preview --params scenarios/x.toml --out pyramid.png
+    moc-sim terrain preview --scenario scenarios/x.toml --out pyramid.png
+
+Errors (bad parameters, unreadable files, an output that cannot be written) exit 2 with one line
+(``edl.cli``).
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import tomllib
 from pathlib import Path
 
+from edl.cli.options import writable_dir, writable_file
 from edl.errors import TerrainError
+
+
+def _scenario_table(name_or_path: str) -> tuple[dict, Path | None]:
+    """A scenario's ``[terrain]`` table (``extends`` resolved) and the folder its relative paths resolve in."""
+    from edl.config.scenario import load_scenario
+
+    sc = load_scenario(name_or_path)
+    return dict(sc.terrain), (Path(sc.source).parent if sc.source else None)
 
 
 def _load_params(args):
@@ -23,17 +39,31 @@ def _load_params(args):
 
     table: dict = {}
     base_dir = None
-    if args.params:
+    if args.scenario and args.params:
+        raise TerrainError("give --scenario or --params, not both")
+    if args.scenario:
+        table, base_dir = _scenario_table(args.scenario)
+    elif args.params:
         path = Path(args.params)
         try:
-            doc = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
+            doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise TerrainError(f"--params {str(path)!r}: no such file") from None
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise TerrainError(f"--params {str(path)!r}: cannot read TOML ({exc})") from exc
-        table = dict(doc.get("terrain", doc))
-        base_dir = path.parent
+        if "extends" in doc or "scenario" in doc:  # a scenario file: its extends chain counts
+            table, base_dir = _scenario_table(str(path))
+        else:
+            terrain = doc.get("terrain", doc)
+            if not isinstance(terrain, dict):
+                raise TerrainError(
+                    f"--params {str(path)!r}: terrain = {terrain!r}: expected a [terrain] table"
+                )
+            table = dict(terrain)
+            base_dir = path.parent
     for item in args.set or []:
         key, sep, value = item.partition("=")
-        if not sep:
+        if not sep or not key.strip():
             raise TerrainError(f"--set {item!r}: expected KEY=VALUE (e.g. --set grid_size=256)")
         try:
             table[key.strip()] = tomllib.loads(f"v = {value}")["v"]
@@ -62,14 +92,12 @@ def _summary(pyr) -> str:
 def _cmd_build(args) -> int:
     from edl.terrain.pyramid import build_pyramid
 
-    try:
-        params = _load_params(args)
-        t0 = time.perf_counter()
-        pyr = build_pyramid(params, cache_dir=args.cache_dir, use_cache=not args.no_cache)
-        dt = time.perf_counter() - t0
-    except TerrainError as exc:
-        print(f"moc-sim terrain build: {exc}", file=sys.stderr)
-        return 2
+    params = _load_params(args)
+    if args.export:
+        writable_dir(args.export, "--export")  # before the build, not after it
+    t0 = time.perf_counter()
+    pyr = build_pyramid(params, cache_dir=args.cache_dir, use_cache=not args.no_cache)
+    dt = time.perf_counter() - t0
     print(_summary(pyr))
     print(f" time: {dt:.2f} s")
     if args.export:
@@ -152,19 +180,21 @@ def preview_figure(pyr, path: str | Path) -> Path:
 def _cmd_preview(args) -> int:
     from edl.terrain.pyramid import build_pyramid
 
-    try:
-        params = _load_params(args)
-        pyr = build_pyramid(params, cache_dir=args.cache_dir, use_cache=not args.no_cache)
-    except TerrainError as exc:
-        print(f"moc-sim terrain preview: {exc}", file=sys.stderr)
-        return 2
+    params = _load_params(args)
+    writable_file(args.out, "--out")  # before the build, not after it
+    pyr = build_pyramid(params, cache_dir=args.cache_dir, use_cache=not args.no_cache)
     out = preview_figure(pyr, args.out)
     print(f"wrote {out}")
     return 0
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", "--scenario", dest="params", help="TOML file with a [terrain] table")
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="embedded scenario name or .toml path (extends resolved): its [terrain]",
+    )
+    p.add_argument("--params", default=None, help="TOML file with a [terrain] table (or a terrain-only file)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one [terrain] key")
     p.add_argument(
         "--cache-dir", default=None, help="cache root (default $MOC_SIM_CACHE or ~/.cache/moc-sim)"

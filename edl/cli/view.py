@@ -1,12 +1,15 @@
-"""``moc-sim view``: the MuJoCo interactive viewer on a running scenario (``edl.harness.viewer``)."""
+"""``moc-sim view``: the MuJoCo interactive viewer on a running scenario (``edl.harness.viewer``).
+
+Options checked at parse time: ``--duration`` finite in (0, 1e6] s, ``--realtime`` finite in [0, 1000],
+``--frames`` and ``--max-ticks`` integers >= 1. Errors exit 2 with one line (``edl.cli``).
+"""
 
 from __future__ import annotations
 
 import argparse
-import sys
 
+from edl.cli.options import SIM_SECONDS, integer, number
 from edl.config.scenario import DEFAULT_SCENARIO, load_scenario
-from edl.errors import MocSimError
 from edl.harness import viewer as _viewer
 from edl.harness.viewer import ViewerSession, run_viewer
 
@@ -14,14 +17,10 @@ _VIEWER_DOC = _viewer.__doc__
 
 
 def _main(args: argparse.Namespace) -> int:
-    try:
-        scenario = load_scenario(args.scenario)
-        if args.duration is not None:
-            scenario = scenario.with_overrides(sim={"duration_s": args.duration})
-        session = ViewerSession(scenario, args.terrain, camera=not args.no_camera)
-    except MocSimError as exc:
-        print(f"moc-sim view: {exc}", file=sys.stderr)
-        return 2
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.with_overrides(sim={"duration_s": args.duration})
+    session = ViewerSession(scenario, args.terrain, camera=not args.no_camera)
     try:
         if args.frames is not None:
             for _ in range(args.frames):
@@ -49,8 +48,19 @@ def register(subparsers) -> None:
     p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help="scenario name or .toml path")
     p.add_argument("--terrain", choices=("calibration", "flat"), default="calibration")
     p.add_argument("--no-camera", action="store_true", help="do not render the navigation camera")
-    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
-    p.add_argument("--realtime", type=float, default=1.0, help="sim seconds per wall second (0 = max speed)")
-    p.add_argument("--max-ticks", type=int, default=None, help="stop the viewer after this many camera ticks")
-    p.add_argument("--frames", type=int, default=None, help="no window: run N camera ticks, print a summary")
+    p.add_argument(
+        "--duration", type=SIM_SECONDS, default=None, help="simulated seconds, > 0 (default: the scenario's)"
+    )
+    p.add_argument(
+        "--realtime",
+        type=number(0.0, 1000.0),
+        default=1.0,
+        help="sim seconds per wall second, 0..1000 (0 = max speed)",
+    )
+    p.add_argument(
+        "--max-ticks", type=integer(1), default=None, help="stop the viewer after this many camera ticks"
+    )
+    p.add_argument(
+        "--frames", type=integer(1), default=None, help="no window: run N camera ticks, print a summary"
+    )
     p.set_defaults(func=_main)

@@ -11,6 +11,7 @@ from typing import Any
 
 from pydantic import BaseModel, TypeAdapter, ValidationError
 
+from edl.config.quantities import quantity_of, with_range
 from edl.errors import ScenarioError
 
 
@@ -34,11 +35,14 @@ def check_known(table: str, data: Mapping, known) -> None:
 
 @functools.cache
 def _field_adapters(cls: type) -> dict[str, TypeAdapter]:
-    hints = typing.get_type_hints(cls)
+    hints = typing.get_type_hints(cls, include_extras=True)  # keep the quantity types' checks
     return {f.name: TypeAdapter(hints[f.name]) for f in dataclasses.fields(cls)}
 
 
 def _type_name(hint) -> str:
+    q = quantity_of(hint)
+    if q is not None:
+        return f"{q.kind} in {q.range_text}"
     return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
 
 
@@ -47,7 +51,9 @@ def check_dataclass_table(table: str, cls: type, data: Any) -> dict:
 
     Returns ``data`` unchanged (a plain dict): the caller builds ``cls(**data)``, whose own checks (ranges)
     then run on exactly the values given. A string where the field is not a string is refused (pydantic's lax
-    mode would read ``"2"`` as a number; the dataclass would not).
+    mode would read ``"2"`` as a number; the dataclass would not). Numbers are checked by the fields'
+    quantity types (:mod:`edl.config.quantities`: finite, in range, not a boolean); a whole float given for an
+    integer field (``3.0``) is passed on as the integer.
     """
     data = check_mapping(table, data)
     adapters = _field_adapters(cls)
@@ -58,8 +64,10 @@ def check_dataclass_table(table: str, cls: type, data: Any) -> dict:
         except ValidationError as exc:
             raise ScenarioError(f"[{table}] {key} = {value!r}: {exc.errors()[0]['msg']}") from exc
         if isinstance(value, str) and not isinstance(out, str):
-            hint = typing.get_type_hints(cls)[key]
+            hint = typing.get_type_hints(cls, include_extras=True)[key]
             raise ScenarioError(f"[{table}] {key} = {value!r}: expected {_type_name(hint)}, not a string")
+        if isinstance(value, float) and isinstance(out, int) and not isinstance(out, bool):
+            data[key] = out
     return data
 
 
@@ -77,5 +85,6 @@ def check_model_table(table: str, model: type[BaseModel], data: Any) -> Any:
             else:
                 value = err.get("input")
                 shown = "" if isinstance(value, dict) else f" = {value!r}"
-                parts.append(f"{key}{shown}: {err['msg']}")
+                field = model.model_fields.get(str(err["loc"][0])) if err["loc"] else None
+                parts.append(f"{key}{shown}: {with_range(err['msg'], err['type'], field)}")
         raise ScenarioError(f"[{table}] " + "; ".join(parts)) from exc

@@ -7,9 +7,13 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
 from edl.config._schema import check_dataclass_table
+from edl.config.quantities import Altitude_m, Angle_deg, Count, Fraction, Pixels, bounded, quantity
 from edl.errors import ScenarioError
 
 NOMINAL_FLIGHTS = ("guided", "truth")
+
+_Px = bounded(Pixels, hi=512.0, why="the frame is 512 px")
+_Few = bounded(Count, lo=1, hi=64, why="each costs filters (~33 s of planning each)")
 
 
 @dataclass(frozen=True)
@@ -75,30 +79,30 @@ class BankPlanConfig:
             2 CPU cores: tuning ~16 s, MED coding ~13 s, OT-MACH ~2 s).
     """
 
-    band_ratio: float = 2.8284
-    landmarks_per_band: int = 2
-    max_landmarks_per_band: int = 4
-    patch_radius_px: float = 64.0
-    patch_taper_px: float = 16.0
-    n_scales: int = 6
-    angle_step_deg: float = 1.0
-    sector_deg: float = 20.0
-    angle_margin_deg: float = 2.0
-    max_offset_px: float = 80.0
-    n_val: int = 6
-    tune_levels: tuple[float, ...] = (0.0, 1e-2, 1e-1, 1.0)
+    band_ratio: quantity("a band ratio h_hi / h_lo", "", 1.05, 100.0, lo_open=True) = 2.8284
+    landmarks_per_band: _Few = 2
+    max_landmarks_per_band: _Few = 4
+    patch_radius_px: _Px = 64.0
+    patch_taper_px: _Px = 16.0
+    n_scales: _Few = 6
+    angle_step_deg: Angle_deg = 1.0
+    sector_deg: Angle_deg = 20.0
+    angle_margin_deg: Angle_deg = 2.0
+    max_offset_px: _Px = 80.0
+    n_val: bounded(Count, lo=1, hi=1000) = 6
+    tune_levels: tuple[Fraction, ...] = (0.0, 1e-2, 1e-1, 1.0)
     slm: str | dict | None = "bipolar_real"
-    min_altitude_m: float = 20.0
-    edge_margin_px: float = 40.0
-    grid_points: int = 7
-    search_factor: float = 2.5
-    band_margin: float = 0.05
+    min_altitude_m: Altitude_m = 20.0
+    edge_margin_px: _Px = 40.0
+    grid_points: Count = 7
+    search_factor: quantity("a search factor", "patch radii", 1.2, 6.0) = 2.5
+    band_margin: Fraction = 0.05
     virtual_camera: bool = True
-    min_reference_altitude_m: float = 40.0
-    serve_below: float = 0.3
+    min_reference_altitude_m: bounded(Altitude_m, lo_open=False) = 40.0
+    serve_below: Fraction = 0.3
     site_every_band: bool = True
     nominal: str = "guided"
-    max_filters: int = 64
+    max_filters: bounded(Count, lo=1, hi=10_000) = 64
 
     def __post_init__(self) -> None:
         def bad(name, allowed):

@@ -6,12 +6,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from edl.config.quantities import CanId, Fraction, Rate_hz, Time_ns, bounded, quantity
 from edl.errors import LinkError
 
 #: valid CAN FD payload lengths (DLC 0..15)
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 Window = tuple[int, int]
+_Window = tuple[Time_ns, Time_ns]
 
 
 def _windows(name: str, value) -> tuple[Window, ...]:
@@ -51,23 +53,23 @@ class FaultConfig:
         ids: identifiers the faults apply to (None: all); others pass unchanged (bus-off still applies).
     """
 
-    drop_rate: float = 0.0
-    burst_enter: float = 0.0
-    burst_exit: float = 1.0
-    burst_drop_rate: float = 1.0
-    latency_ns: int = 0
-    jitter_ns: int = 0
-    reorder_rate: float = 0.0
-    reorder_delay_ns: int = 2_000_000
-    corrupt_rate: float = 0.0
-    corrupt_bits_max: int = 3
-    bus_off_windows: tuple[Window, ...] = ()
-    babble_windows: tuple[Window, ...] = ()
-    babble_rate_hz: float = 0.0
-    babble_id: int = 0x000
-    babble_length: int = 8
+    drop_rate: Fraction = 0.0
+    burst_enter: Fraction = 0.0
+    burst_exit: bounded(Fraction, lo_open=True) = 1.0
+    burst_drop_rate: Fraction = 1.0
+    latency_ns: Time_ns = 0
+    jitter_ns: Time_ns = 0
+    reorder_rate: Fraction = 0.0
+    reorder_delay_ns: Time_ns = 2_000_000
+    corrupt_rate: Fraction = 0.0
+    corrupt_bits_max: quantity("a bit count", "", 1, 512, integer=True, why="a 64-byte frame") = 3
+    bus_off_windows: tuple[_Window, ...] = ()
+    babble_windows: tuple[_Window, ...] = ()
+    babble_rate_hz: bounded(Rate_hz, lo=0.0, lo_open=False, hi=1.0e6) = 0.0
+    babble_id: bounded(CanId, hi=0x7FF, why="an 11-bit identifier") = 0x000
+    babble_length: quantity("a CAN FD payload length", "byte", 0, 64, integer=True) = 8
     babble_blocks: bool = False
-    ids: frozenset[int] | None = None
+    ids: frozenset[CanId] | None = None
 
     def __post_init__(self):
         for name in ("drop_rate", "burst_enter", "burst_drop_rate", "reorder_rate", "corrupt_rate"):

@@ -51,6 +51,38 @@ from pydantic import (
     model_validator,
 )
 
+from edl.config.quantities import (
+    Altitude_m,
+    Angle_deg,
+    AngularRate_radps,
+    Area_m2,
+    Damping,
+    Density_kgpm3,
+    DragCoefficient,
+    Duration_s,
+    Force_n,
+    Gain_per_s,
+    GasConstant,
+    Gravity_mps2,
+    HeatRatio,
+    Height_m,
+    Inertia_kgm2,
+    Length_m,
+    Mach,
+    Mass_kg,
+    NonNegDuration_s,
+    Offset_m,
+    PhysicsStep_ns,
+    Rate_hz,
+    Seed,
+    Sigma,
+    Speed_mps,
+    SpinRate_dps,
+    Temperature_k,
+    WindSpeed_mps,
+    bounded,
+    with_range,
+)
 from edl.config.settings import Tables, validate_tables
 from edl.errors import ScenarioError
 
@@ -59,10 +91,6 @@ DEFAULT_SCENARIO = "mars-edl"
 MAX_RENDER_SIDE = 8192
 """Largest camera / offscreen side accepted, px (a conservative bound on GL renderbuffer sizes)."""
 
-PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Fraction = Annotated[float, Field(ge=0, le=1)]
-
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -70,19 +98,19 @@ class _Section(BaseModel):
 
 class ScenarioMeta(_Section):
     name: str = Field(min_length=1)
-    seed: int = Field(ge=0, lt=2**63)
+    seed: Seed
     description: str = ""
 
 
 class SimConfig(_Section):
     """Clock. physics_step_ns: integer nanoseconds per MuJoCo step; rates in Hz."""
 
-    physics_step_ns: int = Field(2_000_000, gt=0)
-    camera_rate_hz: PosFloat = 10.0
-    moc_rate_hz: PosFloat = 10.0
-    nav_rate_hz: PosFloat = 50.0
-    guidance_rate_hz: PosFloat = 10.0
-    duration_s: PosFloat = 600.0
+    physics_step_ns: PhysicsStep_ns = 2_000_000
+    camera_rate_hz: Rate_hz = 10.0
+    moc_rate_hz: Rate_hz = 10.0
+    nav_rate_hz: Rate_hz = 50.0
+    guidance_rate_hz: Rate_hz = 10.0
+    duration_s: Duration_s = 600.0
     integrator: Literal["Euler", "implicitfast", "implicit", "RK4"] = "implicitfast"
 
     @model_validator(mode="after")
@@ -112,23 +140,34 @@ class SimConfig(_Section):
 class VehicleConfig(_Section):
     """MSL-class stack (see models/vehicle/vehicle.xml). Inertias: principal moments about the body axes."""
 
-    lander_mass_kg: PosFloat = 2400.0
-    lander_inertia_kgm2: tuple[PosFloat, PosFloat, PosFloat] = (2600.0, 2600.0, 3200.0)
-    heatshield_mass_kg: PosFloat = 385.0
-    heatshield_inertia_kgm2: tuple[PosFloat, PosFloat, PosFloat] = (490.0, 490.0, 975.0)
-    backshell_mass_kg: PosFloat = 470.0
-    backshell_inertia_kgm2: tuple[PosFloat, PosFloat, PosFloat] = (900.0, 900.0, 1250.0)
-    aeroshell_diameter_m: PosFloat = 4.5
-    cd_aeroshell: PosFloat = 1.5
+    lander_mass_kg: Mass_kg = 2400.0
+    lander_inertia_kgm2: tuple[Inertia_kgm2, Inertia_kgm2, Inertia_kgm2] = (2600.0, 2600.0, 3200.0)
+    heatshield_mass_kg: Mass_kg = 385.0
+    heatshield_inertia_kgm2: tuple[Inertia_kgm2, Inertia_kgm2, Inertia_kgm2] = (490.0, 490.0, 975.0)
+    backshell_mass_kg: Mass_kg = 470.0
+    backshell_inertia_kgm2: tuple[Inertia_kgm2, Inertia_kgm2, Inertia_kgm2] = (900.0, 900.0, 1250.0)
+    aeroshell_diameter_m: bounded(Length_m, hi=100.0) = 4.5
+    cd_aeroshell: DragCoefficient = 1.5
     """Supersonic drag coefficient of the 70-degree sphere-cone (MSL ~1.4-1.6)."""
-    cd_backshell: PosFloat = 1.2
+    cd_backshell: DragCoefficient = 1.2
     """Backshell + lander after heat-shield separation (same 4.5 m reference area)."""
-    cd_heatshield: PosFloat = 1.0
+    cd_heatshield: DragCoefficient = 1.0
     """Free-flying heat shield after separation (4.5 m reference area)."""
-    cd_lander: PosFloat = 1.0
-    lander_area_m2: PosFloat = 7.0
-    engine_max_thrust_n: PosFloat = 3100.0
+    cd_lander: DragCoefficient = 1.0
+    lander_area_m2: Area_m2 = 7.0
+    engine_max_thrust_n: Force_n = 3100.0
     """Per engine; MSL's 8 Mars Lander Engines gave ~3.1 kN each."""
+
+    @model_validator(mode="after")
+    def _inertias(self) -> VehicleConfig:
+        for name in ("lander_inertia_kgm2", "heatshield_inertia_kgm2", "backshell_inertia_kgm2"):
+            a, b, c = sorted(getattr(self, name))
+            if a + b < c:
+                raise ValueError(
+                    f"{name} = {list(getattr(self, name))}: principal moments of a rigid body satisfy the "
+                    f"triangle inequality (the two smaller sum to at least the largest; MuJoCo refuses others)"
+                )
+        return self
 
     @property
     def aeroshell_area_m2(self) -> float:
@@ -143,12 +182,12 @@ class VehicleConfig(_Section):
 class ParachuteConfig(_Section):
     """Disk-gap-band parachute (MSL: D0 = 21.5 m, Cd ~0.6 supersonic to ~0.65 subsonic)."""
 
-    diameter_m: PosFloat = 21.5
-    cd: PosFloat = 0.6
-    mass_kg: PosFloat = 45.0
-    tether_length_m: PosFloat = 40.0
-    inflation_time_s: PosFloat = 1.0
-    mortar_speed_mps: NonNegFloat = 40.0
+    diameter_m: bounded(Length_m, hi=200.0) = 21.5
+    cd: DragCoefficient = 0.6
+    mass_kg: Mass_kg = 45.0
+    tether_length_m: bounded(Length_m, hi=1000.0) = 40.0
+    inflation_time_s: bounded(Duration_s, hi=60.0) = 1.0
+    mortar_speed_mps: bounded(Speed_mps, hi=1000.0) = 40.0
 
     @property
     def area_m2(self) -> float:
@@ -156,26 +195,30 @@ class ParachuteConfig(_Section):
 
 
 class EnvironmentConfig(_Section):
-    gravity_mps2: PosFloat = 3.711
-    rho0_kgpm3: PosFloat = 0.020
-    scale_height_m: PosFloat = 11_100.0
-    site_elevation_m: float = Field(0.0, ge=-10_000, le=25_000)
-    gamma: PosFloat = 1.29
-    gas_constant: PosFloat = 188.92
-    temperature_k: PosFloat | None = None
+    gravity_mps2: Gravity_mps2 = 3.711
+    rho0_kgpm3: Density_kgpm3 = 0.020
+    scale_height_m: bounded(Length_m, hi=1.0e13, why="a huge H approximates a uniform atmosphere (tests)") = (
+        11_100.0
+    )
+    site_elevation_m: bounded(Height_m, lo=-10_000.0, hi=25_000.0) = 0.0
+    gamma: HeatRatio = 1.29
+    gas_constant: GasConstant = 188.92
+    temperature_k: Temperature_k | None = None
 
 
 class WindConfig(_Section):
     """Mean wind table (east/north against altitude) + Dryden turbulence."""
 
-    altitudes_m: tuple[float, ...] = (0.0, 2000.0, 10_000.0, 60_000.0)
-    east_mps: tuple[float, ...] = (5.0, 8.0, 15.0, 20.0)
-    north_mps: tuple[float, ...] = (2.0, 3.0, 5.0, 5.0)
+    altitudes_m: tuple[
+        bounded(Height_m, hi=200_000.0, why="from below the site to the top of the descent"), ...
+    ] = (0.0, 2000.0, 10_000.0, 60_000.0)
+    east_mps: tuple[WindSpeed_mps, ...] = (5.0, 8.0, 15.0, 20.0)
+    north_mps: tuple[WindSpeed_mps, ...] = (2.0, 3.0, 5.0, 5.0)
     turbulence: bool = True
-    sigma_horizontal_mps: NonNegFloat = 2.0
-    sigma_vertical_mps: NonNegFloat = 1.0
-    length_horizontal_m: PosFloat = 500.0
-    length_vertical_m: PosFloat = 250.0
+    sigma_horizontal_mps: bounded(Sigma, hi=100.0) = 2.0
+    sigma_vertical_mps: bounded(Sigma, hi=100.0) = 1.0
+    length_horizontal_m: bounded(Length_m, hi=1.0e5) = 500.0
+    length_vertical_m: bounded(Length_m, hi=1.0e5) = 250.0
 
     @model_validator(mode="after")
     def _table(self) -> WindConfig:
@@ -193,23 +236,23 @@ class WindConfig(_Section):
 class TruthDescentConfig(_Section):
     """Gains of edl.truth.phases.TruthDescentController (documented there)."""
 
-    time_constant_s: PosFloat = 8.0
-    max_descent_speed_mps: PosFloat = 90.0
-    touchdown_speed_mps: PosFloat = 0.75
-    velocity_gain_per_s: PosFloat = 1.5
-    attitude_bandwidth_radps: PosFloat = 1.5
-    attitude_damping: PosFloat = 0.9
+    time_constant_s: bounded(Duration_s, hi=1000.0) = 8.0
+    max_descent_speed_mps: bounded(Speed_mps, lo_open=True) = 90.0
+    touchdown_speed_mps: bounded(Speed_mps, lo_open=True, hi=100.0) = 0.75
+    velocity_gain_per_s: Gain_per_s = 1.5
+    attitude_bandwidth_radps: AngularRate_radps = 1.5
+    attitude_damping: Damping = 0.9
 
 
 class PhasesConfig(_Section):
     """EDL event triggers (edl.truth.phases). Mach from the wind-relative speed; altitude above ground."""
 
-    deploy_mach: PosFloat = 1.7
-    deploy_max_altitude_m: PosFloat = 13_000.0
-    heatshield_delay_s: PosFloat = 20.0
-    heatshield_max_mach: PosFloat = 0.8
-    backshell_altitude_m: PosFloat = 2000.0
-    powered_descent_delay_s: NonNegFloat = 1.0
+    deploy_mach: Mach = 1.7
+    deploy_max_altitude_m: Altitude_m = 13_000.0
+    heatshield_delay_s: bounded(Duration_s, hi=3600.0) = 20.0
+    heatshield_max_mach: Mach = 0.8
+    backshell_altitude_m: Altitude_m = 2000.0
+    powered_descent_delay_s: bounded(NonNegDuration_s, hi=3600.0) = 1.0
     truth_descent: TruthDescentConfig = TruthDescentConfig()
 
 
@@ -217,14 +260,14 @@ class DynamicTrajectory(_Section):
     """Initial state for a physics descent (site frame N = local ENU at the landing site)."""
 
     mode: Literal["dynamic"] = "dynamic"
-    altitude_m: PosFloat = 12_000.0
-    east_m: float = -3000.0
-    north_m: float = 0.0
-    speed_mps: PosFloat = 470.0
-    flight_path_angle_deg: float = Field(-25.0, ge=-90.0, le=0.0)
-    heading_deg: float = 90.0
+    altitude_m: Altitude_m = 12_000.0
+    east_m: Offset_m = -3000.0
+    north_m: Offset_m = 0.0
+    speed_mps: bounded(Speed_mps, lo_open=True) = 470.0
+    flight_path_angle_deg: bounded(Angle_deg, lo=-90.0, hi=0.0, why="0 = level, -90 = straight down") = -25.0
+    heading_deg: Angle_deg = 90.0
     """Direction of the horizontal velocity, degrees clockwise from north (90 = towards east)."""
-    spin_rate_dps: float = 0.0
+    spin_rate_dps: SpinRate_dps = 0.0
     """Spin about the body symmetry axis z_B, deg/s (the heat shield faces the air-relative velocity)."""
 
 
@@ -238,14 +281,14 @@ class PrescribedTrajectory(_Section):
     """
 
     mode: Literal["prescribed"] = "prescribed"
-    start_altitude_m: PosFloat = 55_000.0
-    end_altitude_m: PosFloat = 20.0
-    initial_descent_speed_mps: PosFloat = 7000.0
-    start_east_m: float = 2000.0
-    start_north_m: float = -1500.0
-    spin_rate_dps: float = 45.0
-    coning_deg: float = Field(3.0, ge=0.0, lt=60.0)
-    coning_rate_dps: float = 10.0
+    start_altitude_m: Altitude_m = 55_000.0
+    end_altitude_m: Altitude_m = 20.0
+    initial_descent_speed_mps: bounded(Speed_mps, lo_open=True) = 7000.0
+    start_east_m: Offset_m = 2000.0
+    start_north_m: Offset_m = -1500.0
+    spin_rate_dps: SpinRate_dps = 45.0
+    coning_deg: bounded(Angle_deg, lo=0.0, hi=60.0, hi_open=True) = 3.0
+    coning_rate_dps: SpinRate_dps = 10.0
 
     @model_validator(mode="after")
     def _order(self) -> PrescribedTrajectory:
@@ -262,12 +305,12 @@ Trajectory = Annotated[DynamicTrajectory | PrescribedTrajectory, Field(discrimin
 class CameraConfig(_Section):
     """Down-looking navigation camera (the paper's Table 1: 30 deg, 512 x 512)."""
 
-    fovy_deg: float = Field(30.0, gt=0.0, lt=180.0)
+    fovy_deg: bounded(Angle_deg, lo=0.0, lo_open=True, hi=180.0, hi_open=True) = 30.0
     width: int = Field(512, ge=8, le=MAX_RENDER_SIDE)
     height: int = Field(512, ge=8, le=MAX_RENDER_SIDE)
-    mount_tilt_deg: float = Field(0.0, ge=-80.0, le=80.0)
+    mount_tilt_deg: bounded(Angle_deg, lo=-80.0, hi=80.0) = 0.0
     """Rotation of the boresight from -z_B about the camera's x axis, degrees."""
-    exposure_s: PosFloat = 0.002
+    exposure_s: bounded(Duration_s, hi=1.0) = 0.002
     offscreen_width: int | None = Field(None, ge=8, le=MAX_RENDER_SIDE)
     offscreen_height: int | None = Field(None, ge=8, le=MAX_RENDER_SIDE)
     """Offscreen framebuffer (MuJoCo visual/global offwidth, offheight); defaults to the camera size."""
@@ -307,6 +350,15 @@ class Scenario(_Section):
     source: str | None = Field(None, exclude=True)
     """Where the scenario came from (path), for messages."""
     _tables: Tables | None = PrivateAttr(None)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _trajectory_mode(cls, data: Any) -> Any:
+        """A ``[trajectory]`` without ``mode`` is the default, dynamic one (the discriminator needs the tag)."""
+        tr = data.get("trajectory") if isinstance(data, Mapping) else None
+        if isinstance(tr, Mapping) and "mode" not in tr:
+            data = {**data, "trajectory": {**tr, "mode": "dynamic"}}
+        return data
 
     @field_validator("sensor", "terrain", "bank", "link", "guidance", "nav")
     @classmethod
@@ -363,12 +415,18 @@ def _format_error(exc: ValidationError, source: str) -> str:
                 else f", known keys: {', '.join(k for k in model.model_fields if k != 'source')}"
             )
             lines.append(f"{section} unknown key {key!r} (value {value!r}{known}); check the spelling")
+        elif err["type"] == "missing" and not key:
+            lines.append(
+                f"missing section {section}" + (" (with name and seed)" if section == "[scenario]" else "")
+            )
         elif err["type"] == "missing":
             lines.append(f"{section}: missing key {key!r}")
         else:
             where = f"{section} {key}" if key else section
             shown = "" if isinstance(value, dict) else f" = {value!r}"
-            lines.append(f"{where}{shown}: {err['msg']}")
+            model = _model_at(err["loc"][:-1])
+            field = None if model is None else model.model_fields.get(str(err["loc"][-1]))
+            lines.append(f"{where}{shown}: {with_range(err['msg'], err['type'], field)}")
     return f"scenario {source}: " + "; ".join(lines)
 
 
@@ -455,8 +513,12 @@ def available_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def _resolve_path(path_or_name: str | Path) -> Path:
+def _resolve_path(path_or_name: str | Path, base_dir: Path | None = None) -> Path:
+    """The file of a ``.toml`` path or an embedded scenario name; a relative path resolves against
+    ``base_dir`` (the extending file's folder) where given, else the working directory."""
     path = Path(path_or_name)
+    if base_dir is not None and not path.is_absolute():
+        path = base_dir / path
     if path.suffix != ".toml" and not path.exists():
         path = SCENARIO_DIR / f"{path_or_name}.toml"
         if not path.exists():
@@ -465,39 +527,72 @@ def _resolve_path(path_or_name: str | Path) -> Path:
                 f"(embedded: {', '.join(available_scenarios())})"
             )
     if not path.is_file():
-        raise ScenarioError(f"scenario {str(path)!r}: no such file")
+        where = "" if base_dir is None else " (relative paths resolve against the extending file's folder)"
+        raise ScenarioError(f"scenario {str(path)!r}: no such file{where}")
     return path
+
+
+def _read_text(path: Path) -> str:
+    """A scenario file's text: ScenarioError (not OSError / UnicodeDecodeError) where it cannot be read."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"scenario {str(path)!r}: cannot be read: {exc.strerror or exc}") from exc
+    return _decode(raw, str(path))
+
+
+def _decode(raw: bytes, source: str) -> str:
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"scenario {source}: not a text file (byte {exc.start} is not UTF-8); a scenario is a UTF-8 TOML file"
+        ) from exc
 
 
 def _raw(text: str, source: str, seen: tuple[str, ...] = ()) -> dict[str, Any]:
     """TOML data of a scenario with its ``extends`` chain resolved.
 
     A scenario may start with ``extends = "<embedded name or .toml path>"``: its tables are laid over the
-    base scenario's (key by key; arrays and values replace), so a variant states only what differs.
+    base scenario's (key by key; arrays and values replace), so a variant states only what differs. A
+    relative path resolves against the extending file's folder (``source``'s), not the working directory.
     """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario {source}: not valid TOML: {exc}") from exc
+    if not data:
+        raise ScenarioError(
+            f"scenario {source}: the file is empty (no keys or tables); a scenario needs [scenario] with name "
+            f'and seed, or extends = "<embedded name or .toml path>"'
+        )
     base = data.pop("extends", None)
     if base is None:
         return data
     if not isinstance(base, str) or not base:
         raise ScenarioError(f"scenario {source}: extends = {base!r}: expected a scenario name or .toml path")
-    path = _resolve_path(base)
+    base_dir = None if source.startswith("<") else _base_dir(source)
+    try:
+        path = _resolve_path(base, base_dir)
+    except ScenarioError as exc:
+        raise ScenarioError(f"scenario {source}: extends = {base!r}: {exc}") from exc
     key = str(path.resolve())
     if key in seen:
         raise ScenarioError(f"scenario {source}: extends {base!r} forms a cycle ({' -> '.join(seen)})")
-    base_data = _raw(path.read_text(encoding="utf-8"), str(path), (*seen, key))
+    base_data = _raw(_read_text(path), str(path), (*seen, key))
     return merge_tables(base_data, data)
 
 
-def parse_scenario(text: str, source: str = "<string>") -> Scenario:
-    """Validate a scenario from TOML text (``extends`` resolved, see :func:`_raw`)."""
+def parse_scenario(text: str | bytes, source: str = "<string>") -> Scenario:
+    """Validate a scenario from TOML text (``extends`` resolved, see :func:`_raw`; bytes must be UTF-8)."""
+    if isinstance(text, bytes | bytearray):
+        text = _decode(bytes(text), source)
+    if not isinstance(text, str):
+        raise ScenarioError(f"scenario {source}: expected TOML text, got {type(text).__name__}")
     return _validate(_raw(text, source), source)
 
 
 def load_scenario(path_or_name: str | Path = DEFAULT_SCENARIO) -> Scenario:
     """Load a scenario from a ``.toml`` path or by the name of an embedded one (see available_scenarios)."""
     path = _resolve_path(path_or_name)
-    return parse_scenario(path.read_text(encoding="utf-8"), source=str(path))
+    return parse_scenario(_read_text(path), source=str(path))

@@ -6,7 +6,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from edl.config.quantities import Count, Duration_s, Electrons, Fraction, Pixels, bounded, quantity
 from edl.errors import ScenarioError
+
+_OpticalDepth = quantity("an optical depth", "", 0.0, 100.0, why="exp(-100) transmits nothing")
+_BlurPx = bounded(Pixels, hi=64.0)
+_Substeps = bounded(Count, hi=10_000, why="sub-exposure renders per frame")
 
 
 def _check(cond: bool, name: str, value, allowed: str) -> None:
@@ -18,8 +23,8 @@ def _check(cond: bool, name: str, value, allowed: str) -> None:
 class HazeConfig:
     """Dust haze: ``optical_depth`` tau >= 0 along the line of sight, ``veil`` A in [0, 1]."""
 
-    optical_depth: float = 0.1
-    veil: float = 0.6
+    optical_depth: _OpticalDepth = 0.1
+    veil: Fraction = 0.6
 
     def __post_init__(self) -> None:
         _check(
@@ -39,8 +44,8 @@ class HazeConfig:
 class SpinBlurConfig:
     """Spin blur sampling: sub-exposure rotations spaced so a corner pixel moves <= ``arc_step_px``."""
 
-    arc_step_px: float = 1.0
-    max_substeps: int = 96
+    arc_step_px: _BlurPx = 1.0
+    max_substeps: _Substeps = 96
 
     def __post_init__(self) -> None:
         _check(0 < self.arc_step_px <= 2, "spin.arc_step_px", self.arc_step_px, "(0, 2] px")
@@ -51,9 +56,9 @@ class SpinBlurConfig:
 class JitterConfig:
     """Attitude jitter: per-axis rate rms ``rate_rms_rad_s`` (rad/s), Gauss-Markov ``correlation_time_s``."""
 
-    rate_rms_rad_s: float = 2e-3
-    correlation_time_s: float = 0.05
-    substeps: int = 64
+    rate_rms_rad_s: quantity("an angular rate rms", "rad/s", 0.0, 10.0) = 2e-3
+    correlation_time_s: bounded(Duration_s, hi=1000.0) = 0.05
+    substeps: _Substeps = 64
 
     def __post_init__(self) -> None:
         _check(
@@ -71,7 +76,7 @@ class DefocusConfig:
     """Defocus PSF: ``kind`` 'pillbox' (``radius_px`` = blur-circle radius) or 'gaussian' (= sigma)."""
 
     kind: str = "pillbox"
-    radius_px: float = 1.0
+    radius_px: _BlurPx = 1.0
 
     def __post_init__(self) -> None:
         _check(self.kind in ("pillbox", "gaussian"), "defocus.kind", self.kind, "'pillbox' or 'gaussian'")
@@ -82,10 +87,10 @@ class DefocusConfig:
 class SpeckConfig:
     """Dust on the window: ``count`` grains, radius and opacity ranges, window defocus blur radius (px)."""
 
-    count: int = 12
-    radius_px: tuple[float, float] = (2.0, 6.0)
-    opacity: tuple[float, float] = (0.3, 0.8)
-    blur_radius_px: float = 8.0
+    count: bounded(Count, hi=10_000) = 12
+    radius_px: tuple[_BlurPx, _BlurPx] = (2.0, 6.0)
+    opacity: tuple[Fraction, Fraction] = (0.3, 0.8)
+    blur_radius_px: _BlurPx = 8.0
 
     def __post_init__(self) -> None:
         _check(0 <= self.count <= 10_000, "specks.count", self.count, "[0, 10000]")
@@ -105,16 +110,17 @@ class DetectorConfig:
         read_noise_e: rms read noise; dark_current_e_s: mean dark current, e-/s;
         prnu: rms relative gain non-uniformity; bits: ADC bit depth (gain = full_well / (2^bits - 1));
         poisson_exact_below_e: shot noise is drawn exactly below this mean, by its normal approximation
-        above (see :func:`shot_noise`); ``inf`` for exact everywhere.
+        above (see :func:`shot_noise`); ``inf`` for exact everywhere (in code; a scenario's numbers are
+        finite: there, a value above any mean, e.g. ``1e12``, does the same).
     """
 
-    signal_e: float = 8000.0
-    full_well_e: float = 10000.0
-    read_noise_e: float = 15.0
-    dark_current_e_s: float = 50.0
-    prnu: float = 0.01
-    bits: int = 8
-    poisson_exact_below_e: float = 100.0
+    signal_e: bounded(Electrons, lo_open=True) = 8000.0
+    full_well_e: bounded(Electrons, lo_open=True) = 10000.0
+    read_noise_e: Electrons = 15.0
+    dark_current_e_s: quantity("a dark current", "e-/s", 0.0, 1.0e12) = 50.0
+    prnu: Fraction = 0.01
+    bits: bounded(Count, lo=1, hi=16) = 8
+    poisson_exact_below_e: Electrons = 100.0
 
     def __post_init__(self) -> None:
         _check(self.signal_e > 0, "detector.signal_e", self.signal_e, "> 0 e-")

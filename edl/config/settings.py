@@ -21,6 +21,29 @@ from correlator.tracker import TrackerConfig
 from edl.config._schema import check_dataclass_table, check_mapping, check_model_table
 from edl.config.bank import BankPlanConfig
 from edl.config.link import FaultConfig
+from edl.config.quantities import (
+    Altitude_m,
+    Angle_deg,
+    AngularRate_radps,
+    Count,
+    Damping,
+    Duration_ms,
+    Duration_s,
+    Fraction,
+    Isp_s,
+    Length_m,
+    Mass_kg,
+    NoiseDensity,
+    NonNegDuration_s,
+    Offset_m,
+    Pixels,
+    PosSigma,
+    Rate_hz,
+    Sigma,
+    Speed_mps,
+    bounded,
+    quantity,
+)
 from edl.config.sensor import (
     DefocusConfig,
     DetectorConfig,
@@ -35,6 +58,8 @@ from guidance.law import GuidanceConfig
 from guidance.nav import NavConfig
 
 Vec3 = tuple[float, float, float]
+Offset3_m = tuple[Offset_m, Offset_m, Offset_m]
+Sigma3_m = tuple[PosSigma, PosSigma, PosSigma]
 
 
 def _default(cls: type, name: str, scale: float = 1.0) -> Any:
@@ -52,87 +77,100 @@ class _Table(BaseModel):
 class NavSettings(_Table):
     """The scenario's ``[nav]`` table: sensor truth models and the filter's tuning (SI)."""
 
-    initial_position_error_m: Vec3 = (2400.0, -1800.0, 0.0)
+    initial_position_error_m: Offset3_m = (2400.0, -1800.0, 0.0)
     """Truth minus estimate at the start, N frame, m (3 km horizontal by default, the bar's case)."""
-    initial_position_sigma_m: Vec3 = (2000.0, 2000.0, 300.0)
-    initial_velocity_sigma_mps: float = Field(1.0, gt=0)
-    initial_attitude_sigma_rad: float = Field(2e-3, gt=0)
-    accel_noise_density: float = Field(2e-3, gt=0)
+    initial_position_sigma_m: Sigma3_m = (2000.0, 2000.0, 300.0)
+    initial_velocity_sigma_mps: bounded(PosSigma, hi=1000.0) = 1.0
+    initial_attitude_sigma_rad: bounded(PosSigma, hi=3.14159) = 2e-3
+    accel_noise_density: NoiseDensity = 2e-3
     """m/s^2/sqrt(Hz) (velocity random walk), truth and filter."""
-    gyro_noise_density: float = Field(1e-4, gt=0)
-    accel_bias_rw: float = Field(1e-4, gt=0)
-    gyro_bias_rw: float = Field(1e-6, gt=0)
-    accel_bias_sigma_mps2: float = Field(5e-3, ge=0)
-    gyro_bias_sigma_radps: float = Field(1e-5, ge=0)
-    altimeter_rate_hz: float = Field(10.0, gt=0)
-    altimeter_sigma_m: float = Field(1.0, gt=0)
-    altimeter_min_range_m: float = Field(5.0, ge=0)
-    altimeter_max_range_m: float = Field(20_000.0, gt=0)
+    gyro_noise_density: NoiseDensity = 1e-4
+    accel_bias_rw: NoiseDensity = 1e-4
+    gyro_bias_rw: NoiseDensity = 1e-6
+    accel_bias_sigma_mps2: bounded(Sigma, hi=10.0) = 5e-3
+    gyro_bias_sigma_radps: bounded(Sigma, hi=1.0) = 1e-5
+    altimeter_rate_hz: bounded(Rate_hz, hi=1000.0) = 10.0
+    altimeter_sigma_m: bounded(PosSigma, hi=1000.0) = 1.0
+    altimeter_min_range_m: bounded(Altitude_m, lo_open=False) = 5.0
+    altimeter_max_range_m: Altitude_m = 20_000.0
     altimeter_terrain: Literal["map", "flat"] = "map"
     """Flight software's ground model for the range: "map" = the onboard site map (the terrain levels with a
     grid of ``altimeter_map_spacing_m`` or coarser, bilinear), "flat" = flat ground at the target's height."""
-    altimeter_map_spacing_m: float = Field(32.0, gt=0)
-    altimeter_map_sigma_m: float = Field(1.5, ge=0)
+    altimeter_map_spacing_m: bounded(Length_m, hi=1.0e5) = 32.0
+    altimeter_map_sigma_m: bounded(Sigma, hi=1000.0) = 1.5
     """Height error of the onboard map (measured: the 32 m level is 1.1 m rms from the 2 m truth)."""
-    gate_probability: float = Field(_default(NavConfig, "gate_probability"), gt=0, lt=1)
-    history_s: float = Field(_default(NavConfig, "history_ns", 1e-9), gt=0)
-    iterations: int = Field(_default(NavConfig, "iterations"), ge=1, le=50)
-    psr_sigma_c_px: float = Field(_default(TrackerConfig, "psr_sigma_c"), gt=0)
+    gate_probability: bounded(Fraction, lo_open=True, hi_open=True) = _default(NavConfig, "gate_probability")
+    history_s: bounded(Duration_s, hi=3600.0) = _default(NavConfig, "history_ns", 1e-9)
+    iterations: bounded(Count, lo=1, hi=50) = _default(NavConfig, "iterations")
+    psr_sigma_c_px: bounded(Pixels, lo_open=True) = _default(TrackerConfig, "psr_sigma_c")
     """Fix pixel sigma = clip(c / PSR, 0.1, 5) px (correlator.tracker; PSR frame-referred), used by the
     navigation and the MOC's tracker alike. Calibrated with ``correlator.tracker.fit_psr_sigma_c`` on the
     LOCK fixes of a mars-edl descent against truth (seed 20260412, 2514 fixes: c = 50; per-axis rms 0.14 /
     0.39 / 1.0 / 1.5 px at PSR > 200 / 100-200 / 50-100 / 20-50 vs c/PSR 0.18 / 0.33 / 0.63 / 1.4). The old
     c = 10 made the fixes 5x over-confident: the filter converged 20-30 m off at 8 km with a 5 m sigma."""
-    acquisition_sigma_px: float = Field(_default(NavConfig, "acquisition_sigma_px"), gt=0)
+    acquisition_sigma_px: bounded(Pixels, lo_open=True, hi=1.0e6) = _default(
+        NavConfig, "acquisition_sigma_px"
+    )
     """Fixes predicted more uncertain than this (px) need a consistent set of landmarks (guidance.nav);
-    ``inf`` = gate each fix alone."""
-    acquisition_min_landmarks: int = Field(_default(NavConfig, "acquisition_min_landmarks"), ge=2)
+    a value above any prediction (e.g. ``1e6``, 2000 frames wide) gates each fix alone (a scenario's numbers
+    are finite: ``inf`` is refused)."""
+    acquisition_min_landmarks: bounded(Count, lo=2, hi=64) = _default(NavConfig, "acquisition_min_landmarks")
 
 
 class GuidanceSettings(_Table):
     """The scenario's ``[guidance]`` table: target, powered-descent law and attitude control (SI)."""
 
-    target_east_m: float = 0.0
-    target_north_m: float = 0.0
-    isp_s: float = Field(225.0, gt=0)
-    propellant_kg: float = Field(400.0, gt=0)
-    thrust_min_fraction: float = Field(0.2, gt=0, lt=1)
+    target_east_m: Offset_m = 0.0
+    target_north_m: Offset_m = 0.0
+    isp_s: Isp_s = 225.0
+    propellant_kg: Mass_kg = 400.0
+    thrust_min_fraction: bounded(Fraction, lo_open=True, hi_open=True) = 0.2
     # The plan may use this fraction of the engines' maximum thrust; the tracking loop, the fallbacks and the
     # terminal descent may use all of it (guidance.law.GuidanceConfig.plan_thrust_fraction).
-    plan_thrust_fraction: float = Field(_default(GuidanceConfig, "plan_thrust_fraction"), gt=0, le=1)
-    plan_tilt_margin_deg: float = Field(_default(GuidanceConfig, "plan_tilt_margin_deg"), ge=0, lt=90)
+    plan_thrust_fraction: bounded(Fraction, lo_open=True) = _default(GuidanceConfig, "plan_thrust_fraction")
+    plan_tilt_margin_deg: bounded(Angle_deg, lo=0.0, hi=90.0, hi_open=True) = _default(
+        GuidanceConfig, "plan_tilt_margin_deg"
+    )
     """The plan's tilt cone is tilt_max_deg minus this; the commands may use the full cone."""
-    glide_slope_deg: float = Field(_default(GuidanceConfig, "glide_slope_deg"), ge=0, le=89)
-    tilt_max_deg: float = Field(_default(GuidanceConfig, "tilt_max_deg"), gt=0, le=90)
-    n_intervals: int = Field(_default(GuidanceConfig, "n_intervals"), ge=5, le=400)
-    solve_period_s: float = Field(_default(GuidanceConfig, "solve_period_ns", 1e-9), gt=0)
-    freeze_tgo_s: float = Field(_default(GuidanceConfig, "freeze_tgo_s"), ge=0)
-    tf_max_s: float = Field(_default(GuidanceConfig, "tf_max_s"), gt=1)
-    attitude_bandwidth_radps: float = Field(2.0, gt=0)
-    attitude_damping: float = Field(0.9, gt=0)
-    touchdown_settle_fraction: float = Field(0.85, gt=0, lt=1)
-    terminal_height_m: float = Field(_default(GuidanceConfig, "terminal_height_m"), ge=0)
-    terminal_rate_mps: float = Field(_default(GuidanceConfig, "terminal_rate_mps"), gt=0, le=5)
+    glide_slope_deg: bounded(Angle_deg, lo=0.0, hi=89.0) = _default(GuidanceConfig, "glide_slope_deg")
+    tilt_max_deg: bounded(Angle_deg, lo=0.0, lo_open=True, hi=90.0) = _default(GuidanceConfig, "tilt_max_deg")
+    n_intervals: bounded(Count, lo=5, hi=400) = _default(GuidanceConfig, "n_intervals")
+    solve_period_s: bounded(
+        Duration_s, hi=60.0, why="the plan is re-solved during a ~1 min powered descent"
+    ) = _default(GuidanceConfig, "solve_period_ns", 1e-9)
+    freeze_tgo_s: bounded(NonNegDuration_s, hi=3600.0) = _default(GuidanceConfig, "freeze_tgo_s")
+    tf_max_s: bounded(Duration_s, lo=1.0, hi=3600.0) = _default(GuidanceConfig, "tf_max_s")
+    attitude_bandwidth_radps: AngularRate_radps = 2.0
+    attitude_damping: Damping = 0.9
+    touchdown_settle_fraction: bounded(Fraction, lo_open=True, hi_open=True) = 0.85
+    terminal_height_m: bounded(Altitude_m, lo_open=False, hi=10_000.0) = _default(
+        GuidanceConfig, "terminal_height_m"
+    )
+    terminal_rate_mps: bounded(Speed_mps, lo_open=True, hi=5.0) = _default(
+        GuidanceConfig, "terminal_rate_mps"
+    )
 
 
 class LinkSettings(_Table):
     """The scenario's ``[link]`` table: link tick and the fault mix on the MOC's transmit side."""
 
-    rate_hz: float | None = Field(None, gt=0)
+    rate_hz: Rate_hz | None = None
     """Link tick (MocNode.step + GncAdapter.poll); None = every physics step."""
-    psr_threshold: float = Field(7.0, ge=0, le=655.35)
+    psr_threshold: quantity(
+        "a PSR threshold", "", 0.0, 655.35, why="the link's 16-bit PSR field, 0.01 a step"
+    ) = 7.0
     faults: dict[str, Any] = Field(default_factory=dict)
     """edl.avionics.FaultConfig fields (times in ns), e.g. ``bus_off_windows = [[30_000_000_000, 200_000_000]]``."""
-    max_fix_age_ms: float = Field(50.0, gt=0)
+    max_fix_age_ms: Duration_ms = 50.0
     predict_pixels: bool = True
     """The MOC predicts landmark pixels from the hint's position estimate (gating, scheduling); False = blind."""
-    moc_filter_rate_hz: float = Field(_default(DeviceConfig, "filter_rate_hz"), gt=0)
+    moc_filter_rate_hz: bounded(Rate_hz, hi=1.0e6) = _default(DeviceConfig, "filter_rate_hz")
     """Filter correlations per second of the MOC device (the paper: 1000); budget = rate / moc_rate_hz per frame."""
-    moc_min_safe_tracks: int = Field(2, ge=0, le=8)
+    moc_min_safe_tracks: bounded(Count, hi=8) = 2
     """The MOC schedules acquisition while fewer locks are *safe* (correlator.tracker, hand-off): 2 keeps a
     second landmark locked beside the first, so a lock lost to a manoeuvre (the powered-descent pitch-over
     drops one landmark's PSR 167 -> 44 within 0.4 s) or at its band's end leaves no gap."""
-    moc_zoom_sigma_m: float = Field(1.0, ge=0)
+    moc_zoom_sigma_m: bounded(Sigma, hi=1000.0) = 1.0
     """Height error of the hint the MOC's virtual camera brackets (correlator.device.DeviceConfig.zoom_sigma_m;
     0 = off): at 20 m the nav's height is 0.4-1 m off, a 2-5 % zoom error that moved the site's fixes by
     0.9-1.8 px (median, mars-edl 20-50 m)."""
@@ -152,7 +190,7 @@ class SensorSettings(_Table):
     defocus: dict | bool = False
     specks: dict | bool = False
     detector: dict | bool = True
-    thumbnail_every: int = Field(5, ge=1)
+    thumbnail_every: bounded(Count, lo=1) = 5
     """Every n-th MOC frame is kept as a 128 px thumbnail in the telemetry (video)."""
 
 

@@ -20,63 +20,99 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from edl.config._schema import unknown_key_message
+from edl.config.quantities import (
+    Angle_deg,
+    Fraction,
+    Length_m,
+    NonNegLength_m,
+    Offset_m,
+    Pixels,
+    Seed,
+    bounded,
+    quantity,
+    with_range,
+)
 from edl.errors import TerrainError
 
 #: Mars mean radius, metres (IAU 2015 / MOLA sphere), the backdrop sphere and geographic DEMs.
 MARS_RADIUS_M = 3_389_500.0
 
+_Crs_m = quantity("a projected coordinate", "m", -1.0e8, 1.0e8, why="larger than any body's map projection")
+_Spacing_m = bounded(Length_m, hi=1.0e5, why="a grid coarser than 100 km is not a landing-site map")
+_Relief_m = bounded(NonNegLength_m, hi=30_000.0, why="Mars' whole relief is ~30 km")
+
 
 class TerrainParams(BaseModel):
     """The ``[terrain]`` table (all fields optional; see the module docstring for units)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     # --- site: a synthetic valley (default) or a georeferenced DEM --------------------------------------
     dem_path: str | None = Field(None, description="GeoTIFF DEM; None builds the synthetic valley")
     mask_path: str | None = Field(None, description="GeoTIFF valley-floor mask on the DEM's grid (0..1)")
-    site_x_m: float | None = Field(None, description="site easting in the DEM's projected CRS")
-    site_y_m: float | None = Field(None, description="site northing in the DEM's projected CRS")
+    dem_nodata: float | None = Field(
+        None,
+        description="DEM fill value read as nodata (raw, before the band's scale/offset) besides the file's",
+    )
+    site_x_m: _Crs_m | None = Field(None, description="site easting in the DEM's projected CRS")
+    site_y_m: _Crs_m | None = Field(None, description="site northing in the DEM's projected CRS")
     site_lon_deg: float = Field(-41.0, ge=-360.0, le=360.0, description="site longitude (east positive)")
     site_lat_deg: float = Field(-11.0, ge=-89.0, le=89.0, description="site latitude")
-    body_radius_m: float = Field(MARS_RADIUS_M, gt=0.0, description="sphere radius for lon/lat DEMs")
-    base_spacing_m: float = Field(200.0, gt=0.0, description="synthetic base DEM spacing (MOLA-like)")
-    valley_width_m: float = Field(40_000.0, gt=0.0, description="floor width between the wall feet")
-    valley_azimuth_deg: float = Field(95.0, description="valley axis direction, clockwise from north")
-    valley_offset_m: float = Field(0.0, description="cross-axis offset of the valley centre from the site")
-    wall_height_m: float = Field(4000.0, ge=0.0, description="wall height above the floor")
+    body_radius_m: bounded(Length_m, hi=1.0e8) = Field(
+        MARS_RADIUS_M, description="sphere radius for lon/lat DEMs"
+    )
+    base_spacing_m: _Spacing_m = Field(200.0, description="synthetic base DEM spacing (MOLA-like)")
+    valley_width_m: Length_m = Field(40_000.0, description="floor width between the wall feet")
+    valley_azimuth_deg: Angle_deg = Field(95.0, description="valley axis direction, clockwise from north")
+    valley_offset_m: Offset_m = Field(0.0, description="cross-axis offset of the valley centre from the site")
+    wall_height_m: _Relief_m = Field(4000.0, description="wall height above the floor")
     wall_slope_deg: float = Field(25.0, gt=0.0, lt=80.0, description="steepest wall slope")
-    wall_wiggle_m: float = Field(1500.0, ge=0.0, description="RMS along-axis meander of the wall line")
+    wall_wiggle_m: bounded(NonNegLength_m, hi=1.0e5) = Field(
+        1500.0, description="RMS along-axis meander of the wall line"
+    )
     floor_tilt_deg: float = Field(0.1, ge=0.0, lt=5.0, description="regional floor tilt along the axis")
-    base_relief_m: float = Field(25.0, ge=0.0, description="RMS of the base DEM's own coarse relief")
+    base_relief_m: _Relief_m = Field(25.0, description="RMS of the base DEM's own coarse relief")
 
     # --- valley-floor mask (derived from the base DEM unless mask_path is given) -----------------------
     mask_floor_slope_deg: float = Field(6.0, gt=0.0, lt=90.0, description="max slope counted as floor")
-    mask_floor_height_m: float = Field(400.0, gt=0.0, description="max |h - h_site| counted as floor")
-    mask_edge_m: float = Field(2000.0, ge=0.0, description="width of the smooth mask edge (inside)")
+    mask_floor_height_m: bounded(Length_m, hi=30_000.0) = Field(
+        400.0, description="max |h - h_site| counted as floor"
+    )
+    mask_edge_m: bounded(NonNegLength_m, hi=1.0e6) = Field(
+        2000.0, description="width of the smooth mask edge (inside)"
+    )
 
     # --- levels -------------------------------------------------------------------------------------------
     n_levels: int | None = Field(None, ge=1, le=12, description="number of levels (default 4)")
-    coarsest_spacing_m: float = Field(128.0, gt=0.0, description="grid spacing of level 0")
-    finest_spacing_m: float | None = Field(None, gt=0.0, description="target grid spacing of the finest")
+    coarsest_spacing_m: _Spacing_m = Field(128.0, description="grid spacing of level 0")
+    finest_spacing_m: _Spacing_m | None = Field(None, description="target grid spacing of the finest")
     refinement: int = Field(4, ge=2, le=8, description="spacing ratio of consecutive levels")
     grid_size: int = Field(512, ge=16, le=4096, description="grid points per side of every level")
     texture_factor: int = Field(4, ge=1, le=8, description="texels per grid cell per axis")
 
     # --- fractal (fBm) roughness of the floor --------------------------------------------------------------
     fbm_hurst: float = Field(0.8, gt=0.0, lt=1.0, description="Hurst exponent H; PSD ~ f^-(2H+2)")
-    fbm_rms_dh_m: float = Field(3.0, ge=0.0, description="RMS height difference at fbm_baseline_m")
-    fbm_baseline_m: float = Field(100.0, gt=0.0, description="baseline of fbm_rms_dh_m")
-    fbm_outer_scale_m: float = Field(2000.0, gt=0.0, description="roll-off scale of the fBm spectrum")
+    fbm_rms_dh_m: bounded(
+        NonNegLength_m, hi=1000.0, why="a 1 km rms step at the baseline is a cliff field"
+    ) = Field(3.0, description="RMS height difference at fbm_baseline_m")
+    fbm_baseline_m: _Spacing_m = Field(100.0, description="baseline of fbm_rms_dh_m")
+    fbm_outer_scale_m: bounded(Length_m, hi=1.0e6) = Field(
+        2000.0, description="roll-off scale of the fBm spectrum"
+    )
 
     # --- craters -------------------------------------------------------------------------------------------
     crater_age_gyr: float = Field(3.0, ge=0.0, le=4.5, description="surface age (Hartmann-Neukum)")
-    crater_density_scale: float = Field(1.0, ge=0.0, description="multiplier on the crater density")
+    crater_density_scale: quantity("a density multiplier", "", 0.0, 1000.0) = Field(
+        1.0, description="multiplier on the crater density"
+    )
     crater_equilibrium_fraction: float | None = Field(
         0.05, gt=0.0, le=1.0, description="equilibrium cap as a fraction of geometric saturation"
     )
-    crater_min_px: float = Field(4.0, ge=2.0, description="smallest crater per level, in texels")
-    crater_max_diameter_m: float = Field(5000.0, gt=0.0, description="largest crater on the floor")
-    crater_transition_m: float = Field(8000.0, gt=0.0, description="simple-to-complex diameter")
+    crater_min_px: bounded(Pixels, lo=2.0) = Field(4.0, description="smallest crater per level, in texels")
+    crater_max_diameter_m: bounded(Length_m, hi=1.0e6) = Field(
+        5000.0, description="largest crater on the floor"
+    )
+    crater_transition_m: bounded(Length_m, hi=1.0e6) = Field(8000.0, description="simple-to-complex diameter")
     crater_ejecta_extent: float = Field(3.0, gt=1.2, le=6.0, description="ejecta outer radius / R")
     crater_degradation_max: float = Field(0.8, ge=0.0, lt=1.0, description="max degradation state")
     crater_ejecta_albedo: float = Field(-0.04, ge=-0.3, le=0.3, description="fresh ejecta albedo offset")
@@ -84,18 +120,18 @@ class TerrainParams(BaseModel):
 
     # --- rocks (Golombek & Rapp 1997) ----------------------------------------------------------------------
     rock_abundance_k: float = Field(0.05, ge=0.0, lt=0.5, description="total rock area fraction k")
-    rock_min_px: float = Field(2.0, ge=1.0, description="smallest rock per level, in texels")
-    rock_max_diameter_m: float = Field(4.0, gt=0.0, description="largest rock")
+    rock_min_px: bounded(Pixels, lo=1.0) = Field(2.0, description="smallest rock per level, in texels")
+    rock_max_diameter_m: bounded(Length_m, hi=100.0) = Field(4.0, description="largest rock")
     rock_height_ratio: float = Field(0.5, gt=0.0, le=1.0, description="rock height / diameter")
     rock_albedo: float = Field(-0.03, ge=-0.3, le=0.3, description="rock albedo offset")
 
     # --- albedo --------------------------------------------------------------------------------------------
     albedo_mean: float = Field(0.22, gt=0.0, lt=1.0, description="mean normal albedo (dusty Mars)")
-    albedo_rms_da: float = Field(0.015, ge=0.0, description="RMS albedo difference at fbm_baseline_m")
+    albedo_rms_da: Fraction = Field(0.015, description="RMS albedo difference at fbm_baseline_m")
     albedo_hurst: float = Field(0.3, gt=0.0, lt=1.0, description="Hurst exponent of albedo patterns")
 
     # --- illumination --------------------------------------------------------------------------------------
-    sun_azimuth_deg: float = Field(135.0, description="direction to the sun, clockwise from north")
+    sun_azimuth_deg: Angle_deg = Field(135.0, description="direction to the sun, clockwise from north")
     sun_elevation_deg: float = Field(30.0, gt=0.5, le=90.0, description="sun elevation")
     lunar_lambert_L: float = Field(0.5, ge=0.0, le=1.0, description="Lunar-Lambert limb parameter")
     ambient: float = Field(0.1, ge=0.0, le=1.0, description="diffuse skylight, fraction of direct")
@@ -105,7 +141,7 @@ class TerrainParams(BaseModel):
     backdrop_lon_span_deg: float = Field(45.0, gt=0.0, le=120.0, description="longitude span (the paper: 45)")
     backdrop_width_px: int = Field(1024, ge=32, le=8192, description="backdrop texture width")
 
-    seed: int = Field(0, ge=0, description="root seed of every random draw")
+    seed: Seed = Field(0, description="root seed of every random draw")
 
     @model_validator(mode="after")
     def _check(self) -> TerrainParams:
@@ -180,7 +216,8 @@ class TerrainParams(BaseModel):
                 value = err.get("input")
                 if isinstance(value, dict):
                     value = "(table)"
-                lines.append(f"[terrain].{loc} = {value!r}: {err['msg']}")
+                field = cls.model_fields.get(str(err["loc"][0])) if err["loc"] else None
+                lines.append(f"[terrain].{loc} = {value!r}: {with_range(err['msg'], err['type'], field)}")
             raise TerrainError("invalid terrain parameters:\n  " + "\n  ".join(lines)) from exc
 
     def replace(self, **changes: Any) -> TerrainParams:

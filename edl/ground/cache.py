@@ -17,13 +17,23 @@ so editing any module the planner ran (``edl/truth/sensor.py``, ``correlator/vie
 bank, and several checkouts sharing one cache keep one entry each.
 
 Planning runs in a child interpreter with an exclusive lock on the scenario key: a second process asking
-for the same bank waits, then reuses the first's entry. The child writes into a temporary directory
-that is renamed into place when complete, so an entry is all there or absent; one lacking its manifest or
-``code.json`` is never reused (it is planned again and replaced).
+for the same bank waits, then reuses the first's entry. The child writes into a temporary directory of its
+own that is renamed into place when complete, so an entry is all there or absent; one lacking its manifest
+or ``code.json`` is never reused (it is planned again and replaced). The child dies with the process that
+started it (``PR_SET_PDEATHSIG`` on Linux, and a watch of its parent pid); the temporary directories a
+dead planning leaves are removed by the next one, under the lock.
+
+An entry is used only if its bank passes :func:`load_entry`: every check of ``FilterBank.load``
+(checksums, so a truncated or altered file; shapes; filters finite, not all zero, not absurdly large), a
+frame size equal to the scenario's ``[camera]`` width x height, and the camera recorded at planning equal to
+``[camera]``. An entry that fails is reported on stderr (what is wrong, and that it is being re-planned),
+planned again under the lock, and replaced atomically once the new bank is complete (renamed aside, the new
+one renamed in): a corrupt cache repairs itself on the next run; nobody deletes anything by hand.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -274,8 +284,9 @@ def entry_is_current(entry: Path) -> bool:
         return False
 
 
-def current_entry(scenario_dir: Path) -> Path | None:
-    """The entry of ``scenario_dir`` planned with the code there is now, if any."""
+def current_entry(scenario_dir: Path, exclude=()) -> Path | None:
+    """The newest entry of ``scenario_dir`` planned with the code there is now, if any (not one of the
+    names in ``exclude``)."""
     if not scenario_dir.is_dir():
         return None
 
@@ -285,7 +296,10 @@ def current_entry(scenario_dir: Path) -> Path | None:
         except OSError:
             return 0
 
-    entries = sorted((p for p in scenario_dir.iterdir() if not p.name.startswith(".")), key=newest_first)
+    entries = sorted(
+        (p for p in scenario_dir.iterdir() if not p.name.startswith(".") and p.name not in exclude),
+        key=newest_first,
+    )
     return next((p for p in entries if p.is_dir() and entry_is_current(p)), None)
 
 
@@ -327,8 +341,49 @@ def _plan(sc: Scenario, progress: bool):
     return bank
 
 
-def _build_bank_child(scenario_json: str, out_dir: str, progress: bool = False, since_ns: int = 0) -> None:
+CAMERA_FIELDS = ("fovy_deg", "width", "height", "mount_tilt_deg")
+"""The ``[camera]`` fields a bank is planned for, recorded in ``code.json`` and checked on reuse."""
+
+
+def _camera_record(sc: Scenario) -> dict:
+    cam = sc.camera.model_dump(mode="json")
+    return {k: cam[k] for k in CAMERA_FIELDS}
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """In the planning child: end when the process that started it ends (killed included), so a planning
+    never runs on orphaned. Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; everywhere: a daemon thread that
+    polls the parent pid (the fallback, and the cover of the race before prctl)."""
+    import signal
+    import threading
+    import time
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before this process could ask
+        os._exit(3)
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent_pid:
+                os._exit(3)
+
+    threading.Thread(target=watch, name="moc-sim-parent-watch", daemon=True).start()
+
+
+def _build_bank_child(
+    scenario_json: str, out_dir: str, progress: bool = False, since_ns: int = 0, parent_pid: int = 0
+) -> None:
     """Runs in the planning child: plan the bank into ``out_dir``, then write its ``code.json``."""
+    if parent_pid:
+        _die_with_parent(parent_pid)
     opened: list = []
 
     def audit(event, args):
@@ -340,6 +395,7 @@ def _build_bank_child(scenario_json: str, out_dir: str, progress: bool = False, 
     bank = _plan(sc, progress)
     bank.save(out_dir)
     record = code_record(list(sys.modules), list(opened), since_ns=since_ns or None)
+    record["camera"] = _camera_record(sc)
     tmp = Path(out_dir) / f".{CODE_FILE}.tmp"
     tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
     os.replace(tmp, Path(out_dir) / CODE_FILE)
@@ -351,9 +407,12 @@ def _child_command(out_dir: Path, progress: bool, since_ns: int) -> list[str]:
     root = str(Path(__file__).resolve().parents[2])
     code = (
         f"import sys; sys.path.append({root!r}); from edl.ground.cache import _build_bank_child; "
-        "_build_bank_child(sys.stdin.read(), sys.argv[1], sys.argv[2] == '1', int(sys.argv[3]))"
+        "_build_bank_child(sys.stdin.read(), sys.argv[1], sys.argv[2] == '1', int(sys.argv[3]), "
+        "int(sys.argv[4]))"
     )
-    return [sys.executable, "-P", "-c", code, str(out_dir), "1" if progress else "0", str(since_ns)]
+    return [
+        sys.executable, "-P", "-c", code, str(out_dir), "1" if progress else "0", str(since_ns), str(os.getpid())
+    ]  # fmt: skip
 
 
 def _run_child(scenario: Scenario, tmp: Path, progress: bool) -> None:
@@ -362,7 +421,8 @@ def _run_child(scenario: Scenario, tmp: Path, progress: bool) -> None:
 
     since = time.time_ns()
     # a child interpreter (not multiprocessing: it would re-import an unguarded __main__), so the planner's
-    # pyrender EGL context never meets the flight camera's; with progress its stderr (the bar) is the user's
+    # pyrender EGL context never meets the flight camera's; with progress its stderr (the bar) is the user's.
+    # It dies with this process (_die_with_parent); an exception here (Ctrl-C) kills it (subprocess.run).
     proc = subprocess.run(
         _child_command(tmp, progress, since),
         input=scenario.model_dump_json(),
@@ -381,17 +441,101 @@ def _run_child(scenario: Scenario, tmp: Path, progress: bool) -> None:
         )
 
 
-def scenario_bank_dir(scenario: Scenario, *, cache: Path | None = None, progress: bool = False) -> Path:
-    """The directory of the scenario's filter bank (``edl.ground.plan.build_bank``), planned on first use
-    and cached by scenario and planner code (the module docstring)."""
+# ------------------------------------------------------------------------------------------- validation
+class _Unusable(Exception):
+    """A complete, current entry whose bank cannot serve the scenario (the message says why)."""
+
+
+def load_entry(entry: Path, scenario: Scenario):
+    """The ``FilterBank`` of cache entry ``entry``, checked for ``scenario``: every check of
+    ``FilterBank.load`` (checksums, truncation, shapes, finite/non-zero/bounded filters), its frame size
+    against the scenario's ``[camera] width/height``, and the camera recorded at planning (``code.json``)
+    against ``[camera]`` (:data:`CAMERA_FIELDS`). Raises ``_Unusable`` with the reason."""
+    from correlator.bank import REBUILD_HINT, FilterBank
+    from correlator.errors import CorrelatorError
+
+    try:
+        bank = FilterBank.load(entry)
+    except (CorrelatorError, OSError, ValueError, TypeError, KeyError) as exc:  # BankFileError, mostly
+        why = str(exc).replace(f"; {REBUILD_HINT}", "").replace(REBUILD_HINT, "")
+        raise _Unusable(why or type(exc).__name__) from exc
+    cam = scenario.camera
+    if tuple(bank.frame_shape) != (cam.height, cam.width):
+        h, w = bank.frame_shape
+        raise _Unusable(
+            f"bank {entry}: built for {w} x {h} px frames, the scenario's [camera] is {cam.width} x "
+            f"{cam.height} px"
+        )
+    try:
+        planned = json.loads((entry / CODE_FILE).read_text()).get("camera")
+    except (OSError, ValueError, AttributeError) as exc:
+        raise _Unusable(f"bank {entry}: unreadable {CODE_FILE} ({exc})") from exc
+    if planned is not None:
+        now = _camera_record(scenario)
+        diff = [k for k in CAMERA_FIELDS if not isinstance(planned, Mapping) or planned.get(k) != now[k]]
+        if diff:
+            got = {k: planned.get(k) for k in diff} if isinstance(planned, Mapping) else planned
+            raise _Unusable(
+                f"bank {entry}: planned for camera {got}, the scenario's [camera] has "
+                f"{ {k: now[k] for k in diff} }"
+            )
+    return bank
+
+
+def _discard(path: Path, sdir: Path) -> None:
+    """Remove an entry atomically (renamed out of the way first, then deleted)."""
+    import shutil
+    import tempfile
+
+    if not path.exists():
+        return
+    trash = Path(tempfile.mkdtemp(prefix=".trash-", dir=sdir))
+    os.rename(path, trash / "entry")
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def _install(tmp: Path, path: Path, sdir: Path) -> None:
+    """Put the planned ``tmp`` at ``path``, replacing what is there: the old one is renamed aside, the new
+    one renamed in (each a single rename), then the old one deleted."""
+    import shutil
+    import tempfile
+
+    if not path.exists():
+        os.rename(tmp, path)
+        return
+    trash = Path(tempfile.mkdtemp(prefix=".trash-", dir=sdir))
+    os.rename(path, trash / "entry")
+    os.rename(tmp, path)
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def _usable_entry(sdir: Path, scenario: Scenario, bad: dict[Path, str] | None = None):
+    """(path, bank) of the newest current entry of ``sdir`` that passes :func:`load_entry`, or (None,
+    None). Without ``bad`` the search stops at an unusable entry; with it (under the lock) each unusable
+    one is recorded there with the reason and the next current one tried."""
+    skip: set[str] = set()
+    while True:
+        found = current_entry(sdir, exclude=skip)
+        if found is None:
+            return None, None
+        try:
+            return found, load_entry(found, scenario)
+        except _Unusable as exc:
+            if bad is None:
+                return None, None
+            bad[found] = str(exc)
+            skip.add(found.name)
+
+
+def _scenario_bank_entry(scenario: Scenario, cache: Path | None, progress: bool):
     import fcntl
     import shutil
     import tempfile
 
     sdir = (cache or cache_dir()) / "bank" / scenario_key(scenario)
-    found = current_entry(sdir)
+    found, bank = _usable_entry(sdir, scenario)  # no lock: a usable entry is never modified
     if found is not None:
-        return found
+        return found, bank
     sdir.mkdir(parents=True, exist_ok=True)
     with open(sdir / ".lock", "a+") as lock:
         try:
@@ -404,11 +548,18 @@ def scenario_bank_dir(scenario: Scenario, *, cache: Path | None = None, progress
                 )
             fcntl.flock(lock, fcntl.LOCK_EX)
         try:
-            found = current_entry(sdir)  # planned while this process waited
+            bad: dict[Path, str] = {}
+            found, bank = _usable_entry(sdir, scenario, bad)  # planned while this process waited?
             if found is not None:
-                return found
+                return found, bank
+            for entry, why in bad.items():  # reported here, under the lock: what is there stays there
+                print(
+                    f"moc-sim: the cached filter bank of {scenario.name} at {entry} is unusable ({why}); "
+                    "re-planning it now (the new bank replaces it when complete)",
+                    file=sys.stderr,
+                )
             for p in sdir.iterdir():  # a planning that died: nobody else holds the lock
-                if p.name.startswith((".tmp-", ".partial")) and p.is_dir():
+                if p.name.startswith((".tmp-", ".partial", ".trash-")) and p.is_dir():
                     shutil.rmtree(p, ignore_errors=True)
             if progress:
                 print(
@@ -418,25 +569,45 @@ def scenario_bank_dir(scenario: Scenario, *, cache: Path | None = None, progress
             tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=sdir))
             try:
                 _run_child(scenario, tmp, progress)
-                record = json.loads((tmp / CODE_FILE).read_text())
-                path = sdir / code_key(record)
-                if entry_is_current(path):  # the code changed to one planned before while this planned
-                    return path
-                if path.exists():  # an incomplete entry of this code: replaced
-                    shutil.rmtree(path)
-                os.rename(tmp, path)
+                try:
+                    bank = load_entry(tmp, scenario)
+                except _Unusable as exc:  # the planner's own bank: planning again would make the same
+                    raise MocSimError(
+                        f"bank planning for scenario {scenario.name!r} made a bank that fails its checks: "
+                        f"{exc}"
+                    ) from exc
+                path = sdir / code_key(json.loads((tmp / CODE_FILE).read_text()))
+                reused = None
+                if path not in bad and entry_is_current(path):  # the code changed, while this planned,
+                    with contextlib.suppress(_Unusable):  # to one planned before
+                        reused = load_entry(path, scenario)
+                if reused is None:  # an incomplete or unusable entry of this code is replaced
+                    _install(tmp, path, sdir)
+                else:
+                    bank = reused
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
-            return path
+            for entry in bad:  # replaced by the new one (in _install) or superseded by it
+                if entry != path:
+                    _discard(entry, sdir)
+            return path, bank
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def scenario_bank(scenario: Scenario, *, cache: Path | None = None, progress: bool = False):
-    """The scenario's ``correlator.bank.FilterBank`` (:func:`scenario_bank_dir`, loaded)."""
-    from correlator.bank import FilterBank
+def scenario_bank_dir(scenario: Scenario, *, cache: Path | None = None, progress: bool = False) -> Path:
+    """The directory of the scenario's filter bank (``edl.ground.plan.build_bank``), planned on first use
+    and cached by scenario and planner code (the module docstring).
 
-    return FilterBank.load(scenario_bank_dir(scenario, cache=cache, progress=progress))
+    A cached entry is used only if its bank passes :func:`load_entry` (checksums, filter values, frame
+    size and camera); an entry that does not is reported on stderr (what is wrong, and that it is being
+    re-planned) and re-planned under the lock, the new entry replacing it: nobody deletes anything by hand."""
+    return _scenario_bank_entry(scenario, cache, progress)[0]
+
+
+def scenario_bank(scenario: Scenario, *, cache: Path | None = None, progress: bool = False):
+    """The scenario's ``correlator.bank.FilterBank`` (:func:`scenario_bank_dir`, loaded and checked)."""
+    return _scenario_bank_entry(scenario, cache, progress)[1]
 
 
 __all__ = [
@@ -447,6 +618,7 @@ __all__ = [
     "code_record",
     "current_entry",
     "entry_is_current",
+    "load_entry",
     "module_digest",
     "scenario_bank",
     "scenario_bank_dir",

@@ -572,7 +572,12 @@ class Simulation:
 
     # -------------------------------------------------------------------------------------- loop
     def run(self, max_sim_s: float | None = None, telemetry: str | Path | None = None) -> RunSummary:
-        """Fly until touchdown or ``max_sim_s`` (default ``[sim] duration_s``); write ``telemetry`` (HDF5)."""
+        """Fly until touchdown or ``max_sim_s`` (default ``[sim] duration_s``), streaming ``telemetry``
+        (HDF5, ``edl.harness.telemetry``: ``<telemetry>.partial`` during the run, renamed at the end).
+
+        The file's ``status``: ``complete`` (touched down) or ``stopped: max_sim_s`` / ``stopped:
+        duration_s``; an exception is recorded as ``crashed: <type>: <message>`` with every row so far,
+        the file renamed to ``telemetry``, and re-raised."""
         from edl.harness.progress import AltitudeBar
         from edl.harness.telemetry import TelemetryWriter
         from edl.truth.phases import Phase
@@ -583,37 +588,63 @@ class Simulation:
         self.rec = TelemetryWriter(sc, self.nav_sensors, self.target_N)
         self.timing = dict.fromkeys(("physics", "nav", "guidance", "camera+sensor", "link+moc"), 0.0)
         self.state = s = LoopState(m_fsw=self.m_lander)
-        bar = AltitudeBar(f"{sc.name} [{self.nav_sensors}]", self._height) if self.progress else None
+        bar = None
         try:
-            while w.time_ns < limit_ns and not self.seq.done:
-                t = w.time_ns
-                if self.use_moc and s.k % every["link"] == 0:
-                    self.link_tick(t)
-                if s.k % every["nav"] == 0:
-                    self.nav_tick(t)
-                if s.k % every["camera"] == 0:
-                    self.camera_tick(t)
-                if s.k % every["guidance"] == 0 and self.seq.phase is Phase.POWERED_DESCENT:
-                    self.guidance_tick(t)
-                self.physics_step()
+            try:
+                if telemetry is not None:
+                    self.rec.open(telemetry)
+                bar = AltitudeBar(f"{sc.name} [{self.nav_sensors}]", self._height) if self.progress else None
+                while w.time_ns < limit_ns and not self.seq.done:
+                    t = w.time_ns
+                    if self.use_moc and s.k % every["link"] == 0:
+                        self.link_tick(t)
+                    if s.k % every["nav"] == 0:
+                        self.nav_tick(t)
+                    if s.k % every["camera"] == 0:
+                        self.camera_tick(t)
+                    if s.k % every["guidance"] == 0 and self.seq.phase is Phase.POWERED_DESCENT:
+                        self.guidance_tick(t)
+                    self.physics_step()
+                    if bar is not None:
+                        bar.update(w.time_ns)
+                if bar is not None and self.seq.phase is Phase.TOUCHDOWN:
+                    bar.finish()
+                if self.use_moc:
+                    self.gnc.finalize()  # drain: let the last fixes arrive, so the counters are complete
+            finally:
                 if bar is not None:
-                    bar.update(w.time_ns)
-            if bar is not None and self.seq.phase is Phase.TOUCHDOWN:
-                bar.finish()
-            if self.use_moc:
-                self.gnc.finalize()  # drain: let the last fixes arrive, so the counters are complete
-        finally:
-            if bar is not None:
-                bar.close()
-            self.close()
-        return self._summary(telemetry, wall0)
+                    bar.close()
+                self.close()
+            if self.seq.phase is Phase.TOUCHDOWN:
+                status = "complete"
+            else:
+                status = "stopped: max_sim_s" if max_sim_s is not None else "stopped: duration_s"
+            return self._summary(telemetry, wall0, status)
+        except BaseException as exc:
+            self._record_crash(exc, telemetry)
+            raise
+
+    def _record_crash(self, exc: BaseException, telemetry) -> None:
+        """Status ``crashed: <type>: <message>``, the rows so far and the rename, best effort (the original
+        exception is what the caller sees; if even this fails, the ``.partial`` of the last flush stays)."""
+        rec = getattr(self, "rec", None)
+        if rec is None or telemetry is None:
+            return
+        msg = " ".join(str(exc).split())
+        try:
+            rec.finish(
+                status=f"crashed: {type(exc).__name__}: {msg}" if msg else f"crashed: {type(exc).__name__}"
+            )
+            rec.write(telemetry)
+        except Exception:  # keep the run's own exception; the .partial stays readable
+            rec.close()
 
     def _height(self) -> float:
         """The vehicle's true height above the target, m (the progress bar's measure)."""
         return float(self.world.r_BN_N[2] - self.target_N[2])
 
-    def _summary(self, telemetry, wall0: float) -> RunSummary:
-        """Close the telemetry (MOC frames, counters, touchdown), write it, and summarise the run."""
+    def _summary(self, telemetry, wall0: float, status: str = "complete") -> RunSummary:
+        """Close the telemetry (MOC frames, counters, touchdown, ``status``), write it, and summarise the run."""
         from edl.truth.phases import Phase
 
         s, w, nav, law, rec = self.state, self.world, self.nav, self.law, self.rec
@@ -636,6 +667,7 @@ class Simulation:
         r_end = w.r_BN_N
         used = int(nav.counters["landmark_accepted"])
         rec.finish(
+            status=status,
             counters=dict(nav.counters),
             moc=None if self.moc is None else asdict(self.moc.counters),
             gnc=None if self.gnc is None else self.gnc.stats.summary(),
@@ -694,7 +726,9 @@ def fly(
         nav_sensors: ``"imu"``, ``"imu+alt"`` or ``"imu+alt+moc"``.
         telemetry: HDF5 path to write (``edl.harness.telemetry``); with ``report_dir`` and no path, the
             telemetry goes to ``report_dir/telemetry.h5``.
-        report_dir: write the report (``edl.harness.report.write_report``) there.
+        report_dir: write the report (``edl.harness.report.write_report``) there. The previous run's
+            report files there are removed first (``status.txt`` reads ``running`` meanwhile); a run that
+            raises leaves a report marked INCOMPLETE (``edl.harness.report.write_failed_report``).
         max_sim_s: stop after this many simulated seconds (default ``[sim] duration_s``).
         progress: a progress bar over the altitude descended.
     """
@@ -702,13 +736,25 @@ def fly(
     sc = scenario_with_overrides(base, overrides)
     if seed is not None:
         sc = scenario_with_overrides(sc, {"scenario": {"seed": int(seed)}})
-    if report_dir is not None and telemetry is None:
-        Path(report_dir).mkdir(parents=True, exist_ok=True)
-        telemetry = Path(report_dir) / "telemetry.h5"
-    summary = Simulation(sc, nav_sensors=nav_sensors, bank=bank, progress=progress).run(max_sim_s, telemetry)
     if report_dir is not None:
-        from edl.harness.report import write_report
+        from edl.harness.report import clear_report, write_failed_report, write_report
 
+        clear_report(report_dir)  # the previous run's results must not outlive this run's start
+        if telemetry is None:
+            telemetry = Path(report_dir) / "telemetry.h5"
+    if telemetry is not None:  # an earlier run's file at this path is not this run's (even if it fails early)
+        from edl.harness.telemetry import TelemetryWriter
+
+        TelemetryWriter.remove(telemetry)
+    try:
+        summary = Simulation(sc, nav_sensors=nav_sensors, bank=bank, progress=progress).run(
+            max_sim_s, telemetry
+        )
+    except BaseException as exc:
+        if report_dir is not None:
+            write_failed_report(telemetry, report_dir, exc)
+        raise
+    if report_dir is not None:
         write_report(telemetry, report_dir, summary=summary)
     return summary
 

@@ -2,7 +2,9 @@
 
 :func:`write_report` reads one telemetry file (``edl.harness.telemetry``) and writes into a folder:
 
-- ``summary.json`` (the :class:`edl.harness.summary.RunSummary`, when given) and ``summary.txt``;
+- ``status.txt``: the telemetry's ``status`` (``complete``, ``stopped: ...``, ``crashed: ...``, ``running``);
+- ``summary.json`` (the :class:`edl.harness.summary.RunSummary`, when given, with ``status``) and
+  ``summary.txt``;
 - ``trajectory.png``: ground track (east/north) of truth and estimate, target, touchdown; and the
   east-altitude profile;
 - ``altitude.png``: altitude above the ground against time, with the EDL events;
@@ -21,6 +23,15 @@
 
 :func:`write_comparison` writes the sensor comparison (``compare.md``, ``compare.json``,
 ``landing_error.png``) of several summaries.
+
+A report never looks like a successful run's when its run was not complete: if the telemetry's ``status``
+is not ``complete`` (a time limit, a crash, a killed process's ``.partial``), ``summary.txt`` and
+``tracking.md`` open with an ``INCOMPLETE`` banner naming the status and the last time recorded, the plot
+titles say ``INCOMPLETE`` and ``status.txt`` holds the status. :func:`clear_report` (called by
+``edl.harness.loop.fly`` before a run) removes a previous run's report files from the folder and writes
+``status.txt = running``, so a run killed outright leaves no stale results; :func:`write_failed_report`
+writes the report of a run that raised (INCOMPLETE, or only ``status.txt`` / ``summary.txt`` when its
+telemetry cannot give one).
 """
 
 from __future__ import annotations
@@ -34,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from edl.harness.summary import LOCK_MIN_HEIGHT_M, covered_frames
-from edl.harness.telemetry import PHASES, TRACK_STATES, read_telemetry
+from edl.harness.telemetry import PHASES, STATUS_COMPLETE, TRACK_STATES, read_telemetry
 
 TABLE1_HEIGHTS_M = (100_000.0, 50_000.0, 10_000.0, 5_000.0, 2_000.0, 1_000.0, 500.0, 200.0, 100.0)
 """The paper's Table 1 heights (100, 50, 10, 1 km) plus the heights a powered descent passes through."""
@@ -251,18 +262,117 @@ def _events(tel):
     ]
 
 
+REPORT_FILES = (
+    "status.txt",
+    "summary.json",
+    "summary.txt",
+    "trajectory.png",
+    "altitude.png",
+    "nav_error.png",
+    "psr_altitude.png",
+    "table1.md",
+    "table1.csv",
+    "tracking.md",
+    "tracking.json",
+    "camera.mp4",
+    "camera.gif",
+)
+"""Every file :func:`write_report` may write (what :func:`clear_report` removes; nothing else is touched)."""
+_OPTIONAL = ("tracking.md", "tracking.json", "camera.mp4", "camera.gif")
+"""Report files a run may not write (no MOC, no frames): removed before a report is written."""
+
+
+def clear_report(out_dir, status: str = "running") -> Path:
+    """Remove the report files (:data:`REPORT_FILES`) of a previous run from ``out_dir`` and write
+    ``status.txt`` = ``status``: until this run's report replaces it, the folder says the run is under way
+    (and if the run is killed, it keeps saying so). Returns the folder."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in REPORT_FILES:
+        (out / name).unlink(missing_ok=True)
+    (out / "status.txt").write_text(status + "\n")
+    return out
+
+
+def incomplete_banner(status: str, t_end_s: float | None = None) -> str:
+    """The banner of a report whose run is not complete ('' for ``complete``)."""
+    if status == STATUS_COMPLETE:
+        return ""
+    if status == "running":
+        why = "the run never finished its telemetry (killed, or still running)"
+    elif status.startswith("crashed"):
+        why = "the run raised an exception"
+    else:
+        why = "the run stopped before touchdown"
+    end = f"; telemetry ends at t = {t_end_s:.3f} s" if t_end_s is not None else ""
+    line = f"INCOMPLETE RUN - status: {status}"
+    return f"{'#' * 72}\n# {line}\n# {why}{end}; figures cover only what was recorded\n{'#' * 72}\n\n"
+
+
+def _t_end_s(tel) -> float | None:
+    t = tel.groups.get("truth", {}).get("t_ns")
+    return float(t[-1]) * 1e-9 if t is not None and len(t) else None
+
+
+def write_failed_report(telemetry, out_dir, exc: BaseException | None = None) -> dict[str, Path]:
+    """The report of a run that raised: :func:`write_report` of its telemetry (marked INCOMPLETE) when it
+    can be read and has rows, else ``status.txt`` and ``summary.txt`` with the INCOMPLETE banner and the
+    error. Never raises (the run's own exception is what matters); returns name -> path."""
+    out = Path(out_dir)
+    status = "crashed" if exc is None else f"crashed: {type(exc).__name__}: {' '.join(str(exc).split())}"
+    note = "no telemetry was written (the run failed before its flight started)"
+    try:
+        tp = None if telemetry is None else Path(telemetry)
+        if tp is not None and (tp.is_file() or tp.with_name(tp.name + ".partial").is_file()):
+            tel = read_telemetry(tp)
+            status = tel.status if tel.status not in (STATUS_COMPLETE, "running") else status
+            if tel.has("truth"):
+                return write_report(tel.path, out, video=False)
+            note = f"no telemetry rows were recorded ({tel.path})"
+    except Exception as err:  # the report of a failed run is best effort
+        note = f"no report: {type(err).__name__}: {err}"
+    files: dict[str, Path] = {}
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for name in REPORT_FILES:
+            (out / name).unlink(missing_ok=True)
+        (out / "status.txt").write_text(status + "\n")
+        (out / "summary.txt").write_text(incomplete_banner(status) + note + "\n")
+        files = {"status": out / "status.txt", "summary_txt": out / "summary.txt"}
+    except OSError:
+        pass
+    return files
+
+
 def write_report(telemetry, out_dir, *, summary=None, video: bool = True) -> dict[str, Path]:
-    """Write the report of one run (see the module docstring); returns name -> path."""
+    """Write the report of one run (see the module docstring); returns name -> path.
+
+    A telemetry whose ``status`` is not ``complete`` gives a report marked INCOMPLETE (module docstring).
+    Optional files of an earlier report in ``out_dir`` (tracking, video) are removed first, and so is its
+    ``summary.json`` when no summary is given for an incomplete run."""
     plt = _plt()
     tel = read_telemetry(telemetry)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    status = tel.status
+    banner = incomplete_banner(status, _t_end_s(tel))
+    for name in _OPTIONAL:
+        (out / name).unlink(missing_ok=True)
     files: dict[str, Path] = {}
+    (out / "status.txt").write_text(status + "\n")
+    files["status"] = out / "status.txt"
     if summary is not None:
-        (out / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2, sort_keys=True) + "\n")
-        (out / "summary.txt").write_text(summary.format() + "\n")
+        d = {**summary.to_dict(), "status": status}
+        (out / "summary.json").write_text(json.dumps(d, indent=2, sort_keys=True) + "\n")
+        (out / "summary.txt").write_text(banner + summary.format() + "\n")
         files["summary"] = out / "summary.json"
+    elif banner:
+        (out / "summary.json").unlink(missing_ok=True)
+        (out / "summary.txt").write_text(banner + "no run summary: the run did not return one\n")
+        files["summary_txt"] = out / "summary.txt"
     title = f"{tel.attrs['scenario']} seed {tel.attrs['seed']} [{tel.attrs['nav_sensors']}]"
+    if banner:
+        title += f" - INCOMPLETE ({status})"[:120]
     files["trajectory"] = _plot_trajectory(tel, title, out, plt)
     files["altitude"] = _plot_altitude(tel, title, out, plt)
     files["nav_error"] = _plot_nav_error(tel, title, out, plt)
@@ -275,7 +385,7 @@ def write_report(telemetry, out_dir, *, summary=None, video: bool = True) -> dic
     if len(tel.groups.get("moc_frames", {}).get("t_ns", [])):
         bank_min = float(scen.get("bank", {}).get("min_altitude_m", LOCK_MIN_HEIGHT_M))
         ts = tracking_summary(tel, min_height_m=bank_min, fov_deg=fov, n_px=n_px)
-        (out / "tracking.md").write_text("MOC tracking against truth\n\n" + format_tracking(ts))
+        (out / "tracking.md").write_text(banner + "MOC tracking against truth\n\n" + format_tracking(ts))
         (out / "tracking.json").write_text(json.dumps(ts, indent=2, default=float) + "\n")
         files["tracking"] = out / "tracking.md"
     if video:
@@ -473,11 +583,15 @@ def write_comparison(summaries: Sequence, out_dir) -> dict[str, Path]:
 __all__ = [
     "PAPER_TABLE1",
     "PHASES",
+    "REPORT_FILES",
     "annotated_frames",
+    "clear_report",
     "format_table1",
+    "incomplete_banner",
     "pixel_resolution_m",
     "table1_rows",
     "write_comparison",
+    "write_failed_report",
     "write_report",
     "write_video",
 ]

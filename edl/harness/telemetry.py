@@ -1,4 +1,4 @@
-"""Telemetry of a closed-loop run: recorded in memory by the runner, written once to HDF5 (h5py).
+"""Telemetry of a closed-loop run: recorded by the runner, streamed to HDF5 (h5py) in chunks during the run.
 
 Layout (every time is integer ns on the simulation clock; SI units; frames as in ``edl.truth.world``):
 
@@ -21,13 +21,35 @@ Layout (every time is integer ns on the simulation clock; SI units; frames as in
 ``/frames``     camera frames sent to the MOC: ``t_ns``, ``frame_id``, ``r_CN_N``, ``R_NC`` (n, 3, 3),
                 ``thumb_index`` (-1 or the row in ``thumbnails``), ``thumbnails`` (m, 128, 128) uint8
 ``/events``     EDL events: ``name`` (bytes), ``t_ns``, ``altitude_m``, ``mach``
-root attrs      ``scenario``, ``seed``, ``nav_sensors``, ``target_N``, ``scenario_json`` and JSON counters
-                (``nav_counters``, ``moc_counters``, ``gnc_stats``, ``faults``, ``guidance``, ``touchdown``,
-                ``landmarks``: id and r_LN_N per link landmark index)
+root attrs      ``scenario``, ``seed``, ``nav_sensors``, ``target_N``, ``scenario_json``, ``status`` and JSON
+                counters (``nav_counters``, ``moc_counters``, ``gnc_stats``, ``faults``, ``guidance``,
+                ``touchdown``, ``landmarks``: id and r_LN_N per link landmark index)
 
-Deterministic bytes: datasets are created with ``track_times=False`` in a fixed order, groups with time
-tracking off, no wall-clock value is stored, attributes in sorted order; the same run gives the same
-file (``sha256`` returned by :meth:`TelemetryWriter.write`). :func:`read_telemetry` reads it back.
+Streaming (a run that dies keeps what it flew): :meth:`TelemetryWriter.open` creates ``<name>.partial``
+(removing a ``<name>`` or ``<name>.partial`` left by an earlier run into the same path, so a file at
+``<name>`` is always the last run's) with the root attributes and ``status = "running"``. Rows are buffered in
+memory and appended to resizable chunked datasets (``maxshape = (None, ...)``, chunks of
+:data:`CHUNK_ROWS` rows; thumbnails one per chunk, gzip) every :data:`FLUSH_EVERY_NS` of simulated time
+(on the state row that crosses each whole simulated second), each append followed by an HDF5 flush. HDF5 is
+touched only inside these appends: between them the file on disk is the consistent state of the last flush.
+:meth:`TelemetryWriter.write` appends the rest, writes the final attributes and ``status``, closes the file
+and renames ``<name>.partial`` -> ``<name>`` (``os.replace``, atomic).
+
+``status``: ``complete`` (touched down), ``stopped: <reason>`` (``stopped: max_sim_s`` / ``stopped:
+duration_s``: the time limit came first), ``crashed: <ExceptionType>: <message>`` (the loop caught an
+exception, wrote the rows recorded so far and the status, renamed the file to ``<name>`` and re-raised).
+A process killed outright (kill -9, power loss) cannot write anything: it leaves ``<name>.partial`` whose
+status still reads ``running``, with every row up to its last flush. :func:`read_telemetry` reads both (given
+``<name>`` when only ``<name>.partial`` exists, it reads that) and exposes :attr:`Telemetry.status`.
+
+Deterministic bytes: datasets are created with ``track_times=False`` in a fixed order (groups in sorted
+order at each append, columns sorted), fixed chunk shapes, ``libver = ("earliest", "v110")``, groups with
+time tracking off, no wall-clock value is stored, attributes in sorted order; appends happen at fixed
+simulated times, so the same run gives the same file (``sha256`` returned by :meth:`TelemetryWriter.write`).
+The layout is chunked (a chunk index per dataset, fixed-size chunks) where the files written in one go
+before streaming were contiguous, and text columns are variable-length strings: the bytes differ from those
+files, the content read back is the same (plus ``status``). :func:`read_telemetry` reads it back (text
+columns as fixed-width ``S`` arrays, as before).
 """
 
 from __future__ import annotations
@@ -35,6 +57,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,6 +79,13 @@ PHASES = (
 )
 SOURCES = ("plan", "plan_fallback", "zem_zev", "touchdown", "terminal", "plan_recovery")
 TRACK_STATES = ("acquire", "lock", "coast", "lost")
+CHUNK_ROWS = 512
+"""Rows per HDF5 chunk of every column (a fixed chunk shape: part of the deterministic bytes)."""
+FLUSH_EVERY_NS = 1_000_000_000
+"""Buffered rows are appended to the file every simulated second (on the state row crossing it)."""
+STATUS_RUNNING = "running"
+STATUS_COMPLETE = "complete"
+LIBVER = ("earliest", "v110")
 
 
 def thumbnail(img: np.ndarray, side: int = THUMB_PX) -> np.ndarray:
@@ -70,9 +100,12 @@ def thumbnail(img: np.ndarray, side: int = THUMB_PX) -> np.ndarray:
 
 
 class TelemetryWriter:
-    """Collects a run's telemetry rows (see the module docstring); :meth:`write` makes the HDF5 file."""
+    """Collects a run's telemetry rows (see the module docstring): after :meth:`open` they are streamed to
+    ``<name>.partial``; :meth:`write` finishes the file (without :meth:`open` it writes everything at once).
 
-    def __init__(self, scenario, nav_sensors: str, target_N) -> None:
+    ``rows`` / ``thumbs`` hold the rows not yet appended to the file (all of them before :meth:`open`)."""
+
+    def __init__(self, scenario, nav_sensors: str, target_N, *, flush_every_ns: int = FLUSH_EVERY_NS) -> None:
         self.attrs: dict[str, Any] = {
             "scenario": scenario.name,
             "seed": int(scenario.seed),
@@ -86,6 +119,15 @@ class TelemetryWriter:
         self.rows: dict[str, dict[str, list]] = {}
         self.thumbs: list[np.ndarray] = []
         self.landmarks: list[tuple[str, tuple]] = []
+        self.status = STATUS_RUNNING
+        self.path: Path | None = None
+        """The final file name (``<name>``) once :meth:`open` was called."""
+        self.flush_every_ns = int(flush_every_ns)
+        self._next_flush_ns = self.flush_every_ns
+        self._file = None
+        self._n_thumbs = 0
+        self._written: set[str] = set()  # root attributes already in the file
+        self.chunks_written = 0
 
     def _add(self, group: str, **cols) -> None:
         g = self.rows.setdefault(group, {})
@@ -113,6 +155,9 @@ class TelemetryWriter:
             q_BN=est.q_BN,
             P_diag=np.diag(est.P).copy(),
         )
+        if self._file is not None and t_ns >= self._next_flush_ns:
+            self.flush()
+            self._next_flush_ns = (int(t_ns) // self.flush_every_ns + 1) * self.flush_every_ns
 
     def command(self, t_ns: int, cmd, engines) -> None:
         self._add(
@@ -149,7 +194,8 @@ class TelemetryWriter:
     def frame(self, frame_id: int, t_ns: int, truth, img) -> None:
         idx = -1
         if img is not None:
-            idx = len(self.thumbs)
+            idx = self._n_thumbs
+            self._n_thumbs += 1
             self.thumbs.append(thumbnail(img))
         self._add(
             "frames",
@@ -203,44 +249,138 @@ class TelemetryWriter:
             mach=float(ev.mach),
         )
 
-    def finish(self, **blocks) -> None:
-        """Run-level counters (JSON-safe dicts) stored as root attributes."""
+    def finish(self, status: str = STATUS_COMPLETE, **blocks) -> None:
+        """The run's ``status`` (module docstring) and run-level counters (JSON-safe dicts) stored as root
+        attributes by :meth:`write`."""
+        self.status = str(status)
         for k, v in blocks.items():
             self.attrs[k] = json.dumps(_jsonable(v), sort_keys=True)
 
     # ------------------------------------------------------------------------------------ file
-    def write(self, path: str | Path) -> str:
-        """Write the HDF5 file (replacing ``path``); returns its SHA-256 (hex)."""
+    @staticmethod
+    def partial_path(path: str | Path) -> Path:
+        """``<name>.partial``: the file a run streams into until :meth:`write` renames it ``<name>``."""
+        path = Path(path)
+        return path.with_name(path.name + ".partial")
+
+    @classmethod
+    def remove(cls, path: str | Path) -> None:
+        """Remove ``path`` and ``<path>.partial`` (an earlier run's telemetry at this path)."""
+        for old in (cls.partial_path(path), Path(path)):
+            old.unlink(missing_ok=True)
+
+    def open(self, path: str | Path) -> Path:
+        """Start streaming to ``<path>.partial`` (module docstring); returns that path. A file left at
+        ``path`` or ``<path>.partial`` by an earlier run is removed first."""
         import h5py
 
+        if self._file is not None:
+            raise MocSimError(f"telemetry {self.path}: already open")
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.exists():
-            path.unlink()
-        with h5py.File(path, "w", libver=("earliest", "v110"), track_order=False) as f:
-            for k in sorted(self.attrs):
-                v = self.attrs[k]
-                f.attrs[k] = json.dumps(v) if isinstance(v, list | dict) else v
-            for gname in sorted(set(self.rows) | {"frames"}):
-                g = _group(f, gname)
-                cols = self.rows.get(gname, {})
-                for cname in sorted(cols):
-                    data = _column(cols[cname])
-                    g.create_dataset(cname, data=data, track_times=False)
-                if gname == "frames":
-                    th = (
-                        np.stack(self.thumbs)
-                        if self.thumbs
-                        else np.zeros((0, THUMB_PX, THUMB_PX), dtype=np.uint8)
-                    )
-                    g.create_dataset(
-                        "thumbnails",
-                        data=th,
-                        track_times=False,
-                        compression="gzip" if len(th) else None,
-                        shuffle=False,
-                    )
+        part = self.partial_path(path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.remove(path)
+            self._file = h5py.File(part, "w", libver=LIBVER, track_order=False)
+        except OSError as exc:
+            raise MocSimError(f"telemetry {path}: cannot create {part.name} ({exc})") from exc
+        self.path = path
+        self._write_attrs()
+        frames = _group(self._file, "frames")
+        frames.create_dataset(
+            "thumbnails",
+            shape=(0, THUMB_PX, THUMB_PX),
+            maxshape=(None, THUMB_PX, THUMB_PX),
+            chunks=(1, THUMB_PX, THUMB_PX),
+            dtype=np.uint8,
+            track_times=False,
+            compression="gzip",
+            shuffle=False,
+        )
+        self._file.flush()
+        return part
+
+    def _write_attrs(self) -> None:
+        """Root attributes not yet in the file (sorted), and ``status`` when it changed."""
+        f = self._file
+        for k in sorted(self.attrs):
+            if k in self._written:
+                continue
+            v = self.attrs[k]
+            f.attrs[k] = json.dumps(v) if isinstance(v, list | dict) else v
+            self._written.add(k)
+        if f.attrs.get("status") != self.status:
+            f.attrs["status"] = self.status
+
+    def flush(self) -> None:
+        """Append the buffered rows to the open file (groups and columns sorted) and flush it to disk."""
+        f = self._file
+        if f is None:
+            return
+        for gname in sorted(self.rows):
+            cols = self.rows[gname]
+            if not cols:
+                continue
+            g = f[gname] if gname in f else _group(f, gname)
+            for cname in sorted(cols):
+                _append(g, cname, cols[cname])
+        if self.thumbs:
+            ds = f["frames"]["thumbnails"]
+            n = ds.shape[0]
+            ds.resize(n + len(self.thumbs), axis=0)
+            ds[n:] = np.stack(self.thumbs)
+        self.rows = {}
+        self.thumbs = []
+        f.flush()
+        self.chunks_written += 1
+
+    def write(self, path: str | Path) -> str:
+        """Finish the HDF5 file: append the rest, write the final attributes and ``status`` (``complete``
+        unless :meth:`finish` gave another), close it and rename ``<path>.partial`` -> ``path``
+        (``os.replace``); returns its SHA-256 (hex). Without :meth:`open`, opens ``path`` first."""
+        path = Path(path)
+        if self._file is None:
+            self.open(path)
+        elif path != self.path:
+            raise MocSimError(f"telemetry: streaming to {self.path}, asked to write {path}")
+        if self.status == STATUS_RUNNING:
+            self.status = STATUS_COMPLETE
+        self.flush()
+        self._write_attrs()
+        self._file.close()
+        self._file = None
+        os.replace(self.partial_path(path), path)
         return file_sha256(path)
+
+    def close(self) -> None:
+        """Close the file without finishing it (it stays ``<name>.partial``, status as last written)."""
+        if self._file is not None:
+            with contextlib.suppress(Exception):
+                self._file.close()
+            self._file = None
+
+
+def _append(g, name: str, values: list) -> None:
+    """Append ``values`` (one column's rows) to dataset ``name`` of group ``g``, creating it resizable."""
+    data = _column(values)
+    if name not in g:
+        dt = data.dtype
+        if dt.kind == "S":
+            import h5py
+
+            dt = h5py.string_dtype("ascii")
+        g.create_dataset(
+            name,
+            shape=(0, *data.shape[1:]),
+            maxshape=(None, *data.shape[1:]),
+            chunks=(CHUNK_ROWS, *data.shape[1:]),
+            dtype=dt,
+            track_times=False,
+        )
+    ds = g[name]
+    n = ds.shape[0]
+    ds.resize(n + len(data), axis=0)
+    ds[n:] = data if data.dtype.kind != "S" else data.astype(object)
 
 
 def _group(f, name: str):
@@ -308,16 +448,34 @@ class Telemetry:
     def has(self, name: str) -> bool:
         return name in self.groups and any(len(v) for v in self.groups[name].values())
 
+    @property
+    def status(self) -> str:
+        """``complete``, ``stopped: ...``, ``crashed: ...`` or ``running`` (module docstring); files written
+        before the status existed were written once at the end of a run that returned: ``complete``."""
+        return str(self.attrs.get("status", STATUS_COMPLETE))
+
+    @property
+    def complete(self) -> bool:
+        return self.status == STATUS_COMPLETE
+
+    @property
+    def partial(self) -> bool:
+        """True for a ``<name>.partial`` file (the writing process never finished it)."""
+        return self.path.name.endswith(".partial")
+
 
 def read_telemetry(path: str | Path) -> Telemetry:
-    """Read a file written by :class:`TelemetryWriter` (MocSimError if it is not one)."""
+    """Read a file written by :class:`TelemetryWriter`, finished or ``.partial`` (MocSimError if it is not
+    one); given ``<name>`` when only ``<name>.partial`` exists, reads that (its ``status`` says so)."""
     import h5py
 
     path = Path(path)
+    if not path.is_file() and TelemetryWriter.partial_path(path).is_file():
+        path = TelemetryWriter.partial_path(path)
     if not path.is_file():
         raise MocSimError(f"telemetry {path}: no such file (run `moc-sim run --out DIR` to make one)")
     try:
-        with h5py.File(path, "r") as f:
+        with _open_read(h5py, path) as f:
             if "scenario" not in f.attrs:
                 raise MocSimError(f"telemetry {path}: not a moc-sim telemetry file (no 'scenario' attribute)")
             attrs = {}
@@ -328,10 +486,42 @@ def read_telemetry(path: str | Path) -> Telemetry:
                     with contextlib.suppress(json.JSONDecodeError):
                         v = json.loads(v)
                 attrs[k] = v
-            groups = {g: {c: f[g][c][()] for c in f[g]} for g in f}
+            groups = {g: {c: _read_column(f[g][c]) for c in f[g]} for g in f}
     except OSError as exc:
         raise MocSimError(f"telemetry {path}: unreadable HDF5 ({exc})") from exc
     return Telemetry(path, attrs, groups)
 
 
-__all__ = ["PHASES", "SOURCES", "Telemetry", "TelemetryWriter", "file_sha256", "read_telemetry", "thumbnail"]
+def _open_read(h5py, path: Path):
+    """Open read-only without a file lock (a run still streaming into its .partial holds one); in the
+    process that is writing it, HDF5 wants the writer's locking flag: then with the default."""
+    try:
+        return h5py.File(path, "r", locking=False)
+    except OSError as exc:
+        if "locking" not in str(exc):
+            raise
+        return h5py.File(path, "r")
+
+
+def _read_column(ds) -> np.ndarray:
+    """A dataset as a numpy array; variable-length text as a fixed-width ``S`` array."""
+    a = ds[()]
+    if a.dtype == object:
+        vals = [v if isinstance(v, bytes) else str(v).encode() for v in a.tolist()]
+        a = np.array(vals, dtype=f"S{max((len(v) for v in vals), default=1) or 1}")
+    return a
+
+
+__all__ = [
+    "CHUNK_ROWS",
+    "FLUSH_EVERY_NS",
+    "PHASES",
+    "SOURCES",
+    "STATUS_COMPLETE",
+    "STATUS_RUNNING",
+    "Telemetry",
+    "TelemetryWriter",
+    "file_sha256",
+    "read_telemetry",
+    "thumbnail",
+]

@@ -12,9 +12,16 @@ GeoTIFF DEMs (rasterio):
 * geographic CRS (lon/lat degrees): the site is ``site_lon_deg``/``site_lat_deg`` and the DEM is
   resampled (bicubic) onto a local equirectangular tangent grid on a sphere of ``body_radius_m``.
 
+Values: band 1's stored values times its ``scale`` plus its ``offset`` (GDAL metadata; planetary DEMs ship
+int16 with a scale), metres. Nodata: the value the file declares, ``[terrain] dem_nodata`` (a raw stored
+value, for a fill the file does not declare, e.g. -9999) and NaN. A nodata pixel under the coarsest level
+(which holds the site) is refused, not filled; elsewhere it is filled with the mean height.
+
 Checks, each a :class:`~edl.errors.TerrainError` naming the field and the fix: the file opens, it is
 georeferenced (CRS and a non-identity transform), unrotated, with square pixels, metric or degree units,
-the site and the whole coarsest level lie inside it, and no NaN / nodata holes under the coarsest level.
+a finite non-zero scale, every valid height inside the body's relief (Mars: -9..+22 km, the Moon
+-10..+11.5 km, another radius +-1 % of it: an undeclared fill value or a radius product is caught here),
+the site and the whole coarsest level lie inside it, and no nodata holes under the coarsest level.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from edl.config.terrain import TerrainParams
+from edl.config.terrain import MARS_RADIUS_M, TerrainParams
 from edl.errors import TerrainError
 from edl.terrain.fbm import fbm_surface, psd_constant
 
@@ -129,7 +136,11 @@ def _file_sha256(path: str) -> str:
     return h.hexdigest()
 
 
-def _read_raster(path: str, field_name: str):
+def _read_raster(path: str, field_name: str, nodata: float | None = None):
+    """(values, crs, transform, info) of band 1: the stored values times the band's scale plus its offset
+    (GDAL ``scale``/``offset`` metadata: planetary DEMs ship int16 with a scale), NaN where the pixel is
+    nodata: the file's declared nodata value, ``nodata`` (``[terrain] dem_nodata``: a raw stored value,
+    compared before scale/offset) or NaN. ``info``: the scale, offset and the nodata values used."""
     try:
         import rasterio
         from rasterio.errors import RasterioIOError
@@ -141,11 +152,62 @@ def _read_raster(path: str, field_name: str):
         raise TerrainError(f"{field_name}={path!r}: no such file (give the path of a GeoTIFF)")
     try:
         with rasterio.open(path) as src:
-            data = src.read(1, masked=True).astype(np.float64)
-            arr = np.ma.filled(data, np.nan)
-            return arr, src.crs, src.transform
+            band = src.read(1, masked=True)  # masked: the declared nodata value or the file's mask band
+            declared = src.nodata
+            scale = float(src.scales[0]) if src.scales and src.scales[0] is not None else 1.0
+            offset = float(src.offsets[0]) if src.offsets and src.offsets[0] is not None else 0.0
+            crs, transform = src.crs, src.transform
     except RasterioIOError as exc:
         raise TerrainError(f"{field_name}={path!r}: cannot be read as a raster ({exc})") from exc
+    if not (math.isfinite(scale) and scale != 0.0 and math.isfinite(offset)):
+        raise TerrainError(
+            f"{field_name}={path!r}: band 1 has scale {scale!r} and offset {offset!r}; fix: set a finite, "
+            "non-zero scale (e.g. `gdal_edit.py -scale 1 -offset 0`)"
+        )
+    raw = np.asarray(band.data, dtype=np.float64)
+    holes = np.ma.getmaskarray(band) | ~np.isfinite(raw)
+    if nodata is not None:  # compared as given and as the file's own float type holds it
+        holes |= raw == nodata
+        if np.issubdtype(band.data.dtype, np.floating):
+            holes |= band.data == band.data.dtype.type(nodata)
+    arr = np.where(holes, np.nan, raw * scale + offset)
+    info = {"scale": scale, "offset": offset, "nodata": [v for v in (declared, nodata) if v is not None]}
+    return arr, crs, transform, info
+
+
+# Heights (m from the datum) a DEM of the body may hold, with margin: Mars' MOLA relief runs from -8.2 km
+# (Hellas) to +21.2 km (Olympus Mons); the Moon's (LOLA) from -9.1 to +10.8 km. Another radius: +-1 %.
+_BODY_HEIGHTS_M = {
+    MARS_RADIUS_M: ("Mars", -9_000.0, 22_000.0),
+    1_737_400.0: ("the Moon", -10_000.0, 11_500.0),
+}
+
+
+def _check_heights(params: TerrainParams, path: str, arr: np.ndarray, info: dict) -> None:
+    """Refuse heights outside the body's relief (an undeclared fill value, a radius product, wrong units)."""
+    body, lo, hi = _BODY_HEIGHTS_M.get(
+        params.body_radius_m,
+        (
+            f"a body of radius {params.body_radius_m / 1000:g} km",
+            -0.01 * params.body_radius_m,
+            0.01 * params.body_radius_m,
+        ),
+    )
+    valid = arr[np.isfinite(arr)]
+    if valid.size == 0:
+        raise TerrainError(
+            f"dem_path={path!r}: every pixel is nodata (nodata {info['nodata']}); fix: give a DEM"
+        )
+    out = (valid < lo) | (valid > hi)
+    if out.any():
+        h_min, h_max = float(valid.min()), float(valid.max())
+        raise TerrainError(
+            f"dem_path={path!r}: {int(out.sum())} pixel(s) hold heights outside {lo / 1000:g}..{hi / 1000:g} km, "
+            f"the relief of {body} with margin (the DEM spans {h_min:.1f}..{h_max:.1f} m after scale "
+            f"{info['scale']:g} and offset {info['offset']:g}; nodata {info['nodata'] or 'none declared'}); "
+            "fix: if it is a fill value, give it as [terrain] dem_nodata (the raw stored value); if the DEM "
+            "holds planetary radius or other units, convert it to metres above the datum"
+        )
 
 
 def _check_geo(path: str, field_name: str, crs, transform, shape) -> None:
@@ -232,11 +294,13 @@ def _to_site_grid(params: TerrainParams, path: str, field_name: str, arr, crs, t
 def geotiff_base(params: TerrainParams, half_extent_m: float) -> BaseDEM:
     """Read ``params.dem_path`` (and ``mask_path``) into a site-frame :class:`BaseDEM` (see module doc)."""
     path = params.dem_path
-    arr, crs, transform = _read_raster(path, "dem_path")
+    arr, crs, transform, info = _read_raster(path, "dem_path", params.dem_nodata)
+    _check_heights(params, path, arr, info)
     height, x0, y0, s = _to_site_grid(params, path, "dem_path", arr, crs, transform)
-    dem = BaseDEM(
-        height, x0, y0, s, meta={"source": str(path), "sha256": _file_sha256(path), "crs": str(crs)}
-    )
+    meta = {"source": str(path), "sha256": _file_sha256(path), "crs": str(crs)}
+    if info["scale"] != 1.0 or info["offset"] != 0.0:
+        meta.update(scale=info["scale"], offset=info["offset"])
+    dem = BaseDEM(height, x0, y0, s, meta=meta)
     if not dem.covers(half_extent_m):
         extent = 2 * half_extent_m
         raise TerrainError(
@@ -252,15 +316,17 @@ def geotiff_base(params: TerrainParams, half_extent_m: float) -> BaseDEM:
     n_nan = int(np.isnan(window).sum())
     if n_nan:
         raise TerrainError(
-            f"dem_path={path!r} has {n_nan} NaN/nodata pixels under the coarsest level; fix: fill the holes "
-            "(e.g. `gdal_fillnodata.py`) or move the site / shrink the levels"
+            f"dem_path={path!r} has {n_nan} NaN/nodata pixels (nodata {info['nodata'] or 'NaN only'}) under "
+            "the coarsest level around the site: they are refused there, not filled (holes outside it are "
+            "filled with the mean height); fix: fill the holes (e.g. `gdal_fillnodata.py`) or move the "
+            "site / shrink the levels"
         )
     height = np.where(np.isnan(height), np.nanmean(window), height)
     site_h = float(ndimage.map_coordinates(height, [[(-y0) / s], [(-x0) / s]], order=3, mode="nearest")[0])
     height = height - site_h
     mask = None
     if params.mask_path is not None:
-        marr, mcrs, mtransform = _read_raster(params.mask_path, "mask_path")
+        marr, mcrs, mtransform, _ = _read_raster(params.mask_path, "mask_path")
         if marr.shape != arr.shape or tuple(mtransform)[:6] != tuple(transform)[:6]:
             raise TerrainError(
                 f"mask_path={params.mask_path!r} is not on the DEM's grid (shape {marr.shape} vs {arr.shape}, "

@@ -377,7 +377,14 @@ class World:
         r = np.array([tr.east_m, tr.north_m, tr.altitude_m])
         # Heat shield into the wind: z_B = -v_rel / |v_rel|; x_B horizontal (perpendicular to z_B and up).
         w0 = self.wind.mean(tr.altitude_m)
-        z_b = -(v - w0) / np.linalg.norm(v - w0)
+        v_rel = float(np.linalg.norm(v - w0))
+        if not v_rel > 1e-6:
+            raise WorldError(
+                f"scenario {self.scenario.name!r}: the initial velocity equals the mean wind at "
+                f"{tr.altitude_m:g} m (air-relative speed {v_rel:g} m/s), so the heat shield has no direction "
+                "to face; change [trajectory] speed_mps / heading_deg or the [wind] profile"
+            )
+        z_b = -(v - w0) / v_rel
         x_b = np.cross([0.0, 0.0, 1.0], z_b)
         x_b = x_b / np.linalg.norm(x_b) if np.linalg.norm(x_b) > 1e-9 else np.array([1.0, 0.0, 0.0])
         rot = np.column_stack([x_b, np.cross(z_b, x_b), z_b])

@@ -360,3 +360,40 @@ def test_sector_membership_matches_brute_force():
         assert s.in_sector(angle, margin) == brute
 
     check()
+
+
+@pytest.mark.parametrize(
+    ("which", "value", "match"),
+    [
+        ("ideal", 0.0, r"filters\[1\] \('crater_a'\) ideal filter is all zeros"),
+        ("coded", 0.0, r"filters\[1\] \('crater_a'\) coded filter is all zeros"),
+        (
+            "ideal",
+            float("nan"),
+            r"filters\[1\] \('crater_a'\) ideal filter: 1 non-finite value\(s\) in tensor 'ideal_re'",
+        ),
+        (
+            "coded",
+            float("inf"),
+            r"filters\[1\] \('crater_a'\) coded filter: 1 non-finite value\(s\) in tensor 'coded_re'",
+        ),
+        (
+            "ideal",
+            1e38,
+            r"filters\[1\] \('crater_a'\) ideal filter: a value of magnitude 1e\+38, above the 1e\+12",
+        ),
+    ],
+    ids=["zero-ideal", "zero-coded", "nan", "inf", "1e38"],
+)
+def test_degenerate_filters_are_refused_at_load_by_name(bank, tmp_path, which, value, match):
+    """A bank whose every checksum is right but one filter is all zeros, non-finite or absurdly large."""
+    ideal, coded = bank.ideal.clone(), bank.coded.clone()
+    t = ideal if which == "ideal" else coded
+    if value == 0.0:
+        t[1] = 0
+    else:
+        t[1, 3, 5] = complex(value, 0.0)
+    FilterBank(bank.entries, ideal, coded, creation=bank.creation).save(tmp_path / "b")
+    with pytest.raises(BankFileError, match=match) as info:
+        FilterBank.load(tmp_path / "b")
+    assert "moc-sim bank build" in str(info.value)

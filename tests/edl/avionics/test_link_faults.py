@@ -246,11 +246,13 @@ def test_babble_on_the_fix_identifier_fails_the_crc():
     assert babble == 300
     assert r.gnc.fix_frames == 1000 + babble
     # A random 24-byte payload passes CRC-16 with probability 2**-16 (300 frames: 0.46 %). In this seeded run
-    # one did, and the sequence check caught it as a duplicate (its random seq lies behind the stream);
-    # every other babble frame failed the CRC. Either way none is accepted and no real fix is lost.
+    # one did, and the sequence check caught it: its random seq lies outside the window, so it was held as a
+    # jump and dropped (SEQ_JUMP) when the next genuine fix arrived; every other babble frame failed the CRC.
+    # Either way none is accepted, none moves the baseline and no real fix is lost.
     rej = r.gnc.fix_rejected
     assert rej[RejectReason.CRC] >= babble - 2
-    assert rej[RejectReason.CRC] + rej[RejectReason.DUPLICATE] == babble
+    assert rej[RejectReason.CRC] + rej[RejectReason.DUPLICATE] + rej[RejectReason.SEQ_JUMP] == babble
+    assert r.gnc.seq_resyncs == 0
     assert r.gnc.missing == 0 and r.gnc.fixes_accepted + rej[RejectReason.OUT_OF_RANGE] == 1000
 
 

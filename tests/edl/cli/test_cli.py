@@ -53,6 +53,4 @@ def test_bench_correlator_json_small():
 
 
 def test_unknown_command_is_an_error():
-    with pytest.raises(SystemExit) as e:
-        main(["no-such-command"])
-    assert e.value.code == 2
+    assert main(["no-such-command"]) == 2

@@ -98,7 +98,7 @@ def test_camera_that_the_offscreen_buffer_cannot_hold():
 
 
 def test_bad_values_name_field_and_value():
-    with pytest.raises(ScenarioError, match=r"\[parachute\] diameter_m = -3.0.*greater than 0"):
+    with pytest.raises(ScenarioError, match=r"\[parachute\] diameter_m = -3.0.*in \(0, 200\] m"):
         parse_scenario(MINIMAL + "[parachute]\ndiameter_m = -3.0\n")
     with pytest.raises(ScenarioError, match=r"\[wind\].*strictly increasing"):
         parse_scenario(
@@ -152,3 +152,35 @@ def test_extends_lays_tables_over_the_base(tmp_path):
     (tmp_path / "b.toml").write_text(f'extends = "{tmp_path / "a.toml"}"\n')
     with pytest.raises(ScenarioError, match="cycle"):
         load_scenario(tmp_path / "a.toml")
+
+
+def test_issue22_config_messages(tmp_path, monkeypatch):
+    """Empty file, binary file, a string for a number, non-finite and absurd values: ScenarioError naming
+    the key; a relative ``extends`` resolves against the extending file's folder, not the working directory."""
+    empty = tmp_path / "empty.toml"
+    empty.write_text("# nothing\n")
+    with pytest.raises(ScenarioError, match="is empty"):
+        load_scenario(empty)
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00\x01")
+    with pytest.raises(ScenarioError, match="not a text file"):
+        load_scenario(binary)
+    with pytest.raises(ScenarioError, match=r"\[bank\] min_altitude_m = 'low'"):
+        parse_scenario(MINIMAL + '[bank]\nmin_altitude_m = "low"\n')
+    for table, line in [("trajectory", "east_m = nan"), ("trajectory", "heading_deg = inf"),
+                        ("guidance", "solve_period_s = inf"), ("nav", "initial_position_error_m = [nan, 0, 0]"),
+                        ("wind", "east_mps = [nan, 1, 1, 1]"), ("terrain", "fbm_rms_dh_m = inf"),
+                        ("trajectory", "altitude_m = 1e9"), ("sim", "physics_step_ns = 100_000_000")]:  # fmt: skip
+        key = line.split(" =")[0]
+        with pytest.raises(ScenarioError, match=rf"\[{table}\]\.? ?{key}.*(finite|in [\[(])"):
+            parse_scenario(MINIMAL + f"[{table}]\n{line}\n")
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    (sub / "base.toml").write_text(MINIMAL + "[sim]\nduration_s = 123.0\n")
+    (sub / "variant.toml").write_text('extends = "base.toml"\n[sim]\nnav_rate_hz = 25.0\n')
+    monkeypatch.chdir(tmp_path)  # not the files' folder
+    sc = load_scenario(sub / "variant.toml")
+    assert sc.sim.duration_s == 123.0 and sc.sim.nav_rate_hz == 25.0
+    (sub / "bad.toml").write_text('extends = "nope.toml"\n')
+    with pytest.raises(ScenarioError, match=r"nope\.toml.*extending file's folder"):
+        load_scenario(sub / "bad.toml")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -26,14 +27,26 @@ PLANNER = "tests.edl.ground.test_cache:tiny_planner"
 LOG_ENV = "TEST_CACHE_PLANNER_LOG"  # the stand-in planner appends a line per planning
 SLEEP_ENV = "TEST_CACHE_PLANNER_SLEEP"
 FAIL_ENV = "TEST_CACHE_PLANNER_FAIL"
+PID_ENV = "TEST_CACHE_PLANNER_PID"
+SIZE_ENV = "TEST_CACHE_PLANNER_SIZE"
 
 
-def tiny_planner(scenario, progress=False):
-    """A valid one-filter FilterBank (8x8 frame), after ``$TEST_CACHE_PLANNER_SLEEP`` s."""
+def one_filter_bank(height: int, width: int):
+    """A valid one-filter FilterBank of (height, width) px frames."""
     import torch
 
     from correlator.bank import BankEntry, FilterBank, FilterSpec
 
+    spec = FilterSpec("site", (0.0, 0.0, 0.0), (100.0, 200.0), ref_px=(width / 2, height / 2))
+    h = torch.ones(1, height, width, dtype=torch.complex64)
+    return FilterBank([BankEntry(spec, 1.0, 1.0, 1.0)], h, h.clone())
+
+
+def tiny_planner(scenario, progress=False):
+    """A valid one-filter FilterBank of the scenario's camera size (8 x 8 with ``$TEST_CACHE_PLANNER_SIZE``
+    = 8), after ``$TEST_CACHE_PLANNER_SLEEP`` s; its pid goes to ``$TEST_CACHE_PLANNER_PID`` first."""
+    if os.environ.get(PID_ENV):
+        Path(os.environ[PID_ENV]).write_text(f"{os.getpid()}\n")
     if os.environ.get(FAIL_ENV):
         raise RuntimeError("tiny planner: failing as asked")
     bar = None
@@ -45,12 +58,16 @@ def tiny_planner(scenario, progress=False):
     time.sleep(float(os.environ.get(SLEEP_ENV, "0")))
     with open(os.environ[LOG_ENV], "a") as f:
         f.write(f"{os.getpid()}\n")
-    spec = FilterSpec("site", (0.0, 0.0, 0.0), (100.0, 200.0), ref_px=(4.0, 4.0))
-    h = torch.ones(1, 8, 8, dtype=torch.complex64)
+    side = os.environ.get(SIZE_ENV)
+    bank = (
+        one_filter_bank(scenario.camera.height, scenario.camera.width)
+        if not side
+        else one_filter_bank(int(side), int(side))
+    )
     if bar is not None:
         bar.advance()
         bar.close()
-    return FilterBank([BankEntry(spec, 1.0, 1.0, 1.0)], h, h.clone())
+    return bank
 
 
 @pytest.fixture
@@ -256,3 +273,154 @@ def test_the_mjcf_of_the_world_is_part_of_the_code():
     assert "models/edl/scene.xml" in record["files"] and "models/vehicle/vehicle.xml" in record["files"]
     assert record["files"]["models/edl/scene.xml"] == gc.data_digest("models/edl/scene.xml")
     assert gc.code_record(["edl.errors"])["files"] == {}
+
+
+# ---------------------------------------------------------------------------- corrupt or incompatible entries
+def _truncate(entry: Path) -> None:
+    t = entry / "filters.safetensors"
+    t.write_bytes(t.read_bytes()[: t.stat().st_size // 2])
+
+
+def _flip(entry: Path) -> None:
+    t = entry / "filters.safetensors"
+    raw = bytearray(t.read_bytes())
+    raw[len(raw) - 1000] ^= 0x40  # one bit of one float of the data section
+    t.write_bytes(bytes(raw))
+
+
+def _manifest_frame(entry: Path) -> None:
+    """A manifest claiming 256 x 256 px frames (its checksum recomputed: only the frame size is wrong)."""
+    from correlator.bank import manifest_checksum
+
+    m = json.loads((entry / gc.MANIFEST).read_text())
+    m["frame_shape"] = [256, 256]
+    m["manifest_sha256"] = manifest_checksum(m)
+    (entry / gc.MANIFEST).write_text(json.dumps(m))
+
+
+def _other_frame(entry: Path) -> None:
+    """A valid bank of 8 x 8 px frames in place of the scenario's 512 x 512 one."""
+    one_filter_bank(8, 8).save(entry)
+
+
+def _camera(entry: Path) -> None:
+    record = json.loads((entry / gc.CODE_FILE).read_text())
+    record["camera"]["fovy_deg"] = 45.0
+    (entry / gc.CODE_FILE).write_text(json.dumps(record))
+
+
+@pytest.mark.parametrize(
+    ("corrupt", "why"),
+    [
+        (_truncate, r"tensor file checksum mismatch"),
+        (_flip, r"tensor file checksum mismatch"),
+        (
+            _manifest_frame,
+            r"tensor 'ideal_re' has shape \[1, 512, 512\], expected \[1 filters, \*frame_shape \[256, 256\]\]",
+        ),
+        (_other_frame, r"built for 8 x 8 px frames, the scenario's \[camera\] is 512 x 512 px"),
+        (
+            _camera,
+            r"planned for camera \{'fovy_deg': 45.0\}, the scenario's \[camera\] has \{'fovy_deg': 30.0\}",
+        ),
+    ],
+    ids=["truncated", "flipped-bit", "manifest-frame-size", "bank-of-another-frame-size", "camera"],
+)
+def test_a_corrupt_or_incompatible_entry_is_reported_and_planned_again(
+    tmp_path, planner, capsys, corrupt, why
+):
+    """The next call finds the entry unusable, says what is wrong and that it re-plans, plans under the lock
+    and puts the new entry in its place: nobody deletes anything by hand."""
+    from correlator.bank import FilterBank
+
+    root = tmp_path / "cache"
+    sc = load_scenario("mars-edl")
+    path = gc.scenario_bank_dir(sc, cache=root)
+    assert _plannings(planner) == 1
+    capsys.readouterr()
+    corrupt(path)
+    new = gc.scenario_bank_dir(sc, cache=root)
+    err = capsys.readouterr().err
+    assert _plannings(planner) == 2
+    assert err.count("is unusable") == 1, err
+    assert re.search(
+        rf"cached filter bank of mars-edl at {re.escape(str(path))} is unusable \(.*{why}", err
+    ), err
+    assert "re-planning it now (the new bank replaces it when complete)" in err
+    assert "moc-sim bank build" not in err  # the cache repairs itself: no command to run
+    assert new == path  # same code: the new entry replaced the bad one under its name
+    bank = gc.load_entry(new, sc)
+    assert bank.frame_shape == (512, 512) and len(FilterBank.load(new)) == 1
+    assert _leftovers(path.parent) == [] and [p.name for p in path.parent.iterdir() if p.name[0] != "."] == [
+        path.name
+    ]
+    # and it is reused from now on, silently
+    assert gc.scenario_bank_dir(sc, cache=root) == new and _plannings(planner) == 2
+    assert capsys.readouterr().err == ""
+    assert len(gc.scenario_bank(sc, cache=root)) == 1
+
+
+def test_a_planner_making_an_unusable_bank_fails_once_with_the_reason(tmp_path, planner, monkeypatch):
+    """A freshly planned bank that fails its checks is an error (planning again would make the same), not a
+    loop; nothing is left behind."""
+    monkeypatch.setenv(SIZE_ENV, "8")
+    root = tmp_path / "cache"
+    sc = load_scenario("mars-edl")
+    with pytest.raises(MocSimError, match=r"made a bank that fails its checks: .*built for 8 x 8 px frames"):
+        gc.scenario_bank_dir(sc, cache=root)
+    assert _plannings(planner) == 1
+    assert [p.name for p in _scenario_dir(root, sc).iterdir()] == [".lock"]
+
+
+# ------------------------------------------------------------------------------- the child dies with its parent
+PARENT = (
+    "import sys; from pathlib import Path; from edl.config.scenario import load_scenario; "
+    "from edl.ground.cache import scenario_bank_dir; "
+    "scenario_bank_dir(load_scenario('mars-edl'), cache=Path(sys.argv[1]))"
+)
+
+
+def _gone(pid: int) -> bool:
+    """No such process, or a zombie (dead, waiting for its new parent to reap it)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_the_planning_child_dies_with_its_parent_and_its_leftovers_are_cleaned(
+    tmp_path, planner, monkeypatch
+):
+    """kill -9 of a process planning a bank ends its planning child within seconds (no orphan keeps
+    planning); the temporary directory it leaves is cleaned by the next planning of that scenario."""
+    pid_file = tmp_path / "child.pid"
+    monkeypatch.setenv(PID_ENV, str(pid_file))
+    monkeypatch.setenv(SLEEP_ENV, "120")
+    root = tmp_path / "cache"
+    parent = subprocess.Popen([sys.executable, "-c", PARENT, str(root)], cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        while not pid_file.is_file() or not pid_file.read_text().strip():
+            assert parent.poll() is None and time.monotonic() < deadline, "the planning child never started"
+            time.sleep(0.05)
+        child = int(pid_file.read_text())
+        assert not _gone(child)
+        parent.kill()
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 5
+        while not _gone(child):
+            assert time.monotonic() < deadline, (
+                f"planning child {child} still runs after its parent was killed"
+            )
+            time.sleep(0.05)
+    finally:
+        parent.kill()
+    sdir = _scenario_dir(root, load_scenario("mars-edl"))
+    assert [n for n in _leftovers(sdir) if n.startswith(".tmp-")]  # what the dead planning left
+    monkeypatch.setenv(SLEEP_ENV, "0")
+    monkeypatch.delenv(PID_ENV)
+    path = gc.scenario_bank_dir(load_scenario("mars-edl"), cache=root)
+    assert gc.entry_is_current(path) and _leftovers(sdir) == []
+    assert _plannings(planner) == 1  # the killed one never finished

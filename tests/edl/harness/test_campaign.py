@@ -450,7 +450,7 @@ def test_cli_campaign_configuration_errors(tmp_path, capsys):
     from edl.cli import main
 
     assert main(["campaign", "mars-edl", "--runs", "0", "--out", str(tmp_path)]) == 2
-    assert "runs = 0: expected an integer >= 1" in capsys.readouterr().err
+    assert "argument --runs: 0: expected an integer >= 1" in capsys.readouterr().err
     bad = tmp_path / "d.toml"
     bad.write_text("[dispersions]\nwind_sigma = 3.0\n")
     assert (

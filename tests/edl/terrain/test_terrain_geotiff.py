@@ -5,15 +5,17 @@ import warnings
 
 import numpy as np
 import pytest
-import rasterio
-from rasterio.crs import CRS
-from rasterio.errors import NotGeoreferencedWarning
-from rasterio.transform import Affine
 
-from edl.errors import TerrainError
-from edl.terrain import TerrainParams, build_pyramid
-from edl.terrain.export import level_to_geotiff, read_level_geotiff
-from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL
+rasterio = pytest.importorskip("rasterio")  # the [geo] extra
+
+from rasterio.crs import CRS  # noqa: E402
+from rasterio.errors import NotGeoreferencedWarning  # noqa: E402
+from rasterio.transform import Affine  # noqa: E402
+
+from edl.errors import TerrainError  # noqa: E402
+from edl.terrain import TerrainParams, build_pyramid  # noqa: E402
+from edl.terrain.export import level_to_geotiff, read_level_geotiff  # noqa: E402
+from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL  # noqa: E402
 
 MARS_TMERC = CRS.from_proj4(
     "+proj=tmerc +lat_0=-11 +lon_0=-41 +k=1 +x_0=0 +y_0=0 +R=3389500 +units=m +no_defs"
@@ -188,3 +190,111 @@ def test_projected_dem_needs_site_xy(tmp_path):
     with pytest.raises(TerrainError, match="site_x_m / site_y_m"):
         build_pyramid(TerrainParams.from_dict({**table, "dem_path": str(dem)}), use_cache=False)
     assert math.isfinite(PX)
+
+
+# ---- values: scale/offset, nodata, the body's relief --------------------------------------------------------
+HALF = DEM_TABLE["grid_size"] * DEM_TABLE["coarsest_spacing_m"] / 2  # level 0's half extent, m
+
+
+def write_raw(path, z, *, dtype="float32", nodata=None, scale=None, offset=None):
+    """A north-up raster of the stored values ``z`` (rows north to south) around the site, 100 m pixels."""
+    n = z.shape[0]
+    transform = Affine(PX, 0, X_SITE - n * PX / 2, 0, -PX, Y_SITE + n * PX / 2)
+    kw = {} if nodata is None else {"nodata": nodata}
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=n,
+        height=n,
+        count=1,
+        dtype=dtype,
+        transform=transform,
+        crs=MARS_TMERC,
+        **kw,
+    ) as dst:
+        dst.write(z.astype(dtype), 1)
+        if scale is not None:
+            dst.scales = (scale,)
+            dst.offsets = (offset,)
+    return path
+
+
+def analytic_grid(n=500):
+    x = X_SITE - n * PX / 2 + (np.arange(n) + 0.5) * PX
+    y = Y_SITE + n * PX / 2 - (np.arange(n) + 0.5) * PX
+    return analytic(x[None, :], y[:, None])
+
+
+def _base(path, **table):
+    from edl.terrain.base import geotiff_base
+
+    return geotiff_base(TerrainParams.from_dict({**DEM_TABLE, "dem_path": str(path), **table}), HALF)
+
+
+def test_band_scale_and_offset_are_applied(tmp_path):
+    """int16 stored values with scale 0.5 and offset -1000 (height = 0.5 * stored - 1000) read in metres."""
+    z = analytic_grid() - 400.0  # -400..1100 m
+    stored = np.round((z + 1000.0) / 0.5)
+    assert stored.max() < 2**15 and stored.min() > 0
+    path = write_raw(tmp_path / "int16.tif", stored, dtype="int16", scale=0.5, offset=-1000.0)
+    with rasterio.open(path) as src:
+        assert src.scales == (0.5,) and src.offsets == (-1000.0,)
+    dem = _base(path)
+    assert (dem.meta["scale"], dem.meta["offset"]) == (0.5, -1000.0)
+    # the site's height, then relative heights: as the float DEM (quantized at 0.25 m)
+    assert dem.meta["site_height_m"] == pytest.approx(analytic(X_SITE, Y_SITE) - 400.0, abs=0.5)
+    xs = np.linspace(-HALF, HALF, 41)
+    X, Y = np.meshgrid(xs, xs)
+    want = analytic(X_SITE + X, Y_SITE + Y) - analytic(X_SITE, Y_SITE)
+    assert np.abs(dem.sample(X.ravel(), Y.ravel()).reshape(X.shape) - want).max() < 1.0
+
+
+def test_an_undeclared_fill_given_as_dem_nodata_is_nodata(tmp_path):
+    """A -9999 fill the file does not declare: refused as out of Mars' relief with the fix (dem_nodata); given
+    as ``dem_nodata`` it is nodata: filled outside the coarsest level, refused under it (around the site)."""
+    z = analytic_grid()
+    z[:40, :40] = -9999.0  # a corner outside level 0 (the DEM is 50 km, level 0 32.8 km)
+    path = write_raw(tmp_path / "fill.tif", z)
+    with pytest.raises(
+        TerrainError, match=r"outside -9\.\.22 km, the relief of Mars.*-9999\.0\.\..*dem_nodata"
+    ):
+        _base(path)
+    dem = _base(path, dem_nodata=-9999)
+    assert dem.height_m.min() > analytic_grid().min() - analytic(X_SITE, Y_SITE) - 1.0  # no -9999 m pit
+    z[245:255, 245:255] = -9999.0  # at the site
+    write_raw(path, z)
+    with pytest.raises(
+        TerrainError, match=r"100 NaN/nodata pixels \(nodata \[-9999\.0\]\) under the coarsest"
+    ):
+        _base(path, dem_nodata=-9999)
+    # a declared fill needs no dem_nodata
+    z[245:255, 245:255] = analytic_grid()[245:255, 245:255]
+    write_raw(path, z, nodata=-9999.0)
+    assert _base(path).height_m.min() == dem.height_m.min()
+
+
+@pytest.mark.parametrize(
+    ("edit", "found"),
+    [
+        (lambda z: z + 3_389_500.0, r"3389\d+\.\d\.\.3391\d+\.\d m"),  # a radius product, not heights
+        (
+            lambda z: np.where(np.arange(z.shape[0])[:, None] + np.arange(z.shape[1]) == 0, 30_000.0, z),
+            r"30000\.0 m",
+        ),
+        (
+            lambda z: np.where(np.arange(z.shape[0])[:, None] + np.arange(z.shape[1]) == 0, -12_000.0, z),
+            r"-12000\.0\.\.",
+        ),
+    ],
+    ids=["radius", "too-high", "too-low"],
+)
+def test_heights_outside_the_body_are_refused(tmp_path, edit, found):
+    path = write_raw(tmp_path / "odd.tif", edit(analytic_grid()))
+    with pytest.raises(TerrainError, match=rf"dem_path=.*outside -9\.\.22 km, the relief of Mars.*{found}"):
+        _base(path)
+
+
+def test_dem_nodata_must_be_finite():
+    with pytest.raises(TerrainError, match=r"dem_nodata = nan"):
+        TerrainParams.from_dict({"dem_nodata": float("nan")})

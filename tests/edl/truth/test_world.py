@@ -66,7 +66,10 @@ def _space(sc_name="mars-edl", **traj):
     """The stack far above the atmosphere: density rho0 exp(-1e6 / 11100) ~ 1e-41, i.e. no drag."""
     sc = load_scenario(sc_name)
     return sc.with_overrides(
-        trajectory={"altitude_m": 1.0e6, **traj}, wind={"turbulence": False}, sim={"integrator": "RK4"}
+        trajectory={"altitude_m": 100_000.0, **traj},
+        environment={"rho0_kgpm3": 1e-30},
+        wind={"turbulence": False},
+        sim={"integrator": "RK4"},
     )
 
 
