@@ -41,8 +41,10 @@ import math
 import torch
 import torch.nn.functional as F
 
-from edl.config.sensor import (
+from edl.config.sensor import (  # the effect configs are the [sensor] table's schema (edl.config); re-exported
+    DefocusConfig,
     DetectorConfig,
+    HazeConfig,
     JitterConfig,
     SensorConfig,
     SpeckConfig,
@@ -337,3 +339,16 @@ def sensor_config(settings, scenario, f_px: float):
             except TypeError as exc:
                 raise ScenarioError(f"[sensor] {name}: {exc}") from exc
     return SensorConfig(exposure_s=scenario.camera.exposure_s, f_px=f_px, **kw)
+
+
+__all__ = [
+    "DefocusConfig",
+    "DetectorConfig",
+    "HazeConfig",
+    "JitterConfig",
+    "SensorConfig",
+    "SensorModel",
+    "SpeckConfig",
+    "SpinBlurConfig",
+    "sensor_config",
+]

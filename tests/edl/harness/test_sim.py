@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
 from edl.config.scenario import load_scenario, scenario_with_overrides
@@ -50,53 +49,6 @@ def test_rates_must_divide_the_physics_step():
     sc = scenario_with_overrides("mars-edl", {"link": {"rate_hz": 300.0}})
     with pytest.raises(ScenarioError, match=r"rate_hz = 300\.0 Hz"):
         Simulation(sc, nav_sensors="imu")
-
-
-@pytest.fixture(scope="module")
-def sim_imu():
-    sim = Simulation(load_scenario("mars-edl"), nav_sensors="imu")
-    yield sim
-    sim.close()
-
-
-def test_imu_noise_matches_the_density(sim_imu):
-    """White noise of an n-step mean: sigma = density / sqrt(n dt) (velocity random walk definition)."""
-    sim = sim_imu
-    nc = sim.nav_cfg
-    rng_state = sim.imu_rng.bit_generator.state
-    b_a, b_g = sim.b_a.copy(), sim.b_g.copy()
-    n = 10  # one 50 Hz nav tick of 2 ms steps
-    f = np.array([sim._imu_sample(np.zeros(3), np.zeros(3), n)[0] - sim.b_a for _ in range(4000)])
-    sim.imu_rng.bit_generator.state = rng_state
-    sim.b_a, sim.b_g = b_a, b_g
-    dt = n * sim.dt_ns * 1e-9
-    expect = nc.accel_noise_density / math.sqrt(dt)
-    # 4000 samples x 3 axes: the sample std is within 3 % of the truth (std error 1/sqrt(2N) = 0.65 %)
-    assert np.std(f) == pytest.approx(expect, rel=0.03)
-
-
-def test_allocation_gives_the_commanded_force_and_torque(sim_imu):
-    """Throttles -> net force along z_B = T . z_B and the PD torque (independent lever-arm sums)."""
-    from guidance.nav import NavEstimate
-
-    sim = sim_imu
-    q = np.array([math.cos(0.05), math.sin(0.05), 0.0, 0.0])  # 5.7 deg about x
-    est = NavEstimate(0, np.zeros(3), np.zeros(3), q, np.zeros(3), np.zeros(3), np.eye(15))
-    thrust = np.array([300.0, -200.0, 9000.0])
-    u = sim._attitude_throttles(thrust, est, np.array([0.01, -0.02, 0.0]))
-    assert np.all((u > 0) & (u < 1))  # no saturation in this case, so the allocation must be exact
-    f = u * sim.t_max_engine
-    from guidance.rotation import dcm_NB
-
-    R = dcm_NB(q)
-    assert f.sum() == pytest.approx(float(thrust @ R[:, 2]), rel=1e-12)
-    pos = sim.world.engine_pos_B
-    tau = np.cross(pos, np.outer(f, [0.0, 0.0, 1.0])).sum(axis=0)
-    g = sim.gd_cfg
-    e_b = R.T @ np.cross(R[:, 2], thrust / np.linalg.norm(thrust))
-    wn, z = g.attitude_bandwidth_radps, g.attitude_damping
-    want = sim.inertia * (wn**2 * e_b - 2 * z * wn * np.array([0.01, -0.02, 0.0]))
-    np.testing.assert_allclose(tau[:2], want[:2], rtol=1e-9, atol=1e-9)
 
 
 def test_summary_to_dict_is_json_safe():

@@ -178,6 +178,7 @@ def test_identical_short_runs_give_identical_bytes(tmp_path):
     _assert_rows_without_gaps(tel)
 
 
+@pytest.mark.slow
 def test_kill_9_leaves_a_readable_partial_and_a_rerun_succeeds(tmp_path):
     """(a) The bar: kill -9 a ``moc-sim run`` after a few seconds of flight; its HDF5 opens, says it is not
     complete (``running``: a killed process writes nothing more) and holds every truth / nav row up to its

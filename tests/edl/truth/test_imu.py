@@ -1,0 +1,69 @@
+"""edl.truth.imu: the IMU's white noise against its density, the turn-on bias, the radar altimeter's
+beam offset, noise and range gate."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from edl.config.settings import NavSettings
+from edl.truth.imu import RADAR_BEAM_OFFSET_M, ImuTruth, RadarAltimeterTruth
+
+STEP_NS = 2_000_000
+
+
+def test_imu_noise_matches_the_density():
+    """White noise of an n-step mean: sigma = density / sqrt(n dt) (velocity random walk definition)."""
+    nc = NavSettings()
+    imu = ImuTruth(nc, np.random.default_rng(7), STEP_NS)
+    n = 10  # one 50 Hz nav tick of 2 ms steps
+    b0 = imu.b_a.copy()
+    f = np.array([imu.sample(np.zeros(3), np.zeros(3), n)[0] for _ in range(4000)])
+    dt = n * STEP_NS * 1e-9
+    expect = nc.accel_noise_density / math.sqrt(dt)
+    # 4000 samples x 3 axes: the sample std is within 3 % of the truth (std error 1/sqrt(2N) = 0.65 %); the
+    # bias random walk over 4000 x 20 ms moves the mean by ~accel_bias_rw sqrt(80 s) = 9e-4, 0.1 % of sigma
+    assert np.std(f - b0) == pytest.approx(expect, rel=0.03)
+
+
+def test_imu_turn_on_bias_is_drawn_once_with_its_sigma():
+    """The turn-on biases over 2000 seeds have the configured sigmas (std error 1/sqrt(2N) = 1.6 %: 6 %)."""
+    nc = NavSettings(accel_bias_sigma_mps2=5e-3, gyro_bias_sigma_radps=1e-5)
+    b = np.array([ImuTruth(nc, np.random.default_rng(s), STEP_NS).b_a for s in range(2000)])
+    g = np.array([ImuTruth(nc, np.random.default_rng(s), STEP_NS).b_g for s in range(2000)])
+    assert np.std(b) == pytest.approx(5e-3, rel=0.06)
+    assert np.std(g) == pytest.approx(1e-5, rel=0.06)
+
+
+def test_imu_mean_of_truth_passes_through_without_noise():
+    """Zero densities, biases and random walks: the sample is exactly the mean of the true sums."""
+    nc = NavSettings(accel_bias_sigma_mps2=0.0, gyro_bias_sigma_radps=0.0)
+    nc = nc.model_copy(update={"accel_noise_density": 0.0, "gyro_noise_density": 0.0,
+                               "accel_bias_rw": 0.0, "gyro_bias_rw": 0.0})  # fmt: skip
+    imu = ImuTruth(nc, np.random.default_rng(0), STEP_NS)
+    f, w = imu.sample(np.array([3.0, 6.0, 9.0]), np.array([0.3, 0.0, -0.3]), 3)
+    # a sum / n in float64: within one rounding of the exact mean
+    np.testing.assert_allclose(f, [1.0, 2.0, 3.0], rtol=1e-15)
+    np.testing.assert_allclose(w, [0.1, 0.0, -0.1], rtol=1e-15)
+
+
+class _World:
+    def __init__(self, rho: float) -> None:
+        self.rho = rho
+
+    def radar_altitude(self) -> float:
+        return self.rho
+
+
+def test_radar_altimeter_adds_the_beam_offset_and_its_noise_and_gates_the_range():
+    nc = NavSettings(altimeter_sigma_m=1.0, altimeter_min_range_m=5.0, altimeter_max_range_m=20_000.0)
+    alt = RadarAltimeterTruth(nc, np.random.default_rng(3))
+    r = np.array([alt.measure(_World(1000.0)) for _ in range(4000)])
+    # mean within 4 sigma / sqrt(N) of range + offset; std within 3 % (1/sqrt(2N) = 1.1 %)
+    assert r.mean() == pytest.approx(1000.0 + RADAR_BEAM_OFFSET_M, abs=4.0 / math.sqrt(4000))
+    assert r.std() == pytest.approx(1.0, rel=0.03)
+    assert alt.measure(_World(math.inf)) is None  # no ground hit
+    assert alt.measure(_World(1.0)) is None  # below the radar's minimum range
+    assert alt.measure(_World(50_000.0)) is None  # beyond its maximum
