@@ -51,9 +51,10 @@ correlated on a virtual frame, :mod:`correlator.warp`; 1 otherwise).
 because the localisation error of a correlation peak scales as its width over its signal-to-noise
 ratio (Cramér–Rao bound for a peak position; Kumar, Mahalanobis & Juday, *Correlation Pattern
 Recognition*, 2005, §6), and PSR is that SNR measured on the plane. ``c`` (px) absorbs the peak width;
-the default ``c = 10`` px gives σ = 1 px at PSR 10 (the paper's 1–3 px at typical PSR), clipped to
-[0.1, 5] px. Calibrate ``c`` for a bank and a sensor with :func:`fit_psr_sigma_c` on (PSR, error) pairs
-from rendered frames with ground truth.
+the default ``c = 50`` px (:data:`PSR_SIGMA_C_PX`, calibrated with :func:`fit_psr_sigma_c` on the LOCK
+fixes of a rendered mars-edl descent against truth) gives σ = 1 px at PSR 50, clipped to [0.1, 5] px.
+Calibrate ``c`` for another bank or sensor the same way, on (PSR, error) pairs from rendered frames with
+ground truth.
 
 **Hand-off.** A LOCK track is *safe* when its estimate is farther than ``handoff_margin_px`` from the frame
 edge and the altitude is above ``(1 + band_handoff_frac)`` times the lowest band of its landmark.
@@ -96,6 +97,12 @@ class TrackState(StrEnum):
 ACTIVE = (TrackState.ACQUIRE, TrackState.LOCK, TrackState.COAST)
 
 
+PSR_SIGMA_C_PX = 50.0
+"""c of the fix sigma c / PSR, px: fitted with :func:`fit_psr_sigma_c` on the LOCK fixes of a mars-edl
+descent against truth (frame-referred PSR). The one default of the tracker, :func:`psr_to_sigma_px` and the
+scenario's ``[nav] psr_sigma_c_px``."""
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
     """Tracker parameters (validated; see module docstring for their roles).
@@ -122,7 +129,7 @@ class TrackerConfig:
     lock_m: int = 3
     lock_n: int = 5
     coast_timeout_ns: int = 500_000_000
-    psr_sigma_c: float = 50.0
+    psr_sigma_c: float = PSR_SIGMA_C_PX
     sigma_min_px: float = 0.1
     sigma_max_px: float = 5.0
     accel_psd: float = 400.0
@@ -161,7 +168,7 @@ class TrackerConfig:
             raise CorrelatorError("TrackerConfig: psr_sigma_c and gate_chi2 must be > 0")
 
 
-def psr_to_sigma_px(psr, c: float = 10.0, sigma_min_px: float = 0.1, sigma_max_px: float = 5.0):
+def psr_to_sigma_px(psr, c: float = PSR_SIGMA_C_PX, sigma_min_px: float = 0.1, sigma_max_px: float = 5.0):
     """σ = clip(c / PSR, sigma_min_px, sigma_max_px), px; PSR <= 0 gives sigma_max_px. Arrays broadcast."""
     p = np.asarray(psr, dtype=np.float64)
     with np.errstate(divide="ignore"):

@@ -159,7 +159,7 @@ def test_a_locked_track_gates_with_its_own_prediction_when_tighter_than_the_hint
 
 
 def test_fix_record_and_psr_covariance():
-    res, _ = run([HIT, HIT, (301.0, 199.0, 40.0)])
+    res, _ = run([HIT, HIT, (301.0, 199.0, 40.0)], TrackerConfig(psr_sigma_c=10.0))
     f = res[2].fixes[0]
     assert f.landmark_id == "a" and f.filter_index == 0 and f.t_ns == 2 * PERIOD_NS and f.state is L
     assert (f.u, f.v) == (301.0, 199.0) and (f.dx, f.dy) == (301.0 - REF[0], 199.0 - REF[1])
@@ -170,8 +170,9 @@ def test_fix_record_and_psr_covariance():
 
 
 def test_psr_sigma_mapping_and_clipping():
-    assert psr_to_sigma_px(10.0) == 1.0
-    assert psr_to_sigma_px(500.0) == 0.1  # clipped at sigma_min
+    assert psr_to_sigma_px(10.0, c=10.0) == 1.0
+    assert psr_to_sigma_px(500.0) == 0.1  # clipped at sigma_min (the default c = 50: 0.1 at PSR 500)
+    assert psr_to_sigma_px(100.0) == TrackerConfig().psr_sigma_c / 100.0  # one default for both
     assert psr_to_sigma_px(1.0) == 5.0  # clipped at sigma_max
     assert psr_to_sigma_px(0.0) == 5.0 and psr_to_sigma_px(-3.0) == 5.0
     np.testing.assert_allclose(psr_to_sigma_px(np.array([8.0, 20.0]), c=4.0), [0.5, 0.2])
@@ -237,7 +238,9 @@ def test_spiralling_pair_hands_off_with_overlap_and_no_gap():
         FilterSpec("B", (0.0, 50.0, 0.0), (300.0, 2500.0), (0.0, 360.0), REF),
     ]
     sch = FilterScheduler(specs, FRAME, frame_rate_hz=20, edge_margin_px=8.0)
-    cfg = TrackerConfig()
+    # this synthetic scene's peaks: sigma = c / PSR with c = 10 px (0.4-0.5 px at PSR 20-25), and the tracker
+    # calibrated to them (the default c = 50 is the mars-edl bank's calibration)
+    cfg = TrackerConfig(psr_sigma_c=10.0)
     tr = Tracker(specs, FRAME, cfg)
     results, truths, scheds = [], [], []
     for i in range(int(45.0 * 20) + 1):
