@@ -6,7 +6,7 @@ Layout, under ``<cache>/bank/`` (``$MOC_SIM_CACHE`` or ``~/.cache/moc-sim``)::
         .lock                    flock'ed while a process plans this scenario
         <code key>/              one entry per planner code: the bank (manifest.json, filters.safetensors)
             code.json            + the code it was planned with: module -> digest, data file -> digest
-        .tmp-XXXX/               a planning in progress (renamed to <code key>/ when complete)
+        .tmp-<random>/           a planning in progress (renamed to <code key>/ when complete)
 
 The code is known only after planning: the planning child records every project module (top-level
 packages :data:`PROJECT_PACKAGES`) in its ``sys.modules`` once the bank is made, with the digest of its
@@ -587,7 +587,7 @@ def _scenario_bank_entry(scenario: Scenario, cache: Path | None, progress: bool)
                     bank = reused
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
-            for entry in bad:  # replaced by the new one (in _install) or superseded by it
+            for entry in bad:  # _install replaced the entry at path; discard the rest
                 if entry != path:
                     _discard(entry, sdir)
             return path, bank
