@@ -38,7 +38,9 @@ class DeviceConfig:
         top_k: peaks per filter passed to the tracker (> 1 lets gating pick a weaker true peak).
         use_coded: correlate with the SLM-coded filters (the device) rather than the ideal ones.
         chunk: filters per correlation chunk.
-        band_margin, angle_margin_deg, edge_margin_px: scheduler margins (see correlator.schedule).
+        band_margin, angle_margin_deg, edge_margin_px, search_sigmas: scheduler margins (see
+            correlator.schedule); ``search_sigmas`` 2: a landmark the hint predicts within 2σ outside the
+            frame is searched (the virtual camera then points at its prediction clipped into the frame).
         fill_budget: correlate the full budget on every frame (an optical correlator tests filters at its
             fixed rate whether or not they are wanted): the scheduled filters first, then other bank
             filters in index order, in a correlation call of their own after the scheduled ones' (so the
@@ -65,6 +67,7 @@ class DeviceConfig:
     band_margin: float = 0.05
     angle_margin_deg: float = 5.0
     edge_margin_px: float = 0.0
+    search_sigmas: float = 2.0
     fill_budget: bool = False
     zoom_sigma_m: float = 0.0
     zoom_bracket_min: float = 0.01
@@ -119,6 +122,7 @@ class MocDevice:
             band_margin=self.config.band_margin,
             angle_margin_deg=self.config.angle_margin_deg,
             edge_margin_px=self.config.edge_margin_px,
+            search_sigmas=self.config.search_sigmas,
         )
         self.tracker = Tracker(bank, self.frame_shape, tracker_config)
         H, W = self.frame_shape
@@ -245,11 +249,17 @@ class MocDevice:
             derotate=s.derotate,
             landmark_height_m=s.r_LN_N[2],  # hint_warp: zoom = (z_camera - z_L) / ref_altitude_m
             center=self.principal_point,
-            anchor=None if uv is None else (float(uv[0]) - 0.5, float(uv[1]) - 0.5),  # array indices
+            anchor=None if uv is None else self._anchor(uv),
             camera_R_NC=hint.camera_R_NC,  # pointed through the anchor (correlator.warp.PointedWarp)
             focal_px=hint.focal_px,
         )
         return None if w.is_identity else w
+
+    def _anchor(self, uv) -> tuple[float, float]:
+        """The virtual camera's aim for a predicted pixel (u, v): array indices (pixel-corner − 0.5),
+        clipped into the frame (a landmark predicted up to ``search_sigmas`` σ outside it is searched)."""
+        H, W = self.frame_shape
+        return (min(max(float(uv[0]) - 0.5, 0.0), W - 1.0), min(max(float(uv[1]) - 0.5, 0.0), H - 1.0))
 
     def _to_frame(self, pk, n: int, i: int, w):
         """(dx, dy, psr, px_scale) of filter n of a match call, dx/dy mapped back to frame px from the

@@ -13,7 +13,8 @@ filters against each frame. :class:`FilterScheduler` picks them from the navigat
 - the hint's image-plane rotation lies in f's rotation sector widened by ``angle_margin_deg`` each side
   (attitude knowledge error), and
 - L's predicted pixel (from the hint, else from the tracker's own prediction ``track_px``) lies inside
-  the frame shrunk by ``edge_margin_px``. A landmark with no prediction is eligible only when the hint
+  the frame shrunk by ``edge_margin_px`` (a hint's prediction: less ``search_sigmas`` times its 1-σ
+  ``sigma_px``, so that under a wide prior a landmark predicted just outside is still searched). A landmark with no prediction is eligible only when the hint
   has no pixel predictions at all (``predicted_px=None``: blind search, e.g. first acquisition without a
   nav fix) or it has an active track.
 
@@ -193,6 +194,10 @@ class FilterScheduler:
         band_margin: fractional widening of each altitude band (altimeter/nav error), >= 0.
         angle_margin_deg: widening of each rotation sector on each side, deg, >= 0.
         edge_margin_px: a landmark predicted closer than this to the frame edge is not scheduled, px.
+        search_sigmas: a landmark the *hint* predicts (1-σ ``NavHint.sigma_px``) stays eligible up to
+            ``search_sigmas · sigma_px`` outside that margin: under a wide prior (acquisition, σ tens of px
+            up to the blind threshold) a landmark predicted just outside the frame may be in it. 0: the
+            prediction is taken as exact. The tracker's own predictions (px-level) are always exact.
     """
 
     def __init__(
@@ -205,6 +210,7 @@ class FilterScheduler:
         band_margin: float = 0.05,
         angle_margin_deg: float = 5.0,
         edge_margin_px: float = 0.0,
+        search_sigmas: float = 0.0,
     ):
         self.specs = _specs_of(bank)
         try:
@@ -222,6 +228,9 @@ class FilterScheduler:
         self.band_margin = float(band_margin)
         self.angle_margin_deg = float(angle_margin_deg)
         self.edge_margin_px = float(edge_margin_px)
+        if not (math.isfinite(float(search_sigmas)) and 0 <= float(search_sigmas) <= 10):
+            raise CorrelatorError(f"search_sigmas={search_sigmas!r}: expected 0..10 (sigmas of the hint)")
+        self.search_sigmas = float(search_sigmas)
         self.budget = filter_budget(filter_rate_hz, frame_rate_hz)
 
     # ---- scores ----------------------------------------------------------------------------------------
@@ -281,14 +290,15 @@ class FilterScheduler:
                 continue
             if not (s.in_band(h, self.band_margin) and s.in_sector(rot, self.angle_margin_deg)):
                 continue
-            uv = None
+            uv, slack = None, 0.0
             if hint.predicted_px is not None and s.landmark_id in hint.predicted_px:
                 uv = hint.predicted_px[s.landmark_id]
+                slack = self.search_sigmas * float(hint.sigma_px)
             elif s.landmark_id in track_px:
                 uv = track_px[s.landmark_id]
             elif hint.predicted_px is not None and cls == 3:
                 continue  # navigation predicts pixels but not this landmark's: not expected in view
-            if uv is not None and self.edge_distance(uv) < self.edge_margin_px:
+            if uv is not None and self.edge_distance(uv) < self.edge_margin_px - slack:
                 continue
             rows.append((cls, -self.visibility(s, h, rot, uv), i, s.landmark_id))
         rows.sort()

@@ -817,16 +817,18 @@ class NavFilter:
         at the converged point the linearised innovation ``y = z - h(x+) + H e`` (``e`` the increment from
         the prior) must pass ``y^T (H P H^T + R)^-1 y <= chi2.ppf(p, 2k)``. A shared offset (the prior's
         position error) is absorbed by ``H P H^T``; fixes pointing at different vehicle positions are not.
-        Subsets are tried from the largest down (all of them up to 8 fixes; beyond, the full set and the
-        leave-one-out sets); among consistent ones of one size the lowest statistic wins. () if none.
+        Up to 8 fixes every subset is tried, from the largest down; among consistent ones of one size the
+        lowest statistic wins. Beyond 8 (a bank over the landing ellipse searches many landmarks blind, most
+        of them out of view: their peaks are look-alikes) the search is a consensus, :meth:`_consensus`.
+        () if none.
         """
         n = len(fixes)
         need = self.config.acquisition_min_landmarks
         if len({tuple(f.r_LN_N) for f in fixes}) < need:
             return ()
+        if n > 8:
+            return self._consensus(fixes)
         for k in range(n, need - 1, -1):
-            if n > 8 and k < n - 1:
-                break
             best: tuple[float, tuple[int, ...]] | None = None
             for sub in itertools.combinations(range(n), k):
                 if len({tuple(fixes[i].r_LN_N) for i in sub}) < need:
@@ -837,6 +839,56 @@ class NavFilter:
             if best is not None:
                 return best[1]
         return ()
+
+    def _consensus(self, fixes: Sequence[LandmarkFix]) -> tuple[int, ...]:
+        """The largest jointly consistent set of many fixes, grown from consistent pairs.
+
+        Every pair of fixes of distinct landmarks gets the joint test of :meth:`_consistent_subset` (the
+        pair's fixes agree on one vehicle position within ``H P Hᵀ + R``); a fix's *support* is the number
+        of pairs it passes with. From each of the best-supported consistent pairs (support sum, then the
+        lower statistic; at most 8 seeds) a set is grown greedily: the other fixes, most supported first,
+        join when the set stays jointly consistent. The largest grown set wins (ties: the lower statistic);
+        with fewer than ``acquisition_min_landmarks`` distinct landmarks, (). The look-alike peaks of the
+        landmarks out of view point at unrelated positions and agree with few others; the true fixes all
+        agree with each other (RANSAC-like consensus with the exhaustive pair test as its sampling:
+        n (n − 1) / 2 IEKF solves, ~0.2 ms each).
+        """
+        n = len(fixes)
+        need = self.config.acquisition_min_landmarks
+        ids = [tuple(f.r_LN_N) for f in fixes]
+        pairs: list[tuple[float, int, int]] = []
+        support = [0] * n
+        for i, j in itertools.combinations(range(n), 2):
+            if ids[i] == ids[j]:
+                continue
+            stat = self._joint_statistic([fixes[i], fixes[j]])
+            if stat is not None and stat <= self._gate_for(4):
+                pairs.append((stat, i, j))
+                support[i] += 1
+                support[j] += 1
+        if not pairs:
+            return ()
+        pairs.sort(key=lambda p: (-(support[p[1]] + support[p[2]]), p[0], p[1], p[2]))
+        order = sorted(range(n), key=lambda i: (-support[i], i))
+        best: tuple[int, float, tuple[int, ...]] | None = None
+        for _, i, j in pairs[:8]:
+            members = [i, j]
+            stat = None
+            for k in order:
+                if k in members or support[k] == 0:
+                    continue
+                trial = [*members, k]
+                s = self._joint_statistic([fixes[m] for m in trial])
+                if s is not None and s <= self._gate_for(2 * len(trial)):
+                    members, stat = trial, s
+            if stat is None:
+                stat = self._joint_statistic([fixes[m] for m in members]) or 0.0
+            if len({ids[m] for m in members}) < need:
+                continue
+            cand = (len(members), -stat, tuple(sorted(members)))
+            if best is None or cand[:2] > best[:2]:
+                best = cand
+        return () if best is None else best[2]
 
     def _joint_statistic(self, fixes: Sequence[LandmarkFix]) -> float | None:
         z, Rm, measure = self._fix_model(fixes)

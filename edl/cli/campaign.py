@@ -51,6 +51,7 @@ def _cli(args: argparse.Namespace) -> int:
             max_sim_s=args.max_sim_s,
             telemetry_dir=(out / "telemetry") if args.telemetry else None,
             progress=not args.quiet,
+            bank_cover=args.bank,
         )
         paths = write_outputs(result, out)
         print(format_summary(result))
@@ -104,6 +105,13 @@ def register(subparsers) -> None:
         action="store_true",
         help="also fly imu+alt (and imu+alt+moc) on the same draws: OUT/<sensors>/ each, OUT/compare.md and "
         "OUT/landing_cdf.png",
+    )
+    p.add_argument(
+        "--bank",
+        choices=("ellipse", "nominal"),
+        default="ellipse",
+        help="the one pre-launch bank covers the dispersions' landing ellipse (default) or the nominal "
+        "flight only (the bank moc-sim run flies)",
     )
     p.add_argument("--quiet", action="store_true", help="no per-run progress lines")
     p.set_defaults(func=_cli)

@@ -82,6 +82,18 @@ class BankPlanConfig:
             for 4.5 s there.
         max_filters: a plan needing more filters is refused (each costs its renders, tuning and SLM coding,
             docs/bank_planning.md "Planning time", and 4 MiB per 512² filter).
+        ellipse_sigma_m: (along, cross) 1-σ of the delivery error at the scenario's initial state, m
+            (``edl.harness.campaign.Dispersions.along_track_m`` / ``cross_track_m``); (0, 0), the default,
+            plans on the nominal flight alone. Otherwise the planner also flies the closed loop from
+            ``ellipse_points`` points on each of ``ellipse_rings`` rings of the ``ellipse_probability``
+            ellipse (:func:`edl.ground.plan.ellipse_offsets`) and covers every pose of every flight
+            (``edl.ground.plan``, item 1): the bank for the landing ellipse, not for one trajectory.
+        ellipse_probability: probability mass of the covered ellipse (0.99: ``k = sqrt(-2 ln 0.01)
+            = 3.035`` σ).
+        ellipse_points: flights per ring (evenly spaced in angle, alternate rings offset half a step).
+        ellipse_rings: rings at radii ``k i / ellipse_rings``, i = 1..rings.
+        ellipse_pose_stride: every n-th camera pose of a dispersed flight is planned on (the nominal keeps
+            all): the cost of the cover grows with the poses.
     """
 
     band_ratio: quantity("a band ratio h_hi / h_lo", "", 1.05, 100.0, lo_open=True) = 2.8284
@@ -109,6 +121,11 @@ class BankPlanConfig:
     site_every_band: bool = True
     nominal: str = "guided"
     max_filters: bounded(Count, lo=1, hi=10_000) = 64
+    ellipse_sigma_m: tuple[float, float] = (0.0, 0.0)
+    ellipse_probability: quantity("a probability", "", 0.5, 0.99999) = 0.99
+    ellipse_points: bounded(Count, lo=3, hi=64) = 8
+    ellipse_rings: bounded(Count, lo=1, hi=8) = 2
+    ellipse_pose_stride: bounded(Count, lo=1, hi=100) = 4
 
     def __post_init__(self) -> None:
         def bad(name, allowed):
@@ -168,6 +185,13 @@ class BankPlanConfig:
             bad("min_reference_altitude_m", "expected an altitude >= 0 m (0: every band is trained)")
         if not (0.0 <= self.serve_below < 0.9):
             bad("serve_below", "expected a fraction in [0, 0.9)")
+        try:
+            es = tuple(float(x) for x in self.ellipse_sigma_m)
+        except (TypeError, ValueError):
+            es = ()
+        if len(es) != 2 or not all(math.isfinite(x) and 0.0 <= x <= 50_000.0 for x in es):
+            bad("ellipse_sigma_m", "expected [along, cross], two 1-sigma distances in [0, 50000] m")
+        object.__setattr__(self, "ellipse_sigma_m", es)
         lv = sorted(float(x) for x in self.tune_levels)
         if not lv or lv[-1] != 1.0 or lv[0] < 0:
             bad("tune_levels", "expected non-negative levels whose largest is 1.0")
@@ -179,6 +203,8 @@ class BankPlanConfig:
         d = check_dataclass_table("bank", cls, d or {})  # unknown keys, value types
         if "tune_levels" in d:
             d["tune_levels"] = tuple(d["tune_levels"])
+        if "ellipse_sigma_m" in d and isinstance(d["ellipse_sigma_m"], list):
+            d["ellipse_sigma_m"] = tuple(d["ellipse_sigma_m"])
         try:
             return cls(**d)
         except TypeError as exc:
@@ -187,4 +213,5 @@ class BankPlanConfig:
     def to_dict(self) -> dict:
         out = asdict(self)
         out["tune_levels"] = list(self.tune_levels)
+        out["ellipse_sigma_m"] = list(self.ellipse_sigma_m)
         return out

@@ -106,6 +106,8 @@ class TrajectoryPoint:
         t_ns: time, ns. r_CN_N: camera position in N, m. R_NC: rotation C -> N.
         altitude_m: camera height above the terrain below it, m. phase: EDL phase name.
         visible: the ground is in view (module docstring, item 1).
+        track: 0 for the nominal flight, i >= 1 for the i-th dispersed flight of the landing ellipse
+            (:func:`ellipse_offsets`).
     """
 
     t_ns: int
@@ -114,6 +116,7 @@ class TrajectoryPoint:
     altitude_m: float
     phase: str
     visible: bool
+    track: int = 0
 
 
 def sight_geometry(point_N, pose) -> tuple[float, float, float]:
@@ -193,6 +196,74 @@ def _guided_trajectory(scenario: Scenario, levels, h_stop: float, max_points: in
         if out[-1].altitude_m < h_stop or (max_points is not None and len(out) >= max_points):
             break
     return out
+
+
+def ellipse_offsets(cfg: BankPlanConfig) -> list[tuple[float, float]]:
+    """(along, cross) offsets of the dispersed flights the bank is planned on, m (``[bank] ellipse_*``).
+
+    Ring i = 1..R of the ``ellipse_probability`` ellipse of the delivery error (1-σ ``ellipse_sigma_m``):
+    a 2-D normal holds probability p inside ``k = sqrt(-2 ln(1 - p))`` σ (3.035 σ at 99 %), so ring i has
+    semi-axes ``k i / R`` (σ_along, σ_cross) and ``ellipse_points`` flights at angles ``2π (j + i/2) / n``
+    (alternate rings offset by half a step). [] when the ellipse is (0, 0): the nominal flight alone.
+    """
+    sa, sc = cfg.ellipse_sigma_m
+    if sa == 0.0 and sc == 0.0:
+        return []
+    k = math.sqrt(-2.0 * math.log(1.0 - cfg.ellipse_probability))
+    n, rings = cfg.ellipse_points, cfg.ellipse_rings
+    out = []
+    for i in range(1, rings + 1):
+        a = k * i / rings
+        for j in range(n):
+            th = 2.0 * math.pi * (j + 0.5 * (i % 2 == 0)) / n
+            out.append((a * sa * math.cos(th), a * sc * math.sin(th)))
+    return out
+
+
+def _offset_scenario(scenario: Scenario, along_m: float, cross_m: float) -> Scenario:
+    """The scenario with its initial horizontal position moved by (along, cross) track, m: the campaign's
+    delivery error (``edl.harness.campaign.along_cross_to_east_north``, the same rotation)."""
+    from edl.config.scenario import scenario_with_overrides
+    from edl.harness.campaign import along_cross_to_east_north
+
+    de, dn = along_cross_to_east_north(scenario, along_m, cross_m)
+    t = scenario.trajectory
+    if t.mode == "dynamic":
+        ov = {"east_m": t.east_m + de, "north_m": t.north_m + dn}
+    else:
+        ov = {"start_east_m": t.start_east_m + de, "start_north_m": t.start_north_m + dn}
+    return scenario_with_overrides(scenario, {"trajectory": ov})
+
+
+def _dispersed_flight(scenario: Scenario, along_m: float, cross_m: float, track: int, stride: int, levels=None):
+    """One flight of :func:`dispersed_trajectories` (a worker task: the terrain levels come from the
+    terrain cache when not passed)."""
+    sc = _offset_scenario(scenario, along_m, cross_m)
+    traj = nominal_trajectory(sc, levels=terrain_levels(sc) if levels is None else levels)
+    return [replace(p, track=track) for p in traj[::stride]]
+
+
+def dispersed_trajectories(
+    scenario: Scenario, levels, cfg: BankPlanConfig, *, workers: int | None = None
+) -> list[list[TrajectoryPoint]]:
+    """The flights from :func:`ellipse_offsets`, each :func:`nominal_trajectory` of the offset scenario
+    (the guided closed loop on the true state for a physics descent: it diverts to the target as a flight
+    that knows where it is would), every ``ellipse_pose_stride``-th pose, ``track`` = 1, 2, ...; flown on
+    ``workers`` processes (default :func:`default_workers`; 0: here, one after the other). Measured on
+    mars-edl-terminal: ~34 s a flight on one core (the 1 kHz physics step's Python is most of it)."""
+    offsets = ellipse_offsets(cfg)
+    if not offsets:
+        return []
+    n = default_workers() if workers is None else int(workers)
+    stride = cfg.ellipse_pose_stride
+    if n == 0:
+        return [_dispersed_flight(scenario, a, c, i, stride, levels) for i, (a, c) in enumerate(offsets, 1)]
+    pool = _executor(min(n, len(offsets)))
+    try:
+        futs = [pool.submit(_dispersed_flight, scenario, a, c, i, stride) for i, (a, c) in enumerate(offsets, 1)]
+        return [f.result() for f in futs]
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def visible_span(traj: Sequence[TrajectoryPoint], min_altitude_m: float) -> list[TrajectoryPoint]:
@@ -439,9 +510,13 @@ def choose_landmarks(
         c = math.sqrt(lo * hi)
         idx = [int(np.argmin([abs(math.log(p.altitude_m / c)) for p in traj]))]
     poses = [traj[i] for i in idx]
-    low = min(poses, key=lambda p: p.altitude_m)
+    tracks = sorted({p.track for p in poses})
+    first = [p for p in poses if p.track == tracks[0]]  # the nominal's (track 0) when it is in the band
+    low = min(first, key=lambda p: p.altitude_m)
     # candidate grid over the lowest pose's footprint (inset by the edge margin), and over the first and
-    # the middle pose's where the camera points elsewhere (their grid points not already in view at `low`)
+    # the middle pose's where the camera points elsewhere (their grid points not already in view at `low`);
+    # with the landing ellipse's flights, over each flight's lowest pose of the band as well (the points
+    # no pose gridded before sees)
     g = np.linspace(cfg.edge_margin_px + 8, intr.width - cfg.edge_margin_px - 8, cfg.grid_points)
     site = np.array([0.0, 0.0, terrain_height(levels, 0.0, 0.0)])
 
@@ -450,10 +525,13 @@ def choose_landmarks(
         return [np.array([q[0], q[1], terrain_height(levels, q[0], q[1])]) for q in pts]
 
     cand = [site, *grid(low)]
-    for extra_pose in (poses[0], poses[len(poses) // 2]):
+    gridded = [low]
+    others = [min((p for p in poses if p.track == t), key=lambda p: p.altitude_m) for t in tracks[1:]]
+    for extra_pose in (first[0], first[len(first) // 2], *others):
         more = np.array(grid(extra_pose))
-        keep = ~in_view(more, intr, [low], cfg.edge_margin_px)[:, 0]
+        keep = ~in_view(more, intr, gridded, cfg.edge_margin_px).any(axis=1)
         cand += list(more[keep])
+        gridded.append(extra_pose)
     cand = np.array(cand)
     vis = in_view(cand, intr, poses, cfg.edge_margin_px)
     ok = vis.all(axis=1)
@@ -498,7 +576,10 @@ def choose_landmarks(
     for j in chosen:
         name = "site" if j == 0 else f"b{band_index}_lm{len(lms)}"
         lms.append(Landmark(name, tuple(float(c) for c in cand[j]), float(score(j))))
-    tilt = max((sight_geometry(lm.r_LN_N, p)[1] for lm in lms for p in poses), default=0.0)
+    tilt = max(
+        (sight_geometry(cand[j], p)[1] for j in chosen for p, seen in zip(poses, vis[j], strict=True) if seen),
+        default=0.0,
+    )  # the lines of sight of the poses that see each landmark
     extra = 0
     if cfg.site_every_band and 0 not in chosen and lms and score(0) > 0:
         lms.append(Landmark("site", tuple(float(c) for c in cand[0]), float(score(0))))
@@ -865,8 +946,12 @@ def plan_bank(
     trajectory=None,
     config: BankPlanConfig | None = None,
     altitude_range_m: tuple[float, float] | None = None,
+    dispersed: Sequence[Sequence[TrajectoryPoint]] | None = None,
 ) -> BankPlan:
     """Bands, landmarks and sectors for the scenario on the terrain ``levels`` (module docstring, 1-3).
+
+    ``dispersed``: the landing ellipse's flights (default :func:`dispersed_trajectories`, none unless
+    ``[bank] ellipse_sigma_m`` is set); their visible poses join the nominal's in every band's cover.
 
     ``altitude_range_m`` restricts the plan to a segment (h_min, h_max) of the visible descent (tests,
     benchmarks of a segment); default: first visibility down to ``min_altitude_m``.
@@ -881,6 +966,13 @@ def plan_bank(
     if altitude_range_m is not None:
         h_min, h_max = max(h_min, altitude_range_m[0]), min(h_max, altitude_range_m[1])
         span = [span[i] for i in band_pose_indices(span, (h_min, h_max), cfg.band_margin)]
+    if dispersed is None:
+        dispersed = dispersed_trajectories(scenario, levels, cfg)
+    for tr in dispersed:  # the landing ellipse's flights, over the nominal's altitudes
+        first = next((i for i, p in enumerate(tr) if p.visible), len(tr))  # as visible_span
+        span += [
+            p for p in tr[first:] if h_min * (1 - cfg.band_margin) <= p.altitude_m <= h_max * (1 + cfg.band_margin)
+        ]  # fmt: skip
     plans = tuple(_adaptive_bands(levels, intr, span, h_max, h_min, cfg))
     for k, bp in enumerate(plans):
         if not bp.landmarks:
@@ -1092,6 +1184,9 @@ def build_bank(
                     # near-nadir frames of the last tens of metres
                     served = band_pose_indices(plan.trajectory, bp.served_m, cfg.band_margin)
                     poses = [plan.trajectory[i] for i in served]
+                if len({p.track for p in poses}) > 1:  # the ellipse's flights: the poses that see it
+                    seen = in_view(np.asarray([lm.r_LN_N]), intr, poses, cfg.edge_margin_px)[0]
+                    poses = [p for p, s in zip(poses, seen, strict=True) if s] or poses
                 base, _ = base_views(renderer, lm.r_LN_N, bp.band_m, cfg, bp.tilt_deg, poses)
                 renders += len(base)
                 t_render += time.perf_counter() - t0

@@ -280,6 +280,17 @@ def _heading_deg(scenario: Scenario) -> float:
     return 0.0 if math.hypot(e, n) == 0 else math.degrees(math.atan2(e, n))
 
 
+def along_cross_to_east_north(scenario: Scenario, along_m: float, cross_m: float) -> tuple[float, float]:
+    """(east, north) of an (along, cross)-track offset, m: along = (sin ψ, cos ψ), cross = right of the
+    track (cos ψ, −sin ψ), ψ the compass heading of the scenario's initial horizontal motion. The campaign's
+    delivery error and the bank planner's ellipse (``edl.ground.plan.ellipse_offsets``) use this one rotation."""
+    psi = math.radians(_heading_deg(scenario))
+    return (
+        along_m * math.sin(psi) + cross_m * math.cos(psi),
+        along_m * math.cos(psi) - cross_m * math.sin(psi),
+    )
+
+
 def _scalar_or_default(section: Mapping[str, Any], key: str, default: float) -> float:
     v = section.get(key, default)
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
@@ -310,10 +321,8 @@ def draw_run(scenario: Scenario, dispersions: Dispersions, rng: np.random.Genera
 
 def _draw_state(scenario: Scenario, d: Dispersions, z: dict, u: dict, draws: dict, ov: dict) -> None:
     """Initial state: along/cross-track offsets rotated by the heading into east/north (``ov['trajectory']``; perturbations into ``draws``)."""
-    psi = math.radians(_heading_deg(scenario))
     along, cross = d.along_track_m * z["along_track"], d.cross_track_m * z["cross_track"]
-    de = along * math.sin(psi) + cross * math.cos(psi)  # along = (sin psi, cos psi); cross = right of track
-    dn = along * math.cos(psi) - cross * math.sin(psi)
+    de, dn = along_cross_to_east_north(scenario, along, cross)
     dh = d.altitude_m * z["altitude"]
     dv = d.speed_mps * z["speed"]
     dspin = d.spin_rate_dps * z["spin_rate"]

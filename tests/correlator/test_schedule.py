@@ -49,6 +49,23 @@ def test_eligibility_band_sector_and_frame():
     assert sorted(blind.indices) == [0, 2, 4, 5]
 
 
+def test_search_sigmas_keep_a_landmark_predicted_just_outside_under_a_wide_prior():
+    # A hint 40 px uncertain predicts "c" 60 px beyond the right edge (u = 571, frame 0..511): with
+    # search_sigmas = 2 it is searched up to 80 px outside, not at 100 px; the tracker's own predictions
+    # (px-level) and a tight hint keep the exact frame test.
+    specs = [spec("c", (1000.0, 4000.0)), spec("e", (1000.0, 4000.0))]
+    sch = FilterScheduler(specs, FRAME, frame_rate_hz=20, search_sigmas=2.0)
+    wide = NavHint(0, 2000.0, 0.0, {"c": (571.0, 100.0), "e": (611.0, 100.0)}, sigma_px=40.0)
+    assert sch.select(wide).indices == (0,)
+    tight = NavHint(0, 2000.0, 0.0, {"c": (571.0, 100.0), "e": (611.0, 100.0)}, sigma_px=2.0)
+    assert sch.select(tight).indices == ()
+    assert FilterScheduler(specs, FRAME, frame_rate_hz=20).select(wide).indices == ()  # default 0: exact
+    only_track = NavHint(0, 2000.0, 0.0, {}, sigma_px=40.0)
+    assert sch.select(only_track, {"c": "lock"}, track_px={"c": (571.0, 100.0)}).indices == ()
+    with pytest.raises(CorrelatorError, match="search_sigmas"):
+        FilterScheduler(specs, FRAME, frame_rate_hz=20, search_sigmas=-1.0)
+
+
 def test_band_margin_widens_band():
     sch = FilterScheduler([spec("a", (1000.0, 4000.0))], FRAME, frame_rate_hz=20, band_margin=0.05)
     assert sch.select(NavHint(0, 4150.0)).indices == (0,)  # 4150 < 4000 * 1.05 = 4200

@@ -311,6 +311,30 @@ def test_acquisition_refuses_a_lone_fix_and_a_disagreeing_pair():
         NavConfig(imu=IMU, acquisition_sigma_px=float("nan"))
 
 
+def test_acquisition_consensus_finds_the_true_fixes_among_many_look_alikes():
+    # A bank over the landing ellipse searches ~20 landmarks blind, most out of view: their LOCK fixes are
+    # look-alike peaks. 4 true fixes among 11 false ones (each a distinct landmark, its pixel anywhere in
+    # the frame): more than 8 fixes, so the consensus of consistent pairs (NavFilter._consensus) runs; it
+    # must keep exactly the true ones and converge (the posterior within 15 m and 3 sigma, as above).
+    cfg = NavConfig(imu=IMU, camera=nadir_camera(30.0))
+    nav, truth, fixes = _wide_prior_filter(cfg, seed=3)
+    rng = np.random.default_rng(8)
+    lm4 = np.array([-100.0, 200.0, 0.0])
+    fixes = [*fixes, *landmark_fixes(rng, nadir_camera(30.0), truth.r[-1], truth.q[-1], lm4[None], 0.5)]
+    false = [
+        LandmarkFix(rng.uniform(40.0, 472.0, 2), [rng.uniform(-3000, 3000), rng.uniform(-3000, 3000), 0.0],
+                    np.eye(2) * 0.25, 100 + i)
+        for i in range(11)
+    ]  # fmt: skip
+    mixed = [false[0], fixes[0], *false[1:6], fixes[1], fixes[2], *false[6:], fixes[3]]
+    res = nav.landmarks(int(truth.t_ns[-1]), mixed)
+    assert res.accepted == 4
+    assert {lid for lid, _ in res.rejected} == {f.landmark_id for f in false}
+    err = truth.r[-1] - nav.estimate().r_BN_N
+    assert np.linalg.norm(err[:2]) < 15.0
+    assert np.all(np.abs(err[:2]) <= 3 * nav.estimate().position_sigma_m[:2])
+
+
 # ------------------------------------------------------------------------------------------ latency
 def _descent_streams(seed, latency_ns):
     rng = np.random.default_rng(seed)

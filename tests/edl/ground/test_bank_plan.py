@@ -243,6 +243,59 @@ def test_a_sweeping_camera_gets_landmarks_that_follow_each_other():
     assert 3 <= len(band.landmarks) <= cfg.max_landmarks_per_band
 
 
+def test_ellipse_offsets_lie_on_the_rings_of_the_probability_ellipse():
+    """The outer ring is the 99 % ellipse of a 2-D normal: (a/σa)² + (c/σc)² = -2 ln 0.01 (3.035²); the
+    inner ring half of it, half a step rotated; (0, 0) plans the nominal alone."""
+    cfg = bp.BankPlanConfig(ellipse_sigma_m=(1270.0, 1090.0), ellipse_points=8, ellipse_rings=2)
+    off = np.array(bp.ellipse_offsets(cfg))
+    assert off.shape == (16, 2)
+    r2 = (off[:, 0] / 1270.0) ** 2 + (off[:, 1] / 1090.0) ** 2
+    k2 = -2.0 * math.log(0.01)
+    np.testing.assert_allclose(r2[:8], k2 / 4, rtol=1e-12)
+    np.testing.assert_allclose(r2[8:], k2, rtol=1e-12)
+    ang = np.degrees(np.arctan2(off[:, 1] / 1090.0, off[:, 0] / 1270.0)) % 360.0
+    np.testing.assert_allclose(ang[:8], np.arange(8) * 45.0, atol=1e-9)
+    np.testing.assert_allclose(ang[8:], np.arange(8) * 45.0 + 22.5, atol=1e-9)
+    assert bp.ellipse_offsets(bp.BankPlanConfig()) == []
+    with pytest.raises(ScenarioError, match="ellipse_sigma_m"):
+        bp.BankPlanConfig(ellipse_sigma_m=(-1.0, 0.0))
+
+
+def test_an_ellipse_bank_keeps_two_landmarks_in_view_from_every_dispersed_flight():
+    """Nadir poses descending 1100 -> 1000 m over the site, and the same descent moved to 8 points of the
+    99 % ellipse of a (150, 100) m delivery error (455 x 303 m: most of a 590 m footprint). The nominal-only
+    plan leaves dispersed poses with fewer than two landmarks in view; planned over every flight, every
+    pose of every flight sees two, with more landmarks (the filter count grows with the ellipse)."""
+    rng = np.random.default_rng(5)
+    noise = (0.3 + 0.05 * rng.standard_normal((512, 512))).astype(np.float32)
+    levels = [_level(noise)]  # 2 km of white-noise texture, 4 m texels, flat at z = 0
+    intr = CameraIntrinsics(512, 512, 30.0)
+    cfg = bp.BankPlanConfig(
+        site_every_band=False, ellipse_sigma_m=(150.0, 100.0), ellipse_rings=1, max_landmarks_per_band=32
+    )
+
+    def descent(dx, dy, track):
+        out = []
+        for k in range(11):
+            h = 1100.0 - 10.0 * k
+            _, R = bp.look_at_pose(np.array([dx, dy, 0.0]), h, 0.0)
+            out.append(bp.TrajectoryPoint(k, np.array([dx, dy, h]), R, h, "powered_descent", True, track))
+        return out
+
+    nominal = descent(0.0, 0.0, 0)
+    flights = [descent(a, c, i) for i, (a, c) in enumerate(bp.ellipse_offsets(cfg), start=1)]
+    every = nominal + [p for f in flights for p in f]
+    alone = bp.choose_landmarks(levels, intr, nominal, (1000.0, 1100.0), cfg)
+    pts = np.array([lm.r_LN_N for lm in alone.landmarks])
+    assert bp.in_view(pts, intr, nominal, cfg.edge_margin_px).sum(axis=0).min() >= 2
+    assert bp.in_view(pts, intr, every, cfg.edge_margin_px).sum(axis=0).min() < 2
+    band = bp.choose_landmarks(levels, intr, every, (1000.0, 1100.0), cfg)
+    pts = np.array([lm.r_LN_N for lm in band.landmarks])
+    seen = bp.in_view(pts, intr, every, cfg.edge_margin_px).sum(axis=0)
+    assert seen.min() >= 2 and band.cover == seen.min()
+    assert len(band.landmarks) > len(alone.landmarks)
+
+
 def test_scene_rotation_sign_matches_the_image():
     """A point north of the landmark appears rotated counter-clockwise (as displayed) by the rotation."""
     intr = CameraIntrinsics(512, 512, 30.0)
