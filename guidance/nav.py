@@ -4,7 +4,7 @@ Model (site frame N = landing site's East-North-Up plane, flat Mars, uniform gra
 
 - Nominal state: position ``r_BN_N`` (m), velocity ``v_BN_N`` (m/s), attitude ``q_BN`` (scalar-first unit
   quaternion, see :mod:`guidance.rotation`), accelerometer bias ``b_a`` (m/s^2), gyro bias ``b_g`` (rad/s).
-- Error state (15): ``[dr, dv, dtheta, db_a, db_g]`` with the attitude error composed on the right in the
+- Error state (15, plus 2 per landmark-bias slot: "Landmark bias" below): ``[dr, dv, dtheta, db_a, db_g]`` with the attitude error composed on the right in the
   body frame, ``q_true = q_hat ⊗ exp(dtheta)`` (Trawny & Roumeliotis 2005, *Indirect Kalman filter for 3D
   attitude estimation*; Solà 2017, *Quaternion kinematics for the error-state Kalman filter*, §5, §7).
 - IMU: ``f_meas = f_B + b_a + n_a``, ``omega_meas = omega_BN_B + b_g + n_g`` with white noise densities
@@ -43,6 +43,23 @@ only together with fixes of other landmarks of the same frame that agree with it
 (joint chi-square test at the trial posterior, :meth:`NavFilter._consistent_subset`): a shared offset is
 the prior's error, disagreeing offsets are false peaks. A lone fix is rejected as ``unconfirmed``, fixes
 left out of the largest consistent subset as ``inconsistent``; ``acquisitions`` counts confirmed sets.
+Up to 8 fixes every subset is tried; beyond (a bank over the landing ellipse searched blind: most of its
+landmarks are out of view and their peaks are look-alikes) the set is grown from the pairs that agree
+(:meth:`NavFilter._consensus`; tested: 4 true fixes among 11 look-alikes kept exactly).
+
+Landmark bias: a landmark's fixes are not independent. The correlation peak of one composite filter on
+one patch of terrain sits a fraction of a pixel off in a way that changes slowly as the scale and the
+perspective change (measured on mars-edl's LOCK fixes against truth: per-landmark means 0.06-0.15 px);
+treated as white, N fixes average it down by √N that they cannot, and the differential offsets between
+landmarks are read as a camera attitude (the attitude/position split at altitude: east error = h·δθ,
+measured correlation 0.99): the filter becomes overconfident (median position NEES 13 against 2.37). With
+``landmark_bias_sigma_px`` > 0 each landmark in view has its own 2-D pixel bias state ``b_L``
+(first-order Gauss-Markov: ``b_L(t+dt) = d b_L(t) + w``, ``d = exp(-dt/τ)``, ``Var w = σ_b² (1 - d²)``,
+stationary variance σ_b²), the fix model is ``z = π(x, r_LN_N) + b_L + n``; ``landmark_bias_slots``
+landmarks have a state at once (a new landmark takes the slot used longest ago, whose bias is
+marginalised out: its rows and columns of P are reset to σ_b² I, uncorrelated). Tested: fixes with a
+0.3 px per-landmark bias over 0.1 px white noise give a position NEES averaging 336 (3 expected) without
+the states, 3.5 with them (tests/guidance/test_nav.py). :attr:`NavEstimate.P` is the 15 core states'.
 
 Latency: every processed event (IMU sample or measurement) is kept for ``history_ns`` together with the
 filter state after it. A measurement stamped before the filter time (a MOC fix arrives after its exposure
@@ -296,6 +313,11 @@ class NavConfig:
         radius (~130 px) then stays inside the radius over which the bank planner checked each landmark
         for a stronger look-alike (``edl.ground.plan``: 2.5 patch radii = 160 px).
     acquisition_min_landmarks: fixes of distinct landmarks needed to confirm an acquisition (>= 2).
+    landmark_bias_sigma_px: 1-σ of each landmark's own fix bias, px (module docstring, "Landmark bias");
+        0 (default) models none: the filter has its 15 states and every fix's error is white.
+    landmark_bias_tau_s: correlation time of a landmark's bias (first-order Gauss-Markov), s.
+    landmark_bias_slots: landmarks with a bias state at once (2 states each); a new landmark takes the
+        slot used longest ago (its old bias is marginalised out).
     """
 
     imu: ImuNoise
@@ -307,6 +329,14 @@ class NavConfig:
     iterations: int = 3
     acquisition_sigma_px: float = 30.0
     acquisition_min_landmarks: int = 2
+    landmark_bias_sigma_px: float = 0.0
+    landmark_bias_tau_s: float = 30.0
+    landmark_bias_slots: int = 8
+
+    @property
+    def dim(self) -> int:
+        """Error-state size: :data:`STATE_DIM` plus 2 per landmark-bias slot (none without a bias)."""
+        return STATE_DIM + (2 * self.landmark_bias_slots if self.landmark_bias_sigma_px > 0 else 0)
 
     def __post_init__(self) -> None:
         if not isinstance(self.imu, ImuNoise):
@@ -342,6 +372,20 @@ class NavConfig:
                 f"acquisition test), got {a!r}"
             )
         object.__setattr__(self, "acquisition_sigma_px", float(a))
+        b = self.landmark_bias_sigma_px
+        if isinstance(b, bool) or not isinstance(b, int | float) or not (math.isfinite(b) and 0 <= b <= 50):
+            raise GuidanceInputError(
+                f"NavConfig.landmark_bias_sigma_px must be a number of pixels in [0, 50] (0: no bias states), "
+                f"got {b!r}"
+            )
+        object.__setattr__(self, "landmark_bias_sigma_px", float(b))
+        tau = self.landmark_bias_tau_s
+        if isinstance(tau, bool) or not isinstance(tau, int | float) or not (math.isfinite(tau) and tau > 0):
+            raise GuidanceInputError(f"NavConfig.landmark_bias_tau_s must be a positive time in s, got {tau!r}")
+        object.__setattr__(self, "landmark_bias_tau_s", float(tau))
+        n = self.landmark_bias_slots
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
+            raise GuidanceInputError(f"NavConfig.landmark_bias_slots must be an int in [1, 64], got {n!r}")
         m = self.acquisition_min_landmarks
         if isinstance(m, bool) or not isinstance(m, int) or m < 2:
             raise GuidanceInputError(
@@ -408,11 +452,14 @@ class _State:
     bg: np.ndarray
     P: np.ndarray
     held: tuple[np.ndarray, np.ndarray] | None  # (f_B, omega_B) of the last IMU sample
+    b: np.ndarray = field(default_factory=lambda: np.zeros(0))  # landmark pixel biases, 2 per slot (px)
+    slots: tuple = ()  # the landmark key of each bias slot (None: free)
+    used: tuple = ()  # time (ns) each slot last took a fix
 
     def copy(self) -> _State:
         return _State(
             self.t_ns, self.r.copy(), self.v.copy(), self.q.copy(), self.ba.copy(), self.bg.copy(),
-            self.P.copy(), self.held,
+            self.P.copy(), self.held, self.b.copy(), self.slots, self.used,
         )  # fmt: skip
 
 
@@ -461,6 +508,16 @@ class NavFilter:
             P=as_covariance("P0", P0, STATE_DIM),
             held=None,
         )
+        self._dim = config.dim
+        if self._dim > STATE_DIM:  # landmark-bias slots, all free: their rows of P are set when taken
+            P = np.zeros((self._dim, self._dim))
+            P[:STATE_DIM, :STATE_DIM] = self._x.P
+            nb = self._dim - STATE_DIM
+            P[STATE_DIM:, STATE_DIM:] = np.eye(nb) * config.landmark_bias_sigma_px**2
+            self._x.P = P
+            self._x.b = np.zeros(nb)
+            self._x.slots = (None,) * (nb // 2)
+            self._x.used = (-1,) * (nb // 2)
         imu = config.imu
         self._Qc = np.diag(
             [imu.accel_noise_density**2] * 3
@@ -523,7 +580,10 @@ class NavFilter:
                 x = self._x
             finally:
                 self._x = saved
-        return NavEstimate(x.t_ns, x.r.copy(), x.v.copy(), x.q.copy(), x.ba.copy(), x.bg.copy(), x.P.copy())
+        return NavEstimate(
+            x.t_ns, x.r.copy(), x.v.copy(), x.q.copy(), x.ba.copy(), x.bg.copy(),
+            x.P[:STATE_DIM, :STATE_DIM].copy(),
+        )  # fmt: skip
 
     def imu(self, t_ns: int, f_B: Sequence[float], omega_B: Sequence[float]) -> None:
         """Process an IMU sample stamped ``t_ns``: specific force ``f_B`` (m/s^2), body rate ``omega_B`` (rad/s).
@@ -645,7 +705,19 @@ class NavFilter:
         x.v = x.v + a * dt
         q = quat_mul(x.q, quat_exp(dt * w))
         x.q = q / np.linalg.norm(q)
-        P = Phi @ x.P @ Phi.T + Qd
+        n = STATE_DIM
+        if self._dim == n:
+            P = Phi @ x.P @ Phi.T + Qd
+        else:  # landmark biases: first-order Gauss-Markov, decay d = exp(-dt / tau), uncoupled from the rest
+            d = math.exp(-dt / self.config.landmark_bias_tau_s)
+            P = x.P.copy()
+            P[:n, :n] = Phi @ x.P[:n, :n] @ Phi.T + Qd
+            P[:n, n:] = (Phi @ x.P[:n, n:]) * d
+            P[n:, :n] = P[:n, n:].T
+            P[n:, n:] = x.P[n:, n:] * (d * d) + np.eye(self._dim - n) * (
+                self.config.landmark_bias_sigma_px**2 * (1.0 - d * d)
+            )
+            x.b = x.b * d
         x.P = 0.5 * (P + P.T)
         x.t_ns = t_ns
 
@@ -658,6 +730,8 @@ class NavFilter:
         y.q = quat_mul(x.q, quat_exp(e[6:9]))
         y.ba = x.ba + e[9:12]
         y.bg = x.bg + e[12:15]
+        if len(e) > STATE_DIM:
+            y.b = x.b + e[STATE_DIM:]
         return y
 
     def _iekf(
@@ -677,7 +751,7 @@ class NavFilter:
     ) -> tuple[_State, np.ndarray] | None:
         """The iterated update of ``x`` (not modified): (posterior state, error-state increment) or None."""
         P = x.P
-        e = np.zeros(STATE_DIM)
+        e = np.zeros(self._dim)
         K = H = None
         for it in range(self.config.iterations):
             xi = self._compose(x, e) if it else x
@@ -695,18 +769,77 @@ class NavFilter:
                 break
         if K is None:
             return None
-        IKH = np.eye(STATE_DIM) - K @ H
+        IKH = np.eye(self._dim) - K @ H
         Pn = IKH @ P @ IKH.T + K @ Rm @ K.T  # Joseph form
         xn = self._compose(x, e)
-        Gr = np.eye(STATE_DIM)
+        Gr = np.eye(self._dim)
         Gr[6:9, 6:9] = _I3 - 0.5 * skew(e[6:9])  # covariance reset for the injected attitude error
         Pn = Gr @ Pn @ Gr.T
         xn.P = 0.5 * (Pn + Pn.T)
         return xn, e
 
-    def _nis(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray) -> float:
-        S = H @ self._x.P @ H.T + Rm
+    def _nis(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray, P: np.ndarray | None = None) -> float:
+        S = H @ (self._x.P if P is None else P) @ H.T + Rm
         return float(y @ np.linalg.solve(S, y))
+
+    # -------------------------------------------------------------------------------- landmark biases
+    def _pad(self, H: np.ndarray) -> np.ndarray:
+        """A measurement Jacobian of the 15 core states, widened to the filter's state (bias columns 0)."""
+        if H.shape[1] == self._dim:
+            return H.copy()
+        out = np.zeros((H.shape[0], self._dim))
+        out[:, : H.shape[1]] = H
+        return out
+
+    @staticmethod
+    def _key(fix: LandmarkFix) -> tuple[float, ...]:
+        return tuple(float(c) for c in fix.r_LN_N)
+
+    def _with_slots(self, x: _State, fixes: Sequence[LandmarkFix]) -> _State:
+        """``x`` with a bias slot for every landmark of ``fixes`` (a copy when a slot is taken; ``x`` itself
+        otherwise). A landmark without a slot takes a free one, else the one used longest ago by a landmark
+        not in ``fixes``: its bias is reset to 0 with variance σ_b² and no correlation (the old landmark's
+        bias marginalised out). More landmarks than slots in one frame: the rest stay without a bias."""
+        if self._dim == STATE_DIM:
+            return x
+        keys = list(dict.fromkeys(self._key(f) for f in fixes))
+        slots = list(x.slots)
+        y = None
+        for k in keys:
+            if k in slots:
+                continue
+            free = [i for i, s in enumerate(slots) if s not in keys]
+            if not free:
+                break
+            i = min(free, key=lambda i: (slots[i] is not None, x.used[i], i))
+            if y is None:
+                y = x.copy()
+            j = STATE_DIM + 2 * i
+            y.P[j : j + 2, :] = 0.0
+            y.P[:, j : j + 2] = 0.0
+            y.P[j : j + 2, j : j + 2] = np.eye(2) * self.config.landmark_bias_sigma_px**2
+            y.b[j - STATE_DIM : j - STATE_DIM + 2] = 0.0
+            slots[i] = k
+        if y is None:
+            return x
+        y.slots = tuple(slots)
+        return y
+
+    def _project(self, x: _State, R_NB: np.ndarray, fix: LandmarkFix):
+        """(predicted pixel incl. the landmark's bias, Jacobian over the filter's state) or None."""
+        cam = self.config.camera
+        out = cam.project(x.r, R_NB, fix.r_LN_N)  # type: ignore[union-attr]
+        if out is None:
+            return None
+        uv, H = out
+        H = self._pad(H)
+        if self._dim > STATE_DIM:
+            k = self._key(fix)
+            if k in x.slots:
+                j = 2 * x.slots.index(k)
+                uv = uv + x.b[j : j + 2]
+                H[:, STATE_DIM + j : STATE_DIM + j + 2] = np.eye(2)
+        return uv, H
 
     def _update_altimeter(self, ev: _Event, replay: bool) -> UpdateResult:
         alt = self.config.altimeter
@@ -719,9 +852,8 @@ class NavFilter:
             out = alt.predict(x.r, dcm_NB(x.q))
             if out is None:
                 return None
-            H = out[1]
+            H = self._pad(out[1])
             if alt.consider_horizontal:
-                H = H.copy()
                 H[0, 0:2] = 0.0
             return np.array([out[0]]), H
 
@@ -762,7 +894,8 @@ class NavFilter:
             keep = [f for f, ok in zip(fixes, ev.decision or (), strict=False) if ok]
             self._apply_fixes(keep)
             return UpdateResult(0, (), ())
-        R_NB = dcm_NB(self._x.q)
+        xt = self._with_slots(self._x, fixes)  # the trial state the gates are computed on
+        R_NB = dcm_NB(xt.q)
         reasons: list[str | None] = []
         nis_all: list[float] = []
         sigma_pred = 0.0  # worst predicted-pixel 1-sigma of the fixes that passed their own gate
@@ -772,16 +905,16 @@ class NavFilter:
             if not (0.0 <= u <= cam.width and 0.0 <= v <= cam.height):
                 reason = "outside_image"
             else:
-                out = cam.project(self._x.r, R_NB, fix.r_LN_N)
+                out = self._project(xt, R_NB, fix)
                 if out is None:
                     reason = "behind_camera"
                 else:
-                    nis = self._nis(fix.uv_px - out[0], out[1], fix.cov_px2)
+                    nis = self._nis(fix.uv_px - out[0], out[1], fix.cov_px2, xt.P)
                     nis_all.append(nis)
                     if nis > self._gate[2]:
                         reason = "chi2"
                     else:
-                        HPH = out[1] @ self._x.P @ out[1].T
+                        HPH = out[1] @ xt.P @ out[1].T
                         sigma_pred = max(sigma_pred, math.sqrt(max(float(np.linalg.eigvalsh(HPH)[-1]), 0.0)))
             reasons.append(reason)
         cand = [i for i, r in enumerate(reasons) if r is None]
@@ -892,7 +1025,8 @@ class NavFilter:
 
     def _joint_statistic(self, fixes: Sequence[LandmarkFix]) -> float | None:
         z, Rm, measure = self._fix_model(fixes)
-        solved = self._iekf_solve(self._x, measure, z, Rm)
+        x = self._with_slots(self._x, fixes)
+        solved = self._iekf_solve(x, measure, z, Rm)
         if solved is None:
             return None
         post, e = solved
@@ -901,7 +1035,7 @@ class NavFilter:
             return None
         zh, H = out
         y = z - zh + H @ e
-        S = H @ self._x.P @ H.T + Rm
+        S = H @ x.P @ H.T + Rm
         return float(y @ np.linalg.solve(S, y))
 
     def _fix_model(self, fixes: Sequence[LandmarkFix]):
@@ -917,7 +1051,7 @@ class NavFilter:
             R_NB = dcm_NB(x.q)
             zs, Hs = [], []
             for f in fixes:
-                out = cam.project(x.r, R_NB, f.r_LN_N)
+                out = self._project(x, R_NB, f)
                 if out is None:
                     return None
                 zs.append(out[0])
@@ -929,5 +1063,13 @@ class NavFilter:
     def _apply_fixes(self, fixes: Sequence[LandmarkFix]) -> None:
         if not fixes:
             return
+        self._x = self._with_slots(self._x, fixes)
         z, Rm, measure = self._fix_model(fixes)
         self._iekf(measure, z, Rm)
+        if self._dim > STATE_DIM:
+            used = list(self._x.used)
+            for f in fixes:
+                k = self._key(f)
+                if k in self._x.slots:
+                    used[self._x.slots.index(k)] = self._x.t_ns
+            self._x.used = tuple(used)

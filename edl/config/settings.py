@@ -116,6 +116,15 @@ class NavSettings(_Table):
     a value above any prediction (e.g. ``1e6``, 2000 frames wide) gates each fix alone (a scenario's numbers
     are finite: ``inf`` is refused)."""
     acquisition_min_landmarks: bounded(Count, lo=2, hi=64) = _default(NavConfig, "acquisition_min_landmarks")
+    landmark_bias_sigma_px: bounded(Pixels, hi=50.0) = 0.15
+    """1-σ of each landmark's own fix bias, px (guidance.nav, "Landmark bias": 2 states per landmark,
+    first-order Gauss-Markov); 0: every fix's error white (the 15-state filter). 0.15 px: the LOCK fixes'
+    per-landmark mean errors on a mars-edl descent were 0.06-0.15 px (frame px, against truth) while their
+    white part is c / PSR."""
+    landmark_bias_tau_s: bounded(Duration_s, hi=3600.0) = 10.0
+    """Correlation time of a landmark's fix bias, s: its appearance changes with scale and perspective
+    across a band (a band is crossed in ~5-30 s)."""
+    landmark_bias_slots: bounded(Count, lo=1, hi=64) = _default(NavConfig, "landmark_bias_slots")
 
 
 class GuidanceSettings(_Table):

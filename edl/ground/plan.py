@@ -525,13 +525,16 @@ def choose_landmarks(
         return [np.array([q[0], q[1], terrain_height(levels, q[0], q[1])]) for q in pts]
 
     cand = [site, *grid(low)]
-    gridded = [low]
-    others = [min((p for p in poses if p.track == t), key=lambda p: p.altitude_m) for t in tracks[1:]]
-    for extra_pose in (first[0], first[len(first) // 2], *others):
+    for extra_pose in (first[0], first[len(first) // 2]):
         more = np.array(grid(extra_pose))
-        keep = ~in_view(more, intr, gridded, cfg.edge_margin_px).any(axis=1)
+        keep = ~in_view(more, intr, [low], cfg.edge_margin_px)[:, 0]
         cand += list(more[keep])
-        gridded.append(extra_pose)
+    gridded = [low, first[0], first[len(first) // 2]]
+    for t in tracks[1:]:
+        pose = min((p for p in poses if p.track == t), key=lambda p: p.altitude_m)
+        more = np.array(grid(pose))
+        cand += list(more[~in_view(more, intr, gridded, cfg.edge_margin_px).any(axis=1)])
+        gridded.append(pose)
     cand = np.array(cand)
     vis = in_view(cand, intr, poses, cfg.edge_margin_px)
     ok = vis.all(axis=1)

@@ -333,6 +333,9 @@ class Simulation:
             iterations=nc.iterations,
             acquisition_sigma_px=nc.acquisition_sigma_px,
             acquisition_min_landmarks=nc.acquisition_min_landmarks,
+            landmark_bias_sigma_px=nc.landmark_bias_sigma_px,
+            landmark_bias_tau_s=nc.landmark_bias_tau_s,
+            landmark_bias_slots=nc.landmark_bias_slots,
         )
         rng = sc.rng("nav_init")
         e_v = rng.standard_normal(3) * nc.initial_velocity_sigma_mps

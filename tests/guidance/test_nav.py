@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from guidance_truth import landmark_fixes, landmark_grid, nadir_camera, simulate_imu_truth
@@ -142,6 +144,59 @@ def test_nees_monte_carlo_within_chi_square_bounds():
     )
     assert inside >= 0.85
     assert abs(avg.mean() - STATE_DIM) / STATE_DIM < 0.15
+
+
+def _biased_run(cfg, seed, sigma_w, sigma_b):
+    """Position NEES (3 dof) every 0.5 s of one 20 s descent at 3 km with 10 Hz fixes of the 4 landmarks
+    nearest the image centre, each landmark's fixes offset by its own constant bias ~ N(0, sigma_b² I)
+    (px) plus white noise sigma_w; the fixes carry cov sigma_w² I (what the correlator's PSR says)."""
+    cam = cfg.camera
+    lm = landmark_grid(3000.0, 300.0)
+    rng = np.random.default_rng(seed)
+    bias = rng.standard_normal((len(lm), 2)) * sigma_b
+    truth = simulate_imu_truth(
+        rng, duration_s=20.0, imu_dt_ns=DT_NS, r0=np.array([0.0, 0.0, 3000.0]), v0=np.array([10.0, 0, -50]),
+        q0=np.array([1.0, 0, 0, 0]), accel_N=accel_profile, omega_B=rate_profile, imu=IMU,
+        ba0=rng.standard_normal(3) * SIG0[9], bg0=rng.standard_normal(3) * SIG0[12],
+    )  # fmt: skip
+    nav = make_filter(cfg, truth, rng)
+    out = []
+    for k, t in enumerate(truth.t_ns):
+        nav.imu(int(t), truth.f_meas[k], truth.w_meas[k])
+        if k and k % 5 == 0:
+            fixes = landmark_fixes(rng, cam, truth.r[k], truth.q[k], lm, sigma_w, max_fixes=4)
+            nav.landmarks(int(t), [replace(f, uv_px=f.uv_px + bias[f.landmark_id]) for f in fixes])
+        if k and k % 25 == 0:
+            est = nav.estimate()
+            e = truth.r[k] - est.r_BN_N
+            out.append(float(e @ np.linalg.solve(est.P[0:3, 0:3], e)))
+    return out
+
+
+def test_landmark_bias_states_make_biased_fixes_consistent():
+    """Each landmark's fixes share a bias of 0.3 px (1-σ per axis) over 0.1 px of white noise: treated as
+    white (no bias states) the filter averages the bias away that it cannot, and its position NEES
+    averages far above 3 (overconfident); with landmark_bias_sigma_px = 0.3 (τ 1000 s: constant over
+    the run) the average NEES over M runs lies in the two-sided 95 % χ²(3 M) / M band at >= 80 % of the
+    samples (sampling slack on 40 correlated samples, as the 15-state test above) and its grand mean within
+    25 % of 3."""
+    M = 12
+    cam = nadir_camera(60.0)
+    white = NavConfig(imu=IMU, camera=cam)
+    biased = NavConfig(imu=IMU, camera=cam, landmark_bias_sigma_px=0.3, landmark_bias_tau_s=1000.0)
+    assert biased.dim == STATE_DIM + 16
+    plain = np.mean([_biased_run(white, 300 + r, 0.1, 0.3) for r in range(M)], axis=0)
+    avg = np.mean([_biased_run(biased, 300 + r, 0.1, 0.3) for r in range(M)], axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * M) / M
+    inside = np.mean((avg >= lo) & (avg <= hi))
+    print(f"position NEES avg: white {plain.mean():.2f}, bias states {avg.mean():.2f} (3), inside {inside:.0%}")
+    assert plain.mean() > 2 * 3.0
+    assert inside >= 0.80
+    assert abs(avg.mean() - 3.0) / 3.0 < 0.25
+    with pytest.raises(GuidanceInputError, match="landmark_bias_sigma_px"):
+        NavConfig(imu=IMU, landmark_bias_sigma_px=-1.0)
+    with pytest.raises(GuidanceInputError, match="landmark_bias_slots"):
+        NavConfig(imu=IMU, landmark_bias_slots=0)
 
 
 def test_converges_from_3km_initial_error_with_landmark_fixes():
