@@ -103,6 +103,15 @@ def test_altimeter_range_on_a_plane_matches_closed_form():
 
 
 # ------------------------------------------------------------------------------------------ consistency
+def _manoeuvring_truth(rng, duration_s):
+    """Manoeuvring descent from 3 km at (10, 0, -50) m/s with turn-on IMU biases drawn from P0."""
+    return simulate_imu_truth(
+        rng, duration_s=duration_s, imu_dt_ns=DT_NS, r0=np.array([0.0, 0.0, 3000.0]),
+        v0=np.array([10.0, 0, -50]), q0=np.array([1.0, 0, 0, 0]), accel_N=accel_profile, omega_B=rate_profile,
+        imu=IMU, ba0=rng.standard_normal(3) * SIG0[9], bg0=rng.standard_normal(3) * SIG0[12],
+    )  # fmt: skip
+
+
 def test_nees_monte_carlo_within_chi_square_bounds():
     """Average NEES over M runs at each 0.5 s sample must lie in the two-sided 95 % chi-square band.
 
@@ -118,11 +127,7 @@ def test_nees_monte_carlo_within_chi_square_bounds():
     nees = []
     for run in range(M):
         rng = np.random.default_rng(1000 + run)
-        truth = simulate_imu_truth(
-            rng, duration_s=dur, imu_dt_ns=DT_NS, r0=np.array([0.0, 0.0, 3000.0]), v0=np.array([10.0, 0, -50]),
-            q0=np.array([1.0, 0, 0, 0]), accel_N=accel_profile, omega_B=rate_profile, imu=IMU,
-            ba0=rng.standard_normal(3) * SIG0[9], bg0=rng.standard_normal(3) * SIG0[12],
-        )  # fmt: skip
+        truth = _manoeuvring_truth(rng, dur)
         nav = make_filter(cfg, truth, rng)
         run_nees = []
         for k, t in enumerate(truth.t_ns):
@@ -154,11 +159,7 @@ def _biased_run(cfg, seed, sigma_w, sigma_b):
     lm = landmark_grid(3000.0, 300.0)
     rng = np.random.default_rng(seed)
     bias = rng.standard_normal((len(lm), 2)) * sigma_b
-    truth = simulate_imu_truth(
-        rng, duration_s=20.0, imu_dt_ns=DT_NS, r0=np.array([0.0, 0.0, 3000.0]), v0=np.array([10.0, 0, -50]),
-        q0=np.array([1.0, 0, 0, 0]), accel_N=accel_profile, omega_B=rate_profile, imu=IMU,
-        ba0=rng.standard_normal(3) * SIG0[9], bg0=rng.standard_normal(3) * SIG0[12],
-    )  # fmt: skip
+    truth = _manoeuvring_truth(rng, 20.0)
     nav = make_filter(cfg, truth, rng)
     out = []
     for k, t in enumerate(truth.t_ns):
