@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
+from edl.config.bank import BANK_COVERS
 from edl.config.scenario import Scenario, load_scenario
 from edl.errors import ScenarioError
 from edl.ground.cache import bank_scenario, scenario_bank, scenario_bank_dir
@@ -46,9 +47,6 @@ def run_scenario(
         base, bank=bank, overrides=overrides, nav_sensors=nav_sensors, progress=progress, **fly_options
     )
 
-
-BANK_COVERS = ("ellipse", "nominal")
-"""What a campaign's pre-launch bank is planned over (:func:`run_campaign`)."""
 
 ELLIPSE_MAX_LANDMARKS_PER_BAND = 32
 """``[bank] max_landmarks_per_band`` of a campaign's ellipse bank (unless the scenario sets more): the

@@ -14,6 +14,7 @@ import argparse
 from pathlib import Path
 
 from edl.cli.options import SIM_SECONDS, integer, number, seed, writable_dir
+from edl.config.bank import BANK_COVERS
 from edl.harness.campaign import (
     ENGINES,
     NAV_SENSORS,
@@ -108,7 +109,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--bank",
-        choices=("ellipse", "nominal"),
+        choices=BANK_COVERS,
         default="ellipse",
         help="the one pre-launch bank covers the dispersions' landing ellipse (default) or the nominal "
         "flight only (the bank moc-sim run flies)",

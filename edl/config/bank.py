@@ -12,6 +12,9 @@ from edl.errors import ScenarioError
 
 NOMINAL_FLIGHTS = ("guided", "truth")
 TUNE_METRICS = ("psr_height", "psr_height_loc")
+BANK_COVERS = ("ellipse", "nominal")
+"""What a campaign's one pre-launch bank is planned over (``edl.mission.run_campaign``, ``moc-sim campaign
+--bank``): the campaign's landing ellipse or the nominal flight alone."""
 
 _Px = bounded(Pixels, hi=512.0, why="the frame is 512 px")
 _Few = bounded(Count, lo=1, hi=64, why="each costs filters (seconds of planning each, docs/bank_planning.md)")

@@ -459,3 +459,24 @@ def test_cli_campaign_configuration_errors(tmp_path, capsys):
     assert "unknown field(s) ['wind_sigma']" in capsys.readouterr().err
     assert main(["campaign", "no-such-scenario", "--runs", "1", "--out", str(tmp_path)]) == 2
     assert "no embedded scenario of that name" in capsys.readouterr().err
+
+
+def test_a_campaign_bank_covers_its_own_landing_ellipse():
+    """edl.mission.campaign_bank_scenario: the delivery dispersion (scaled) becomes [bank] ellipse_sigma_m
+    with room for the landmarks; --bank nominal, a zero delivery error or a scenario ellipse of its own keep
+    the scenario's bank table; an unknown cover is refused by name."""
+    from edl.config.bank import BankPlanConfig
+    from edl.config.scenario import scenario_with_overrides
+    from edl.errors import ScenarioError
+    from edl.mission import ELLIPSE_MAX_LANDMARKS_PER_BAND, campaign_bank_scenario
+
+    mars = load_scenario("mars-edl")
+    cfg = BankPlanConfig.from_dict(campaign_bank_scenario(mars, Dispersions().scaled(0.5)).bank)
+    assert cfg.ellipse_sigma_m == (635.0, 545.0)
+    assert cfg.max_landmarks_per_band == ELLIPSE_MAX_LANDMARKS_PER_BAND
+    assert campaign_bank_scenario(mars, Dispersions(), "nominal").bank == mars.bank
+    assert campaign_bank_scenario(mars, Dispersions(along_track_m=0.0, cross_track_m=0.0)).bank == mars.bank
+    own = scenario_with_overrides(mars, {"bank": {"ellipse_sigma_m": [10.0, 20.0]}})
+    assert BankPlanConfig.from_dict(campaign_bank_scenario(own, Dispersions()).bank).ellipse_sigma_m == (10.0, 20.0)
+    with pytest.raises(ScenarioError, match="bank cover"):
+        campaign_bank_scenario(mars, Dispersions(), "everywhere")
