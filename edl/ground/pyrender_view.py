@@ -127,6 +127,41 @@ def grid_mesh(variant):
     return pos.astype(np.float32), uv.astype(np.float32), faces
 
 
+def _ordered_scene(pyrender):
+    """A ``pyrender.Scene`` whose meshes are drawn in the order they were added.
+
+    Why: pyrender keeps its mesh nodes in a ``set`` and draws the opaque ones in that set's iteration order
+    (its distance sort ties: every node here has the identity pose), i.e. in the order of the nodes'
+    memory addresses, which differs between processes and between renderers of one process. Where two
+    shown meshes meet at equal depth (a level's seam with its sunk parent, the backdrop's rim) the first
+    drawn wins under ``GL_LESS``, so the same pose gave different pixels from one renderer to the next
+    (measured: 3 of a filter's 4 validation frames differed by up to 3e-3 of full scale between two
+    processes, which changed a bank's tuning metric in the 7th digit). Drawn in insertion order (the
+    scene's variants, as MuJoCo's geoms, then the backdrop), a pose renders the same bits in any process.
+    """
+    global _ORDERED_SCENE
+    if _ORDERED_SCENE is None:
+
+        class OrderedScene(pyrender.Scene):
+            def __init__(self, *args, **kwargs):
+                self._rank: dict = {}
+                super().__init__(*args, **kwargs)
+
+            def add_node(self, node, parent_node=None):
+                self._rank.setdefault(node, len(self._rank))
+                return super().add_node(node, parent_node=parent_node)
+
+            @property
+            def mesh_nodes(self):
+                return sorted(self._mesh_nodes, key=self._rank.__getitem__)
+
+        _ORDERED_SCENE = OrderedScene
+    return _ORDERED_SCENE
+
+
+_ORDERED_SCENE = None
+
+
 class PyrenderView:
     """pyrender renderer of a :class:`~edl.terrain.scene.TerrainScene` (see module docstring).
 
@@ -142,7 +177,7 @@ class PyrenderView:
         self.scene = scene
         self.intrinsics = intrinsics
         self.coverage = float(coverage)
-        self._scene = pyrender.Scene(bg_color=np.zeros(4), ambient_light=np.zeros(3))
+        self._scene = _ordered_scene(pyrender)(bg_color=np.zeros(4), ambient_light=np.zeros(3))
         self._nodes: dict[str, object] = {}
         for v in scene.variants:
             tex = scene.textures[v.material]

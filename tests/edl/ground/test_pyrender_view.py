@@ -161,3 +161,36 @@ def test_closing_a_pyrender_view_leaves_other_renderers_working():
         assert frame.rgb.std() > 0  # a real picture, not an empty buffer
     b.close()
     c.close()
+
+
+@pytest.mark.gl
+def test_meshes_are_drawn_in_scene_order_so_a_pose_renders_the_same_bits_in_every_renderer():
+    """pyrender draws opaque meshes in the iteration order of a set of nodes (their memory addresses) and
+    resolves equal depths (a level's seam with its sunk parent) by draw order: the same pose rendered
+    differently from one renderer to the next (a bank's validation frames, hence its tuning metric,
+    changed between processes). PyrenderView draws in the scene's own order (its variants, then the
+    backdrop) in every renderer, and a pose crossing a level boundary gives the same bits in each."""
+    pytest.importorskip("pyrender", reason="pyrender is not installed (scripts/setup.sh)")
+    from edl.ground.pyrender_view import PyrenderView
+    from edl.truth.camera import CameraIntrinsics
+
+    scene = terrain_mjcf(calibration_levels(n_levels=3, extent0_m=3000.0, ratio=3.0, n=65))
+    intr = CameraIntrinsics()
+    expected = [v.geom for v in scene.variants] + (
+        [scene.backdrop_geom] if scene.backdrop_mesh is not None else []
+    )
+    # a tilted view from the finest level's edge: the fine level, its sunk parent and the coarse one in view
+    half = scene.variants[-1].half_extent_m
+    t = np.radians(35.0)
+    R = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(t), -np.sin(t)], [0.0, np.sin(t), np.cos(t)]])
+    pose = (np.array([0.0, -0.9 * half, 600.0]), R)
+    frames, ballast = [], []
+    for _ in range(6):
+        ballast.append([object() for _ in range(97)])  # move the next renderer's nodes to other addresses
+        view = PyrenderView(scene, intr)
+        drawn = [n.mesh.name for n in view._renderer._renderer._sorted_mesh_nodes(view._scene)]
+        assert drawn == expected
+        frames.append(view.render(*pose).rgb)
+        view.close()
+    for f in frames[1:]:
+        assert np.array_equal(f, frames[0])
