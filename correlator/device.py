@@ -23,7 +23,7 @@ import torch
 from .bank import FilterBank
 from .correlate import match, prepare_filters
 from .errors import CorrelatorError
-from .schedule import FilterScheduler, NavHint, Schedule
+from .schedule import FilterScheduler, NavHint, Schedule, filter_budget
 from .tracker import FrameResult, Tracker, TrackerConfig
 from .warp import ZOOM_RANGE, FrameWarp, PointedWarp, hint_warp, warp_frames
 
@@ -57,6 +57,14 @@ class DeviceConfig:
             (log-zoom) gives the zoom of a fourth correlation, whose peaks are the group's (3 extra
             correlations per group, within the frame's filter budget; groups beyond it are not bracketed).
         zoom_bracket_min: smallest relative bracket δ worth the extra correlations.
+        input_slm_rate_hz: images per second the input SLM displays. Every distinct input of a frame is
+            one image: the frame as it came, each virtual-camera warp (one per landmark: each is pointed
+            at its own landmark's predicted pixel), each zoom of a bracket. Default 1000/s: the paper
+            gives its MOC "1000 frames/sec for filter cycling" and no separate input figure, so the input
+            SLM is taken as the same device class. A frame may use ``floor(input_slm_rate_hz /
+            frame_rate_hz)`` images; :class:`MocDevice` refuses a bank whose worst frame could need more
+            (:meth:`MocDevice.input_demand`) and counts the images each frame used
+            (``MocDevice.last_inputs``).
     """
 
     frame_rate_hz: float = 20.0
@@ -71,12 +79,19 @@ class DeviceConfig:
     fill_budget: bool = False
     zoom_sigma_m: float = 0.0
     zoom_bracket_min: float = 0.01
+    input_slm_rate_hz: float = 1000.0
 
     def __post_init__(self):
         if not (self.frame_rate_hz > 0 and self.filter_rate_hz >= self.frame_rate_hz):
             raise CorrelatorError(
                 f"DeviceConfig: frame_rate_hz={self.frame_rate_hz} and filter_rate_hz={self.filter_rate_hz} "
                 "need 0 < frame rate <= filter rate (at least one filter per frame)"
+            )
+        r = self.input_slm_rate_hz
+        if not (isinstance(r, int | float) and math.isfinite(r) and r >= self.frame_rate_hz):
+            raise CorrelatorError(
+                f"DeviceConfig.input_slm_rate_hz={r!r}: expected a finite rate >= frame_rate_hz "
+                f"({self.frame_rate_hz} Hz: at least the frame itself on the input SLM each frame)"
             )
         if isinstance(self.top_k, bool) or not isinstance(self.top_k, int) or self.top_k < 1:
             raise CorrelatorError(f"DeviceConfig.top_k={self.top_k!r}: expected an integer >= 1")
@@ -136,17 +151,49 @@ class MocDevice:
                     f"pixel-corner coordinates (the frame is warped about it), got {tuple(s.ref_px)}; rebuild "
                     "the bank"
                 )
+        self.input_budget = filter_budget(self.config.input_slm_rate_hz, self.config.frame_rate_hz)
+        demand, at_m = self.input_demand()
+        if demand > self.input_budget:
+            raise CorrelatorError(
+                f"input SLM: this bank's worst frame needs up to {demand} input images (at {at_m:.0f} m: one "
+                "per virtual-camera landmark in band, x4 with zoom brackets, + the raw frame), but "
+                f"input_slm_rate_hz {self.config.input_slm_rate_hz:g} / frame_rate_hz "
+                f"{self.config.frame_rate_hz:g} allows {self.input_budget} a frame; raise the input SLM "
+                "rate, lower the frame rate or plan fewer landmarks per band"
+            )
         self.last_schedule: Schedule | None = None
         self.filters_run = 0
+        self.inputs_run = 0
+        self.last_inputs = 0
 
     @property
     def budget(self) -> int:
         return self.scheduler.budget
 
+    def input_demand(self) -> tuple[int, float]:
+        """(images, altitude m): the most input-SLM images one frame can need with this bank and config,
+        and an altitude where it does. Per altitude: each landmark whose virtual-camera filters serve it
+        (band widened by ``band_margin``; up to the filter budget) is one warp, four with zoom brackets
+        (``zoom_sigma_m`` > 0: three bracket zooms and the vertex), plus one for the frame as it came
+        (filters without a virtual camera, identity warps) and one for ``fill_budget``'s padding; never
+        more than the filter budget (each image is correlated with at least one filter). An upper bound: a
+        frame schedules only the landmarks expected in view."""
+        specs, m = self.bank.specs, self.config.band_margin
+        edges = sorted({e for s in specs for e in (s.band_m[0] * (1 - m), s.band_m[1] * (1 + m))})
+        per_warp = 4 if self.config.zoom_sigma_m > 0 else 1
+        best = (min(1 + int(self.config.fill_budget), self.budget), edges[0] if edges else 0.0)
+        for h in edges:
+            lms = {s.landmark_id for s in specs if s.virtual and s.in_band(h, m)}
+            n = min(len(lms) * per_warp + 1 + int(self.config.fill_budget), self.budget)
+            if n > best[0]:
+                best = (n, h)
+        return best
+
     def process(self, frame, hint: NavHint) -> FrameResult:
         """Correlate one (H, W) frame with the filters scheduled for ``hint`` and update the tracks."""
         schedule = self.tracker.schedule(self.scheduler, hint)
         self.last_schedule = schedule
+        self.last_inputs = 0
         idx = list(schedule.indices)
         run = idx
         if self.config.fill_budget and len(idx) < self.budget and len(self.bank):
@@ -198,6 +245,9 @@ class MocDevice:
         return self.tracker.update(hint, schedule, peaks)
 
     def _match(self, xin, filters):
+        """One input image (the frame or one warp of it) against ``filters``: one input-SLM image."""
+        self.last_inputs += 1
+        self.inputs_run += 1
         return match(
             xin,
             filters,

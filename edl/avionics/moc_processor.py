@@ -77,6 +77,7 @@ class MocProcessor:
         )
         self.hint = None
         self.results: list = []  # (t_exposure_ns, FrameResult, scheduled count)
+        self.inputs: list[int] = []  # input-SLM images of each result's frame (MocDevice.last_inputs)
         self.seconds = 0.0  # wall time spent in __call__ (time.perf_counter), the loop's "moc" stage
 
     def on_state_hint(self, hint) -> None:
@@ -129,6 +130,7 @@ class MocProcessor:
         )
         res = self.device.process(image, hint)
         self.results.append((int(t_exposure_ns), res, self.active_filters()))
+        self.inputs.append(self.device.last_inputs)
         out = []
         for slot, f in enumerate(res.fixes):
             ref = self.ref_px[f.landmark_id]

@@ -32,6 +32,14 @@ class BankPlanConfig:
         landmarks_per_band: landmarks every pose of a band keeps in view (>= 1; the bars need 2).
         max_landmarks_per_band: a band may plan up to this many landmarks (>= landmarks_per_band) where the
             camera sweeps across the ground and landmarks must follow each other (:func:`choose_landmarks`).
+        acquisition_landmarks: the first band (the descent's top, where navigation acquires from its
+            widest prior) keeps at least this many landmarks in view (0: ``landmarks_per_band``). Why: the
+            navigation filter confirms a fix whose predicted pixel is uncertain only with fixes of
+            ``acquisition_min_landmarks`` (2) distinct landmarks in one frame (``guidance.nav``,
+            "Acquisition": a lone fix cannot tell its landmark from a look-alike inside its gate). A bank
+            of one landmark a band (the paper's: the landing site) needs a second one where navigation
+            acquires; measured on seed-fast-descent (2 km prior, the site alone in every band): all 560
+            fixes rejected as unconfirmed, the 2.1 km initial error kept to 20 m.
         patch_radius_px: radius of a landmark patch in the frame, px.
         patch_taper_px: width of the patch's cosine edge, px.
         n_scales: training altitudes per band (geometric across the band).
@@ -102,6 +110,7 @@ class BankPlanConfig:
     band_ratio: quantity("a band ratio h_hi / h_lo", "", 1.05, 100.0, lo_open=True) = 2.8284
     landmarks_per_band: _Few = 2
     max_landmarks_per_band: _Few = 4
+    acquisition_landmarks: bounded(Count, lo=0, hi=64, why="each costs a filter") = 0
     patch_radius_px: _Px = 64.0
     patch_taper_px: _Px = 16.0
     n_scales: _Few = 6
@@ -140,6 +149,9 @@ class BankPlanConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 bad(name, f"expected an integer >= {lo}")
+        a = self.acquisition_landmarks
+        if isinstance(a, bool) or not isinstance(a, int) or a < 0:
+            bad("acquisition_landmarks", "expected an integer >= 0 (0: landmarks_per_band)")
         m = self.max_landmarks_per_band
         if isinstance(m, bool) or not isinstance(m, int) or m < self.landmarks_per_band:
             bad(

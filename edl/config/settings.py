@@ -215,6 +215,11 @@ class LinkSettings(_Table):
     """The MOC predicts landmark pixels from the hint's position estimate (gating, scheduling); False = blind."""
     moc_filter_rate_hz: bounded(Rate_hz, hi=1.0e6) = _default(DeviceConfig, "filter_rate_hz")
     """Filter correlations per second of the MOC device (the paper: 1000); budget = rate / moc_rate_hz per frame."""
+    moc_input_slm_rate_hz: bounded(Rate_hz, hi=1.0e6) = _default(DeviceConfig, "input_slm_rate_hz")
+    """Images per second the MOC's input SLM displays (the frame, each virtual-camera warp, each bracket
+    zoom is one; ``correlator.device.DeviceConfig.input_slm_rate_hz``); a bank whose worst frame needs more
+    than rate / moc_rate_hz is refused with the numbers, and each frame's count is in the telemetry
+    (``moc_frames/inputs``) and the tracking report."""
     moc_min_safe_tracks: bounded(Count, hi=8) = 2
     """The MOC schedules acquisition while fewer locks are *safe* (correlator.tracker, hand-off): 2 keeps a
     second landmark locked beside the first, so a lock lost to a manoeuvre (the powered-descent pitch-over

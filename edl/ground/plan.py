@@ -626,7 +626,15 @@ def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPla
         cfg.min_reference_altitude_m**2 / h_min * (1.0 + 1e-9) if cfg.virtual_camera and h_min > 0 else 0.0
     )
     hi = h_max
+    acq = cfg.acquisition_landmarks
+    first_cfg = cfg
+    if acq > cfg.landmarks_per_band:  # the first band: where navigation acquires (BankPlanConfig)
+        first_cfg = replace(
+            cfg, landmarks_per_band=acq, max_landmarks_per_band=max(acq, cfg.max_landmarks_per_band)
+        )
     while hi > h_min * (1.0 + 1e-9):
+        bcfg = first_cfg if not out else cfg
+        need = bcfg.landmarks_per_band
         if (
             cfg.virtual_camera
             and out
@@ -647,7 +655,7 @@ def _adaptive_bands(levels, intr, span, h_max: float, h_min: float, cfg: BankPla
             w = math.log(hi / lo)
             if best is not None and need / w >= best_cost:
                 break  # a narrower band cannot do better (it needs at least `need` landmarks)
-            bp = choose_landmarks(levels, intr, span, (lo, hi), cfg, band_index=len(out))
+            bp = choose_landmarks(levels, intr, span, (lo, hi), bcfg, band_index=len(out))
             n = len(bp.landmarks) - bp.extra
             if bp.cover >= need and n / w < best_cost - 1e-12:
                 best, best_cost = bp, n / w

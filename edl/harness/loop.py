@@ -129,6 +129,7 @@ def build_moc_device(bank, scenario: Scenario, link: LinkSettings, nav: NavSetti
             filter_rate_hz=link.moc_filter_rate_hz,
             use_coded=link.moc_device != "ideal",
             zoom_sigma_m=link.moc_zoom_sigma_m,
+            input_slm_rate_hz=link.moc_input_slm_rate_hz,
         ),
         tracker_config=TrackerConfig(
             min_safe_tracks=link.moc_min_safe_tracks, psr_sigma_c=nav.psr_sigma_c_px
@@ -722,8 +723,8 @@ class Simulation:
         s, w, nav, law, rec = self.state, self.world, self.nav, self.law, self.rec
         locked, scheduled, heights = [], [], []
         if self.use_moc:
-            for res_t, res, nsched in self.processor.results:
-                rec.moc_frame(res_t, res, nsched, s.frames_truth)
+            for (res_t, res, nsched), n_in in zip(self.processor.results, self.processor.inputs, strict=True):
+                rec.moc_frame(res_t, res, nsched, s.frames_truth, inputs=n_in)
                 truth = s.frames_truth.get(int(res_t))
                 locked.append(bool(res.locked))
                 scheduled.append(nsched)
@@ -742,6 +743,7 @@ class Simulation:
             status=status,
             counters=dict(nav.counters),
             moc=None if self.moc is None else asdict(self.moc.counters),
+            moc_device=None if not self.use_moc else _device_record(self.processor.device),
             gnc=None if self.gnc is None else self.gnc.stats.summary(),
             faults=None if self.moc_bus is None and self.moc is None else _fault_counts(self.moc),
             guidance=None
@@ -774,6 +776,21 @@ class Simulation:
             consistency=self.consistency.result().to_dict(),
             guided=self.guided,
         )
+
+
+def _device_record(device) -> dict:
+    """The MOC device's rates and what the run used of them (telemetry attribute ``moc_device``)."""
+    c = device.config
+    return {
+        "frame_rate_hz": c.frame_rate_hz,
+        "filter_rate_hz": c.filter_rate_hz,
+        "filter_budget": device.budget,
+        "filters_run": device.filters_run,
+        "input_slm_rate_hz": c.input_slm_rate_hz,
+        "input_budget": device.input_budget,
+        "input_demand": device.input_demand()[0],
+        "inputs_run": device.inputs_run,
+    }
 
 
 def _fault_counts(moc) -> dict:

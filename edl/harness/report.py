@@ -124,8 +124,11 @@ def format_table1(rows: Sequence[dict]) -> str:
     return "\n".join(lines)
 
 
-TRACKING_BANDS_M = (math.inf, 6200.0, 4000.0, 2000.0, 1000.0, 500.0, 200.0, 100.0, 50.0, 20.0)
-"""Height band edges of :func:`tracking_summary` (camera above the ground), m."""
+TRACKING_BANDS_M = (
+    math.inf, 50_000.0, 20_000.0, 10_000.0, 6200.0, 4000.0, 2000.0, 1000.0, 500.0, 200.0, 100.0, 50.0, 20.0
+)  # fmt: skip
+"""Height band edges of :func:`tracking_summary` (camera above the ground), m: from the paper's 55 km start
+(seed-fast-descent) to a powered descent's last 20 m (mars-edl's camera sees the ground from ~8 km)."""
 
 
 def tracking_summary(
@@ -205,8 +208,20 @@ def tracking_summary(
             }
         )
     n = int(cov.sum())
+    n_in = np.asarray(fr.get("inputs", []), dtype=np.int64)
+    dev = tel.attrs.get("moc_device")
+    dev = json.loads(dev) if isinstance(dev, str | bytes) else dev
+    inputs = None
+    if n_in.size == t_fr.size:
+        inputs = {
+            "max": int(n_in.max()),
+            "mean": float(n_in.mean()),
+            "budget": None if not dev else dev.get("input_budget"),
+            "rate_hz": None if not dev else dev.get("input_slm_rate_hz"),
+        }
     return {
         "covered_frames": n,
+        "inputs": inputs,
         "correct_px": float(correct_px),
         "locked": float(locked[cov].mean()) if n else 0.0,
         "correct": float(correct[cov].mean()) if n else 0.0,
@@ -232,6 +247,7 @@ def format_tracking(s: dict) -> str:
         f"{s['handoff_gap_frames']} frames",
         f"LOCK fix error: median {f(s['median_px'], '.2f')} px, p95 {f(s['p95_px'], '.2f')} px "
         f"(median {f(s['median_m'], '.3f')} m) over {s['fixes']} fixes",
+        *_input_line(s.get("inputs")),
         "",
         "| height band | frames | locked | LOCK fixes | median (px) | p95 (px) | median (m) | p at band top (m/px) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
@@ -252,6 +268,18 @@ def format_tracking(s: dict) -> str:
                 f"{g['height_m'][0]:.0f} → {g['height_m'][1]:.0f} m ({kind})"
             )
     return "\n".join(lines) + "\n"
+
+
+def _input_line(inp) -> list[str]:
+    """The input-SLM line of :func:`format_tracking` (none for telemetry without the count)."""
+    if not inp:
+        return []
+    budget = (
+        ""
+        if inp["budget"] is None
+        else (f" of a budget of {inp['budget']} (input SLM {inp['rate_hz']:g} images/s)")
+    )
+    return [f"Input-SLM images a frame: max {inp['max']}, mean {inp['mean']:.2f}{budget}"]
 
 
 def _events(tel):

@@ -17,7 +17,8 @@ Layout (every time is integer ns on the simulation clock; SI units; frames as in
                 camera pose of the frame), ``psr``, ``state`` (index into ``track_states``),
                 ``height_m`` (camera above the ground below), ``footprint_m`` (m per px at that height),
                 ``error_m`` (pixel error x footprint)
-``/moc_frames`` per MOC frame: ``t_ns``, ``scheduled``, ``fixes``, ``locked``, ``height_m``
+``/moc_frames`` per MOC frame: ``t_ns``, ``scheduled``, ``fixes``, ``locked``, ``height_m``, ``inputs``
+(input-SLM images the frame used: ``correlator.device.MocDevice.last_inputs``)
 ``/frames``     camera frames sent to the MOC: ``t_ns``, ``frame_id``, ``r_CN_N``, ``R_NC`` (n, 3, 3),
                 ``thumb_index`` (-1 or the row in ``thumbnails``), ``thumbnails`` (m, 128, 128) uint8
 ``/events``     EDL events: ``name`` (bytes), ``t_ns``, ``altitude_m``, ``mach``
@@ -206,7 +207,7 @@ class TelemetryWriter:
             thumb_index=idx,
         )
 
-    def moc_frame(self, t_ns: int, result, scheduled: int, frames_truth: dict) -> None:
+    def moc_frame(self, t_ns: int, result, scheduled: int, frames_truth: dict, inputs: int = 0) -> None:
         """One MOC frame's tracker result; fixes are scored against the frame's true camera pose."""
         truth = _truth_at(frames_truth, t_ns)
         h = float(truth.height_m) if truth is not None else float("nan")
@@ -217,6 +218,7 @@ class TelemetryWriter:
             fixes=len(result.fixes),
             locked=len(result.locked),
             height_m=h,
+            inputs=int(inputs),
         )
         for f in result.fixes:
             if truth is not None:

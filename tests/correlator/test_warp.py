@@ -354,7 +354,7 @@ def test_an_integer_translation_is_a_roll_and_a_quarter_turn_is_rot90(backend):
     inside = (slice(-dy, 512), slice(0, 512 - dx))  # virtual pixels whose source is inside the frame
     np.testing.assert_allclose(v[inside], rolled[inside], atol=tol)
     np.testing.assert_allclose(v[:, 512 - dx :], f.mean(dtype=np.float64), atol=tol)
-    np.testing.assert_allclose(v[: -dy, :], f.mean(dtype=np.float64), atol=tol)
+    np.testing.assert_allclose(v[:-dy, :], f.mean(dtype=np.float64), atol=tol)
     q = warp_frames(img, FrameWarp(1.0, 90.0, C512), backend=backend)[0].numpy()
     np.testing.assert_allclose(q, np.rot90(f, -1), atol=tol)
 
@@ -394,3 +394,42 @@ def test_the_opencv_backend_refuses_what_it_cannot_compute_exactly():
     x = img.double().requires_grad_(True)
     warp_frames(x, w).sum().backward()
     assert x.grad is not None and float(x.grad.abs().sum()) > 0
+
+
+def test_input_slm_images_are_counted_and_a_bank_beyond_the_rate_is_refused():
+    """Each distinct input of a frame is one input-SLM image: the frame as it came (filters without a
+    virtual camera) and one warp per virtual-camera landmark (pointed at its own predicted pixel; unpointed
+    warps of the same zoom and rotation share one). The worst frame of this bank (three virtual landmarks
+    in band at 1425-2100 m, plus the raw frame) needs 4, 13 with zoom brackets (4 per warp), never more
+    than the filter budget (each image meets at least one filter); a rate that gives 3 a frame is refused
+    with the numbers."""
+    ref = mars_scene(128, seed=4)
+    views = training_views(ref, np.linspace(-4, 4, 5), [0.97, 1.0, 1.03], center=C128).images
+    virt = dict(ref_altitude_m=1000.0, derotate=True)
+    specs = [
+        FilterSpec("a", (0.0, 0.0, 0.0), (500.0, 2000.0), (-4.0, 4.0), (64.0, 64.0), **virt),
+        FilterSpec("b", (5.0, 0.0, 0.0), (500.0, 2000.0), (-4.0, 4.0), (64.0, 64.0), **virt),
+        FilterSpec("c", (0.0, 5.0, 0.0), (1500.0, 4000.0), (-4.0, 4.0), (64.0, 64.0), **virt),
+        FilterSpec("d", (5.0, 5.0, 0.0), (500.0, 2000.0), (0.0, 360.0), (64.0, 64.0)),
+    ]
+    bank = synthesize_bank(
+        [(s, views) for s in specs], tune=False, tradeoff=(1.0, 0.1, 0.0), slm="bipolar_real"
+    )
+    dev = MocDevice(bank, config=DeviceConfig(frame_rate_hz=100.0))
+    n, h = dev.input_demand()
+    assert n == 4 and 1500.0 * 0.95 <= h <= 2000.0 * 1.05 and dev.input_budget == 10
+    zoom = DeviceConfig(frame_rate_hz=50.0, zoom_sigma_m=52.0)
+    assert MocDevice(bank, config=zoom).input_demand()[0] == 13
+    zoom = DeviceConfig(frame_rate_hz=100.0, zoom_sigma_m=52.0)  # filter budget 10
+    assert MocDevice(bank, config=zoom).input_demand()[0] == 10
+    with pytest.raises(CorrelatorError, match=r"input SLM.* 4 input images.*allows 3 a frame"):
+        MocDevice(bank, config=DeviceConfig(frame_rate_hz=100.0, input_slm_rate_hz=300.0))
+    with pytest.raises(CorrelatorError, match="input_slm_rate_hz"):
+        DeviceConfig(frame_rate_hz=100.0, input_slm_rate_hz=50.0)
+    frame = make_views(ref, [30.0], [1000.0 / 1300.0], center=C128).images[0].numpy()
+    dev.process(frame, NavHint(t_ns=0, altitude_m=1300.0, rotation_deg=30.0))
+    assert len(dev.last_schedule) == 3 and dev.last_inputs == 2  # a and b share one unpointed warp; d raw
+    pred = {"a": (60.0, 60.0), "b": (70.0, 66.0), "d": (64.0, 64.0)}
+    dev.process(frame, NavHint(t_ns=10_000_000, altitude_m=1300.0, rotation_deg=30.0, predicted_px=pred))
+    assert len(dev.last_schedule) == 3 and dev.last_inputs == 3  # a and b pointed apart: two warps
+    assert dev.inputs_run == 5
