@@ -11,8 +11,10 @@ noise). Configurations (``--configs``):
 - ``coded``: the same bank, its SLM codes correlated digitally (no optics);
 - ``ideal``: the same bank's unquantised filters, digitally;
 - ``rotation``: the paper's way of handling the spin: no virtual camera, full-rotation filters
-  (``[bank] virtual_camera = false``, ``sector_deg = 360``, ``angle_step_deg = 5``; each band's filter trained over its rotations
-  and scales), the optical device, the same 8-filter budget;
+  (``[bank] virtual_camera = false``, ``sector_deg = 360``, ``angle_step_deg = 5``: each band's filter
+  trained over its rotations and scales), the optical device; without the virtual camera's zoom the
+  planner's bands need 10 filters at the same band ratio (3.1; the last band is not merged into the one
+  above), so ``max_filters = 10``;
 - ``imu+alt``: no MOC (the baseline of the wall-time ratio, and what navigation does without the MOC).
 
 Printed per run: lock (covered frames with a LOCK fix), a LOCK fix within 3 px, hand-off gap frames,
@@ -39,7 +41,9 @@ CONFIGS = {
     "optical": {},
     "coded": {"link": {"moc_device": "coded"}},
     "ideal": {"link": {"moc_device": "ideal"}},
-    "rotation": {"bank": {"virtual_camera": False, "sector_deg": 360.0, "angle_step_deg": 5.0}},
+    "rotation": {
+        "bank": {"virtual_camera": False, "sector_deg": 360.0, "angle_step_deg": 5.0, "max_filters": 10}
+    },
     "imu+alt": None,
 }
 
@@ -66,7 +70,16 @@ def fly_one(name: str, seed: int, out: Path) -> dict:
     s = run_scenario(sc, seed=seed, overrides=ov or None, nav_sensors=sensors, telemetry=tel_path)
     wall = time.perf_counter() - t0
     tel = read_telemetry(tel_path)
-    row = {"config": name, "seed": seed, "wall_s": wall, "sim_s": s.sim_s, "nav_end_m": nav_error_end(tel)}
+    c = s.consistency or {}
+    row = {
+        "config": name,
+        "seed": seed,
+        "wall_s": wall,
+        "sim_s": s.sim_s,
+        "nav_end_m": nav_error_end(tel),
+        "first_fix_m": c.get("first_fix_height_m"),
+        "nees_in_bounds": c.get("nees_in_bounds"),
+    }
     if sensors != "imu+alt":
         t = tracking_summary(tel)
         rows = {r["height_m"]: r for r in table1_rows(tel, sc.camera.fovy_deg, sc.camera.width)}

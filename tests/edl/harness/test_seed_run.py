@@ -81,3 +81,26 @@ def test_navigation_acquires_from_the_2_km_prior(seed_case):
     err = np.linalg.norm(nv["r_BN_N"] - truth_position_at(tel["truth"], nv["t_ns"]), axis=1)
     assert err[0] > 2000.0  # the prior really was off
     assert err[-1] < 60.0, err[-1]
+
+
+@pytest.mark.full_descent
+@pytest.mark.parametrize("seed", [2004, 1, 2])
+def test_the_whole_run_meets_the_papers_bars(gl, seed, tmp_path):
+    """The issue's bars on the whole run (55 km -> 20 m), per seed: lock in >= 99 % of the covered frames
+    and no hand-off gap; LOCK fix error per tracking band median <= 0.5 px and p95 <= 2 px; every Table 1
+    row the run covers (50 km, 10 km, 1 km) with measured fixes; navigation within 1 m at 20 m. In-sample:
+    the motion is prescribed, so every seed flies the profile the bank was planned on (the seeds change
+    the sensor and detector noise)."""
+    from edl.harness.report import table1_rows
+
+    sc = load_scenario("seed-fast-descent")
+    s = run_scenario(sc, seed=seed, bank=scenario_bank(sc), telemetry=tmp_path / "t.h5")
+    tel = read_telemetry(tmp_path / "t.h5")
+    t = tracking_summary(tel)
+    assert t["locked"] >= 0.99 and t["handoff_gap_frames"] == 0, t["gaps"]
+    for b in t["bands"]:
+        assert b["median_px"] <= 0.5 and b["p95_px"] <= 2.0, b
+    rows = {r["height_m"]: r for r in table1_rows(tel, sc.camera.fovy_deg, sc.camera.width)}
+    for h in (50_000.0, 10_000.0, 1_000.0):
+        assert rows[h]["fixes"] > 0 and rows[h]["median_error_px"] is not None
+    assert s.nav_error_final_m <= 1.0, s
