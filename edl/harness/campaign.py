@@ -661,6 +661,24 @@ def _touchdown_from_telemetry(path: str | Path) -> dict[str, Any]:
     }
 
 
+FALSE_LOCK_PX = 3.0
+"""A LOCK fix farther than this from its landmark's true pixel is a false lock (the tracking report's "a
+LOCK fix within 3 px"; issue 17's bar: <= 0.1 % of a campaign's LOCK fixes)."""
+
+
+def _lock_fixes_from_telemetry(path: str | Path) -> dict[str, int]:
+    """``{"lock_fixes", "false_lock_fixes"}`` of a MOC run's telemetry: its LOCK fixes over the covered
+    frames and those farther than :data:`FALSE_LOCK_PX` from the truth (``edl.harness.report.tracking_summary``,
+    each fix against its landmark projected with the frame's true camera pose); ``{}`` without MOC frames."""
+    from edl.harness.report import tracking_summary
+    from edl.harness.telemetry import read_telemetry
+
+    t = tracking_summary(read_telemetry(path), correct_px=FALSE_LOCK_PX)
+    if not t.get("covered_frames"):
+        return {}
+    return {"lock_fixes": int(t["fixes"]), "false_lock_fixes": int(t["false_lock_fixes"])}
+
+
 def _limit_threads() -> None:
     """One intra-op thread per run (see the module docstring: results independent of the worker's cores)."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
@@ -698,6 +716,8 @@ def execute_run(task: RunTask) -> dict:
         data = summary.to_dict() if hasattr(summary, "to_dict") else dict(summary)
         if "touchdown_r_N" not in data and telemetry is not None and Path(telemetry).is_file():
             data.update(_touchdown_from_telemetry(telemetry))
+        if "moc" in task.nav_sensors and telemetry is not None and Path(telemetry).is_file():
+            data.update(_lock_fixes_from_telemetry(telemetry))
         return {"index": task.index, "summary": json.loads(json.dumps(data)), "error": None}
     except Exception as exc:  # a failed run is a campaign result, not a campaign failure
         return {"index": task.index, "summary": None, "error": f"{type(exc).__name__}: {exc}"}
@@ -842,7 +862,28 @@ def campaign_statistics(runs: Sequence[RunRecord]) -> dict[str, Any]:
             stats[key] = {"mean": float(vals.mean()), "std": float(vals.std(ddof=0)), "min": float(vals.min()),
                           "max": float(vals.max())}  # fmt: skip
     stats["navigation"] = navigation_statistics(runs)
+    stats["false_locks"] = false_lock_statistics(runs)
     return stats
+
+
+def false_lock_statistics(runs: Sequence[RunRecord]) -> dict[str, Any]:
+    """False locks over the completed runs that count them (``lock_fixes`` / ``false_lock_fixes`` in the
+    summary, :func:`_lock_fixes_from_telemetry`): totals, their ratio over all LOCK fixes of the campaign
+    (issue 17's bar: <= 0.1 %), the runs with any, and the worst run's own ratio."""
+    rs = [r.summary for r in runs if r.summary and r.summary.get("lock_fixes") is not None]
+    if not rs:
+        return {"n": 0}
+    n_lock = sum(int(s["lock_fixes"]) for s in rs)
+    n_false = sum(int(s["false_lock_fixes"]) for s in rs)
+    per_run = [int(s["false_lock_fixes"]) / int(s["lock_fixes"]) for s in rs if int(s["lock_fixes"])]
+    return {
+        "n": len(rs),
+        "lock_fixes": n_lock,
+        "false_lock_fixes": n_false,
+        "fraction": n_false / n_lock if n_lock else None,
+        "runs_with_false": sum(1 for s in rs if int(s["false_lock_fixes"]) > 0),
+        "worst_run_fraction": max(per_run) if per_run else None,
+    }
 
 
 def _quantiles(vals: Sequence[float]) -> dict[str, float] | None:
@@ -1171,6 +1212,13 @@ def format_summary(result: CampaignResult) -> str:
             f"{ff.get('p50', math.nan):.0f} m, no fix in {nv['no_fix']} runs; NEES in 95 % bounds p50 "
             f"{100 * nees.get('p50', math.nan):.1f} % (worst run {100 * nees.get('min', math.nan):.1f} %), "
             f"runs with >= 90 %: {100 * (nv.get('runs_nees_ok') or 0.0):.1f} %"
+        )
+    fl = st.get("false_locks", {})
+    if fl.get("n"):
+        frac = "—" if fl["fraction"] is None else f"{100 * fl['fraction']:.3f} %"
+        lines.append(
+            f"false locks (LOCK fix > {FALSE_LOCK_PX:g} px from the truth): {fl['false_lock_fixes']} of "
+            f"{fl['lock_fixes']} LOCK fixes ({frac}), in {fl['runs_with_false']} of {fl['n']} runs"
         )
     for r in result.runs:
         if r.error:

@@ -146,7 +146,8 @@ def tracking_summary(
     lock counts the same frames). A frame is *locked* when a fix at its exposure time is in LOCK, *correct* when such a fix is
     within ``correct_px`` of the truth (the landmark projected with the true pose). Gaps are runs of covered
     frames without a lock (``start_gap`` is the run before the first lock: the tracker's M-of-N
-    confirmation; the others are hand-off or loss gaps). Fix errors: every LOCK fix of the covered frames,
+    confirmation; the others are hand-off or loss gaps). ``false_lock_fixes``: LOCK fixes of the covered
+    frames farther than ``correct_px`` from the truth (or without one). Fix errors: every LOCK fix of the covered frames,
     px and m (px x the ground sampling at the camera's height), overall and per band of
     :data:`TRACKING_BANDS_M`, each with the ground sampling ``p = 2 h tan(f/2) / N`` at its top.
     """
@@ -227,6 +228,7 @@ def tracking_summary(
         "correct": float(correct[cov].mean()) if n else 0.0,
         "gaps": gap_rows,
         "handoff_gap_frames": int(sum(g["frames"] for g in gap_rows if not g["start_gap"])),
+        "false_lock_fixes": int((fx & ~(err <= correct_px)).sum()),
         **stats(fx),
         "bands": bands,
     }

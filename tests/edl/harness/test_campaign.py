@@ -477,6 +477,37 @@ def test_a_campaign_bank_covers_its_own_landing_ellipse():
     assert campaign_bank_scenario(mars, Dispersions(), "nominal").bank == mars.bank
     assert campaign_bank_scenario(mars, Dispersions(along_track_m=0.0, cross_track_m=0.0)).bank == mars.bank
     own = scenario_with_overrides(mars, {"bank": {"ellipse_sigma_m": [10.0, 20.0]}})
-    assert BankPlanConfig.from_dict(campaign_bank_scenario(own, Dispersions()).bank).ellipse_sigma_m == (10.0, 20.0)
+    assert BankPlanConfig.from_dict(campaign_bank_scenario(own, Dispersions()).bank).ellipse_sigma_m == (
+        10.0,
+        20.0,
+    )
     with pytest.raises(ScenarioError, match="bank cover"):
         campaign_bank_scenario(mars, Dispersions(), "everywhere")
+
+
+def test_false_locks_are_counted_per_run_and_over_the_campaign(tmp_path):
+    """A LOCK fix farther than 3 px from its landmark's true pixel is a false lock. The synthetic telemetry
+    (tests/edl/harness/telemetry_fake.py) has 10 LOCK fixes, each (3, 4) px = 5 px off its true projection:
+    10 of 10 false. The campaign aggregate is the ratio of the totals (issue 17's bar: <= 0.1 % of a
+    campaign's LOCK fixes), runs without the counts (no MOC) left out."""
+    from edl.harness.campaign import (
+        RunRecord,
+        _lock_fixes_from_telemetry,
+        false_lock_statistics,
+    )
+    from tests.edl.harness.telemetry_fake import fake_writer
+
+    wr, _ = fake_writer()
+    wr.write(tmp_path / "t.h5")
+    assert _lock_fixes_from_telemetry(tmp_path / "t.h5") == {"lock_fixes": 10, "false_lock_fixes": 10}
+    runs = [
+        RunRecord(0, 1, {}, {}, {"lock_fixes": 990, "false_lock_fixes": 0}),
+        RunRecord(1, 2, {}, {}, {"lock_fixes": 1000, "false_lock_fixes": 2}),
+        RunRecord(2, 3, {}, {}, {"landing_error_m": 5.0}),  # an IMU-only run: no counts
+        RunRecord(3, 4, {}, {}, None, error="RuntimeError: x"),
+    ]
+    st = false_lock_statistics(runs)
+    assert st["n"] == 2 and st["lock_fixes"] == 1990 and st["false_lock_fixes"] == 2
+    assert st["fraction"] == pytest.approx(2 / 1990) and st["runs_with_false"] == 1
+    assert st["worst_run_fraction"] == pytest.approx(0.002)
+    assert false_lock_statistics(runs[2:]) == {"n": 0}
