@@ -18,7 +18,7 @@ class MocProcessor:
     """``edl.avionics.MocNode`` processor: the MOC device (bank + scheduler + correlator + tracker).
 
     Args:
-        device: ``correlator.device.MocDevice``.
+        device: ``correlator.device.MocDevice`` (read: ``bank``, ``process``, ``last_schedule``, ``last_inputs``).
         R_BC: flight camera axes in the body frame (MuJoCo convention), for the hint's image rotation.
         site_height_m: height in N of the point the hint's altitude is measured from (the target: the
             vehicle's centre of mass at touchdown, ``FOOTPAD_DEPTH_M`` above the ground).

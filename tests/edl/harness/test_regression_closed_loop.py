@@ -108,9 +108,10 @@ def test_moc_predicts_landmark_pixels_from_the_hint(terminal, bank):
         proc = sim.processor
         seen = []
 
-        class Spy:
+        class Spy:  # the device interface MocProcessor reads: bank, process(), last_schedule, last_inputs
             bank = proc.device.bank
             last_schedule = None
+            last_inputs = 0
 
             def process(self, image, hint):
                 seen.append(hint)
