@@ -17,8 +17,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_serializer, model_validator
 
+from edl.config import mars_time
 from edl.config._schema import unknown_key_message
 from edl.config.quantities import (
     Angle_deg,
@@ -133,8 +134,64 @@ class TerrainParams(BaseModel):
     # --- illumination --------------------------------------------------------------------------------------
     sun_azimuth_deg: Angle_deg = Field(135.0, description="direction to the sun, clockwise from north")
     sun_elevation_deg: float = Field(30.0, gt=0.5, le=90.0, description="sun elevation")
+    landing_utc: str | None = Field(
+        None,
+        description="ISO 8601 UTC landing time: the sun from Mars24 at site_lat_deg/site_lon_deg instead of "
+        "sun_azimuth_deg/sun_elevation_deg",
+    )
     lunar_lambert_L: float = Field(0.5, ge=0.0, le=1.0, description="Lunar-Lambert limb parameter")
     ambient: float = Field(0.1, ge=0.0, le=1.0, description="diffuse skylight, fraction of direct")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _sun_from_landing_time(cls, data: Any) -> Any:
+        """``landing_utc`` given: the sun's azimuth and elevation at the site at that time (Mars24,
+        :func:`edl.config.mars_time.sun_at_site`, the site's latitude read as planetographic) fill
+        ``sun_azimuth_deg``/``sun_elevation_deg``; giving those too is refused (two suns), and so is a time
+        at which the sun is not above 0.5 deg at the site (night: nothing to shade the texture with)."""
+        if not isinstance(data, dict) or data.get("landing_utc") is None:
+            return data
+        value = data["landing_utc"]
+        given = {k: data[k] for k in ("sun_azimuth_deg", "sun_elevation_deg") if k in data}
+        if given:
+            raise ValueError(
+                f"landing_utc={value!r} sets the sun (Mars24 at the site): give it or "
+                f"sun_azimuth_deg/sun_elevation_deg, not both (also given: {given})"
+            )
+        utc = mars_time.parse_utc(value, name="landing_utc")
+        lat = data.get("site_lat_deg", cls.model_fields["site_lat_deg"].default)
+        lon = data.get("site_lon_deg", cls.model_fields["site_lon_deg"].default)
+        if not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in (lat, lon)
+        ):
+            return data  # the field checks report the bad site coordinate
+        sun = mars_time.sun_at_site(utc, float(lat), float(lon))
+        if sun.elevation_deg <= 0.5:
+            raise ValueError(
+                f"landing_utc={value!r}: at the site (lat {lat} deg, lon {lon} deg E) the sun's elevation is "
+                f"{sun.elevation_deg:.1f} deg (local true solar time "
+                f"{mars_time.format_hours(sun.ltst_h)}): it is night there; the sun must be above 0.5 deg "
+                "(choose a time in the site's daytime, local true solar time ~07:00-17:00)"
+            )
+        return {
+            **data,
+            "landing_utc": mars_time.format_utc(utc),
+            "sun_azimuth_deg": sun.azimuth_deg,
+            "sun_elevation_deg": sun.elevation_deg,
+        }
+
+    @model_serializer(mode="wrap")
+    def _dump_without_derived_sun(self, handler):
+        """With ``landing_utc`` the dump carries the time, not the sun it gives (re-validating a dump, as
+        :meth:`replace` and the terrain cache do, recomputes it); without, no ``landing_utc`` key (the dump of
+        a table without it is what it was before the key existed)."""
+        out = handler(self)
+        if self.landing_utc is None:
+            out.pop("landing_utc", None)
+        else:
+            out.pop("sun_azimuth_deg", None)
+            out.pop("sun_elevation_deg", None)
+        return out
 
     # --- planetary backdrop --------------------------------------------------------------------------------
     backdrop_lat_span_deg: float = Field(30.0, gt=0.0, le=90.0, description="latitude span (the paper: 30)")
