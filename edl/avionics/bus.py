@@ -20,6 +20,10 @@ import can
 
 from edl.errors import LinkError
 
+DEFAULT_UDP_GROUP = "239.74.163.2"
+"""``udp_multicast`` group when none is given (administratively scoped IPv4 multicast, RFC 2365; a run's own
+port keeps runs side by side apart)."""
+
 
 @dataclass(frozen=True)
 class LinkBusConfig:

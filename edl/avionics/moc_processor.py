@@ -14,6 +14,20 @@ from edl.truth.camera import project, scene_rotation_deg
 from edl.truth.world import quat_to_mat
 
 
+def landmark_tables(bank) -> tuple[list[str], dict, dict]:
+    """The link's landmark tables of a bank: ``(landmarks, ref_px, r_LN_N)`` — the landmark ids in bank
+    order (a fix's link id is the index), and per landmark the reference pixel and map position of its first
+    filter (what the GN&C rebuilds a fix's pixel and line of sight from)."""
+    landmarks = list(dict.fromkeys(bank.landmark_ids))
+    ref_px: dict = {}
+    r_LN_N: dict = {}
+    for e in bank.entries:
+        lid = e.spec.landmark_id
+        ref_px.setdefault(lid, e.spec.ref_px)
+        r_LN_N.setdefault(lid, e.spec.r_LN_N)
+    return landmarks, ref_px, r_LN_N
+
+
 class MocProcessor:
     """``edl.avionics.MocNode`` processor: the MOC device (bank + scheduler + correlator + tracker).
 
@@ -63,15 +77,8 @@ class MocProcessor:
         self.predictions = 0  # frames processed with pixel predictions (the rest blind)
         self._lock = TrackState.LOCK
         self.R_BC = np.asarray(R_BC, dtype=np.float64)
-        bank = device.bank
-        self.landmarks = list(dict.fromkeys(bank.landmark_ids))
+        self.landmarks, self.ref_px, self.r_LN_N = landmark_tables(device.bank)
         self.index = {lid: i for i, lid in enumerate(self.landmarks)}
-        self.ref_px = {}
-        self.r_LN_N = {}
-        for e in bank.entries:
-            lid = e.spec.landmark_id
-            self.ref_px.setdefault(lid, e.spec.ref_px)
-            self.r_LN_N.setdefault(lid, e.spec.r_LN_N)
         self._lm_points = np.array([self.r_LN_N[lid] for lid in self.landmarks], dtype=np.float64).reshape(
             -1, 3
         )

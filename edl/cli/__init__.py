@@ -46,6 +46,7 @@ _COMMAND_MODULES: dict[str, tuple[str, str]] = {
     "view": ("edl.cli.view", "MuJoCo interactive viewer on a running scenario"),
     "run": ("edl.cli.run", "run a scenario end to end (the main job)"),
     "campaign": ("edl.cli.campaign", "Monte Carlo campaign over dispersions"),
+    "moc-node": ("edl.cli.moc_node", "the MOC as a standalone process on a CAN transport"),
 }
 
 

@@ -1,9 +1,15 @@
 """``moc-sim run``: fly a scenario closed loop, print the summary, write the report folder.
 
 ``moc-sim run [scenario] [--seed N] [--out DIR] [--sensors imu|imu+alt|imu+alt+moc] [--compare]
-[--max-sim-s S] [--no-progress]``. ``scenario`` is an embedded name (default ``mars-edl``) or a ``.toml``
+[--max-sim-s S] [--no-progress] [--moc inprocess|spawn|external] [--frames tcp://HOST:PORT]
+[--interface udp_multicast|socketcan] [--udp-port N]``. ``scenario`` is an embedded name (default ``mars-edl``) or a ``.toml``
 path. ``--compare`` flies the same scenario and seed with the three sensor sets and writes
 ``compare.md`` and ``landing_error.png`` (each run's report in ``DIR/<sensors>/``).
+
+``--moc`` sets ``[link] moc`` (``spawn``: the run starts a ``moc-sim moc-node`` process; ``external``: it
+talks to the node at ``--frames``), on ``--interface`` (default for a separate MOC: ``udp_multicast``) and
+``--udp-port`` (a spawned node gets a free one); see ``edl.avionics.remote``. Lock-step: the telemetry is
+the in-process run's.
 
 Options are checked before anything flies: ``--max-sim-s`` finite in (0, 1e6], ``--seed`` in [0, 2**63),
 ``--out`` a folder that can be written (created). Errors exit 2 with one line (``edl.cli``).
@@ -14,7 +20,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from edl.cli.options import SIM_SECONDS, seed, writable_dir
+from edl.cli.options import SIM_SECONDS, integer, seed, writable_dir
 
 # = edl.config.scenario.DEFAULT_SCENARIO (tests/edl/cli/test_cli_errors.py checks), not imported here: that
 # module loads the whole stack (torch, CasADi), and `moc-sim run --help` or a bad option should answer at once.
@@ -41,7 +47,32 @@ def register(subparsers) -> None:
         help="stop after this many simulated seconds (finite, > 0, <= 1e6)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--moc",
+        choices=("inprocess", "spawn", "external"),
+        default=None,
+        help="where the MOC runs: this process, a spawned moc-node, or a node already at --frames",
+    )
+    p.add_argument("--frames", default=None, help="the external node's video link address tcp://HOST:PORT")
+    p.add_argument("--interface", choices=("virtual", "udp_multicast", "socketcan"), default=None)
+    p.add_argument("--udp-port", type=integer(1, 65535), default=None, help="udp_multicast port of the link")
     p.set_defaults(func=main)
+
+
+def link_overrides(args: argparse.Namespace) -> dict:
+    """The ``[link]`` keys the transport options set (none given: the scenario's own)."""
+    link = {}
+    if args.moc is not None:
+        link["moc"] = args.moc
+        if args.moc != "inprocess" and args.interface is None:
+            link["interface"] = "udp_multicast"
+    if args.interface is not None:
+        link["interface"] = args.interface
+    if args.frames is not None:
+        link["moc_frames"] = args.frames
+    if args.udp_port is not None:
+        link["udp_port"] = args.udp_port
+    return {"link": link} if link else {}
 
 
 def main(args: argparse.Namespace) -> int:
@@ -51,6 +82,7 @@ def main(args: argparse.Namespace) -> int:
     from edl.mission import run_scenario
 
     sc = load_scenario(args.scenario)
+    overrides = link_overrides(args)
     seed_ = sc.seed if args.seed is None else args.seed
     out = args.out if args.out is not None else Path("runs") / f"{sc.name}-{seed_}"
     writable_dir(out, "--out")  # now, not after the flight
@@ -60,6 +92,7 @@ def main(args: argparse.Namespace) -> int:
         where = out / sensors if args.compare else out
         s = run_scenario(
             sc,
+            overrides=overrides or None,
             seed=seed_,
             nav_sensors=sensors,
             report_dir=where,

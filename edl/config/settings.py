@@ -22,6 +22,7 @@ from correlator.tracker import TrackerConfig
 from edl.config._schema import check_dataclass_table, check_mapping, check_model_table
 from edl.config.bank import BankPlanConfig
 from edl.config.link import FaultConfig
+from edl.config.map import MapConfig
 from edl.config.quantities import (
     Altitude_m,
     Angle_deg,
@@ -245,6 +246,40 @@ class LinkSettings(_Table):
     ``[link.moc_optics.detector] read_noise_e = 20.0``). Refused for the other devices (it would be
     ignored)."""
 
+    interface: Literal["virtual", "udp_multicast", "socketcan"] = "virtual"
+    """The CAN transport between the MOC and the GN&C (``edl.avionics.bus.open_bus``): ``"virtual"``
+    python-can's in-process bus (one process only); ``"udp_multicast"`` a multicast group on the host's
+    network (between processes and machines; no kernel CAN needed); ``"socketcan"`` a Linux CAN device
+    (``vcan0``, ``can0``). Either networked one runs the link in lock-step (``edl.avionics.wire``)."""
+    channel: str | None = None
+    """The transport's channel: the multicast group (default ``239.74.163.2``) or the CAN device
+    (default ``vcan0``); ignored by ``"virtual"`` (every run gets a channel of its own)."""
+    udp_port: int = Field(0, ge=0, le=65535)
+    """``udp_multicast`` port; 0 = a free port chosen at start (runs side by side do not hear each other).
+    A MOC node started by hand (``moc = "external"``) needs the port it was started with."""
+    moc: Literal["inprocess", "spawn", "external"] = "inprocess"
+    """Where the MOC runs (``edl.avionics.remote``): in the simulation's process; ``"spawn"`` a
+    ``moc-sim moc-node`` child process the run starts and stops; ``"external"`` a node already running at
+    ``moc_frames`` (another terminal or machine). The last two need a networked ``interface``."""
+    moc_frames: str = "tcp://127.0.0.1:0"
+    """The MOC node's video link address ``tcp://HOST:PORT`` (``"external"``: the address it printed)."""
+
+    @model_validator(mode="after")
+    def _transport(self):
+        if self.moc != "inprocess" and self.interface == "virtual":
+            raise ValueError(
+                f'moc = "{self.moc}" runs the MOC in another process, which python-can\'s virtual bus cannot '
+                'reach: set interface = "udp_multicast" (or "socketcan")'
+            )
+        if self.moc == "external" and self.moc_frames.rsplit(":", 1)[-1] in ("", "0"):
+            raise ValueError(
+                f'moc = "external" needs the node\'s video link address, got moc_frames = {self.moc_frames!r}: '
+                "give the tcp://HOST:PORT that moc-sim moc-node printed"
+            )
+        if not self.moc_frames.startswith("tcp://"):
+            raise ValueError(f"moc_frames = {self.moc_frames!r}: expected tcp://HOST:PORT")
+        return self
+
     @model_validator(mode="after")
     def _optics_table(self):
         if self.moc_optics and self.moc_device != "optical":
@@ -302,6 +337,8 @@ class Tables:
     """``[sensor]``'s effect sub-tables: name -> its edl.truth.sensor config, or None where disabled."""
     bank: BankPlanConfig
     terrain: TerrainParams
+    map: MapConfig = dataclasses.field(default_factory=MapConfig)
+    """``[map]``: the onboard map the bank planner trains on (edl.config.map)."""
 
 
 def _effect(name: str, value: dict | bool) -> Any:
@@ -319,7 +356,7 @@ def _effect(name: str, value: dict | bool) -> Any:
 
 def validate_tables(data: dict[str, Any], base_dir: str | Path | None) -> Tables:
     """Validate the pass-through tables ``[nav] [guidance] [link] (+ faults) [sensor] (+ effects) [bank]
-    [terrain]`` of a scenario's data; :class:`ScenarioError` naming the table and the key (the caller adds
+    [terrain] [map]`` of a scenario's data (the map's sun against the terrain's site: not at night); :class:`ScenarioError` naming the table and the key (the caller adds
     the scenario's name). ``base_dir``: where ``[terrain]``'s relative paths resolve."""
     link = check_model_table("link", LinkSettings, data.get("link", {}))
     faults_data = check_dataclass_table("link.faults", FaultConfig, link.faults)
@@ -333,6 +370,7 @@ def validate_tables(data: dict[str, Any], base_dir: str | Path | None) -> Tables
         terrain = TerrainParams.from_dict(
             check_mapping("terrain", data.get("terrain", {})), base_dir=base_dir
         )
+        onboard_map = MapConfig.from_dict(data.get("map", {}), terrain)
     except MocSimError as exc:
         raise ScenarioError(str(exc)) from exc
     return Tables(
@@ -344,6 +382,7 @@ def validate_tables(data: dict[str, Any], base_dir: str | Path | None) -> Tables
         sensor_effects={name: _effect(name, getattr(sensor, name)) for name in SENSOR_EFFECTS},
         bank=bank,
         terrain=terrain,
+        map=onboard_map,
     )
 
 

@@ -103,38 +103,13 @@ def steps_per(rate_hz: float, step_ns: int, name: str) -> int:
 
 
 def build_moc_device(bank, scenario: Scenario, link: LinkSettings, nav: NavSettings):
-    """The MOC's ``correlator.device.MocDevice`` for a scenario's ``[link]`` and ``[nav]`` tables.
+    """The MOC's ``correlator.device.MocDevice`` for a scenario's ``[link]`` and ``[nav]`` tables
+    (``edl.avionics.session.moc_device``; the optical model's detector noise from ``scenario.rng("moc_optics")``,
+    drawn only then, so the other devices' telemetry does not change)."""
+    from edl.avionics.session import moc_device
 
-    ``[link] moc_device`` picks what correlates: ``"coded"`` the bank's SLM-coded filters, digitally;
-    ``"ideal"`` its unquantised filters, digitally; ``"optical"`` the coded filters through
-    ``edl.config.settings.moc_optical_model(moc_optics)`` (``correlator.optics.OpticalModel``), its detector
-    noise drawn from a ``torch.Generator`` seeded from ``scenario.rng("moc_optics")`` (drawn only then, so
-    the other devices' telemetry does not change)."""
-    import torch
-
-    from correlator.device import DeviceConfig, MocDevice
-    from correlator.tracker import TrackerConfig
-    from edl.config.settings import moc_optical_model
-
-    optics = generator = None
-    if link.moc_device == "optical":
-        optics = moc_optical_model(link.moc_optics)
-        generator = torch.Generator().manual_seed(int(scenario.rng("moc_optics").integers(2**62)))
-    return MocDevice(
-        bank,
-        optics=optics,
-        generator=generator,
-        config=DeviceConfig(
-            frame_rate_hz=scenario.sim.moc_rate_hz,
-            filter_rate_hz=link.moc_filter_rate_hz,
-            use_coded=link.moc_device != "ideal",
-            zoom_sigma_m=link.moc_zoom_sigma_m,
-            input_slm_rate_hz=link.moc_input_slm_rate_hz,
-        ),
-        tracker_config=TrackerConfig(
-            min_safe_tracks=link.moc_min_safe_tracks, psr_sigma_c=nav.psr_sigma_c_px
-        ),
-    )
+    seed = int(scenario.rng("moc_optics").integers(2**62)) if link.moc_device == "optical" else None
+    return moc_device(bank, link, scenario.sim.moc_rate_hz, nav.psr_sigma_c_px, seed)
 
 
 @dataclass
@@ -403,12 +378,15 @@ class Simulation:
         )
 
     def _build_moc(self) -> None:
-        """The flight sensor chain, the MOC (device + processor + node) and the CAN link to the GN&C."""
+        """The flight sensor chain, the MOC (device + processor + node: ``edl.avionics.session.build_moc``)
+        and the CAN link to the GN&C, on ``[link] interface`` with the MOC where ``[link] moc`` says: in
+        this process, or a ``moc-sim moc-node`` process (spawned or external) over the video link
+        (``edl.avionics.remote``, lock-step: the same telemetry)."""
         import torch
 
-        from edl.avionics import FaultConfig, FaultyBus, GncAdapter, GncConfig, MocConfig, MocNode, SimClock
-        from edl.avionics.bus import LinkBusConfig, open_bus
-        from edl.avionics.moc_processor import MocProcessor
+        from edl.avionics import GncAdapter, GncConfig, SimClock
+        from edl.avionics.moc_processor import landmark_tables
+        from edl.avionics.session import build_moc, session_for
         from edl.truth.sensor import SensorModel, sensor_config
 
         sc, lk, cam = self.scenario, self.link_cfg, self.scenario.camera
@@ -416,40 +394,91 @@ class Simulation:
         fixed = torch.Generator().manual_seed(int(sc.rng("sensor_fixed").integers(2**62)))
         sensor = sensor_config(self.sensor_cfg, sc, self.intrinsics.f_px)
         self.sensor = SensorModel(sensor, cam.height, cam.width, generator=fixed)
-        device = build_moc_device(self.bank, sc, lk, self.nav_cfg)
         gx, gy = self.gd_cfg.target_east_m, self.gd_cfg.target_north_m
-        self.processor = MocProcessor(
-            device,
-            self.R_BC_mj,
-            intrinsics=self.intrinsics if lk.predict_pixels else None,
-            r_CB_B=self.r_CB_B,
-            site_height_m=float(self.target_N[2]),
-            ground_height_m=float(self.dem(gx, gy)),
-            attitude_sigma_rad=self.nav_cfg.initial_attitude_sigma_rad,
-        )
+        self.session = session_for(
+            sc, lk, self.nav_cfg, self.bank,
+            R_BC=self.R_BC_mj, intrinsics=self.intrinsics, r_CB_B=self.r_CB_B,
+            site_height_m=float(self.target_N[2]), ground_height_m=float(self.dem(gx, gy)),
+        )  # fmt: skip
         self.clock = SimClock(0)
-        channel = f"moc-sim-{next(_CHANNELS)}-{id(self)}"
-        cfg = LinkBusConfig()
-        raw_moc = open_bus(cfg, channel=channel)
-        self.gnc_bus = open_bus(cfg, channel=channel)
-        faults = FaultConfig.from_mapping(dict(lk.faults))
-        self.moc_bus = FaultyBus(raw_moc, faults, sc.rng("link_faults"), self.clock)
-        moc_cfg = MocConfig(initial_psr_threshold=lk.psr_threshold)
-        self.moc = MocNode(self.moc_bus, self.processor, self.clock, config=moc_cfg)
+        self._buses = []
+        if lk.interface == "virtual":
+            from edl.avionics.bus import LinkBusConfig, open_bus
+
+            channel = f"moc-sim-{next(_CHANNELS)}-{id(self)}"
+            raw_moc = open_bus(LinkBusConfig(), channel=channel)
+            self.gnc_bus = open_bus(LinkBusConfig(), channel=channel)
+            self._buses = [raw_moc]
+            self.moc, self.processor, self.moc_bus = build_moc(self.session, self.bank, raw_moc, self.clock)
+        else:
+            self._build_networked_moc()
         gnc_cfg = GncConfig(max_age_ns=round(lk.max_fix_age_ms * 1e6))
         self.gnc = GncAdapter(self.gnc_bus, self.clock, config=gnc_cfg)
-        self.lm_ref_px = [self.processor.ref_px[lid] for lid in self.processor.landmarks]
-        self.lm_r_N = [np.array(self.processor.r_LN_N[lid]) for lid in self.processor.landmarks]
+        landmarks, ref_px, r_LN_N = landmark_tables(self.bank)
+        self.lm_ref_px = [ref_px[lid] for lid in landmarks]
+        self.lm_r_N = [np.array(r_LN_N[lid]) for lid in landmarks]
+
+    def _build_networked_moc(self) -> None:
+        """``[link] interface`` udp_multicast / socketcan: the GN&C's :class:`edl.avionics.wire.WirePort`,
+        and the MOC in process on a port of its own (:class:`edl.avionics.remote.LockstepNode`) or in a node
+        process (:class:`edl.avionics.remote.RemoteMoc`)."""
+        import tempfile
+
+        from edl.avionics.bus import DEFAULT_UDP_GROUP, LinkBusConfig, open_bus
+        from edl.avionics.remote import LockstepNode, RemoteMoc, free_udp_port, spawn_node
+        from edl.avionics.session import build_moc
+        from edl.avionics.wire import WirePort
+
+        lk = self.link_cfg
+        if lk.interface == "udp_multicast":
+            channel = lk.channel or DEFAULT_UDP_GROUP
+            port = lk.udp_port or free_udp_port()
+            cfg = LinkBusConfig(interface="udp_multicast", channel=channel, kwargs={"port": port})
+        else:
+            channel, port = lk.channel or "vcan0", 0
+            cfg = LinkBusConfig(interface="socketcan", channel=channel)
+        echo = lk.interface == "udp_multicast"
+        self.gnc_bus = WirePort(open_bus(cfg), self.clock, own_echo=echo)
+        self.link_transport = {"interface": lk.interface, "channel": channel, "port": port, "moc": lk.moc}
+        if lk.moc == "inprocess":
+            moc_port = WirePort(open_bus(cfg), self.clock, own_echo=echo)
+            self._buses = [moc_port]
+            node, self.processor, self.moc_bus = build_moc(self.session, self.bank, moc_port, self.clock)
+            self.moc = LockstepNode(node, moc_port, self.gnc_bus)
+            return
+        process = None
+        endpoint = lk.moc_frames
+        if lk.moc == "spawn":
+            self._node_dir = tempfile.TemporaryDirectory(prefix="moc-node-")
+            bank_dir = self.bank.save(Path(self._node_dir.name) / "bank")
+            log = Path(self._node_dir.name) / "moc-node.log"
+            process, endpoint = spawn_node(
+                bank_dir, log, interface=lk.interface, channel=channel, udp_port=port
+            )
+            self.link_transport["node_log"] = str(log)
+        self.moc = self.processor = RemoteMoc(
+            endpoint, self.session, self.gnc_bus, self.clock, process=process
+        )
+        self.link_transport["endpoint"] = endpoint
 
     def close(self) -> None:
-        """Release the renderer and the CAN buses (idempotent)."""
+        """Release the renderer, the MOC (a node process: its final record first) and the CAN buses
+        (idempotent)."""
         if self.renderer is not None:
             self.renderer.close()
             self.renderer = None
-        for bus in (self.moc_bus, self.gnc_bus):
+        closer = getattr(self.moc, "close", None)
+        if closer is not None:
+            closer()
+        for bus in (self.moc_bus, self.gnc_bus, *getattr(self, "_buses", ())):
             if bus is not None:
                 bus.shutdown()
         self.moc_bus = self.gnc_bus = None
+        self._buses = []
+        node_dir = getattr(self, "_node_dir", None)
+        if node_dir is not None:
+            node_dir.cleanup()
+            self._node_dir = None
 
     # -------------------------------------------------------------------------------------- ticks
     def link_tick(self, t: int) -> None:
@@ -712,6 +741,15 @@ class Simulation:
         except Exception:  # keep the run's own exception; the .partial stays readable
             rec.close()
 
+    def _moc_record(self, what: str) -> dict:
+        """The MOC's ``"device"`` record (``edl.avionics.remote.device_record``) or its transmit-side
+        ``"faults"`` counts, from the node process's final record when the MOC ran there."""
+        from edl.avionics.remote import RemoteMoc, device_record, fault_counts
+
+        if isinstance(self.moc, RemoteMoc):
+            return dict(self.moc.final[what])
+        return device_record(self.processor.device) if what == "device" else fault_counts(self.moc.bus)
+
     def _height(self) -> float:
         """The vehicle's true height above the target, m (the progress bar's measure)."""
         return float(self.world.r_BN_N[2] - self.target_N[2])
@@ -743,9 +781,9 @@ class Simulation:
             status=status,
             counters=dict(nav.counters),
             moc=None if self.moc is None else asdict(self.moc.counters),
-            moc_device=None if not self.use_moc else _device_record(self.processor.device),
+            moc_device=None if not self.use_moc else self._moc_record("device"),
             gnc=None if self.gnc is None else self.gnc.stats.summary(),
-            faults=None if self.moc_bus is None and self.moc is None else _fault_counts(self.moc),
+            faults=None if self.moc is None else self._moc_record("faults"),
             guidance=None
             if law is None
             else {
@@ -776,26 +814,6 @@ class Simulation:
             consistency=self.consistency.result().to_dict(),
             guided=self.guided,
         )
-
-
-def _device_record(device) -> dict:
-    """The MOC device's rates and what the run used of them (telemetry attribute ``moc_device``)."""
-    c = device.config
-    return {
-        "frame_rate_hz": c.frame_rate_hz,
-        "filter_rate_hz": c.filter_rate_hz,
-        "filter_budget": device.budget,
-        "filters_run": device.filters_run,
-        "input_slm_rate_hz": c.input_slm_rate_hz,
-        "input_budget": device.input_budget,
-        "input_demand": device.input_demand()[0],
-        "inputs_run": device.inputs_run,
-    }
-
-
-def _fault_counts(moc) -> dict:
-    counts = getattr(moc.bus, "counts", {})
-    return {f"{e}:{i:#x}": int(n) for (e, i), n in sorted(counts.items())}
 
 
 def fly(
