@@ -49,8 +49,11 @@ class TerrainParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     # --- site: a synthetic valley (default) or a georeferenced DEM --------------------------------------
-    dem_path: str | None = Field(None, description="GeoTIFF DEM; None builds the synthetic valley")
-    mask_path: str | None = Field(None, description="GeoTIFF valley-floor mask on the DEM's grid (0..1)")
+    dem_path: str | None = Field(
+        None,
+        description="DEM: GeoTIFF, PDS3 (.IMG/.LBL), PDS4 (.xml label) or ISIS3 cube; None builds the valley",
+    )
+    mask_path: str | None = Field(None, description="valley-floor mask raster on the DEM's grid (0..1)")
     dem_nodata: float | None = Field(
         None,
         description="DEM fill value read as nodata (raw, before the band's scale/offset) besides the file's",
@@ -130,6 +133,21 @@ class TerrainParams(BaseModel):
     albedo_mean: float = Field(0.22, gt=0.0, lt=1.0, description="mean normal albedo (dusty Mars)")
     albedo_rms_da: Fraction = Field(0.015, description="RMS albedo difference at fbm_baseline_m")
     albedo_hurst: float = Field(0.3, gt=0.0, lt=1.0, description="Hurst exponent of albedo patterns")
+
+    # orthoimage as the albedo (edl.terrain.products): a = albedo_mean (1 + albedo_contrast (v / v_ref - 1))
+    albedo_path: str | None = Field(
+        None, description="orthoimage (GeoTIFF, PDS3, PDS4, ISIS3) read as the levels' albedo; needs dem_path"
+    )
+    albedo_nodata: float | None = Field(
+        None, description="orthoimage fill value (raw, before scale/offset) besides the file's own nodata"
+    )
+    albedo_dn_ref: quantity("an orthoimage value", "DN", 1.0e-12, 1.0e12) | None = Field(
+        None,
+        description="orthoimage value (after scale/offset) mapped to albedo_mean; default: its mean over level 0",
+    )
+    albedo_contrast: quantity(
+        "a contrast factor", "", 0.0, 10.0, lo_open=True, why="10x the image's own contrast"
+    ) = Field(1.0, description="multiplier on the orthoimage's relative deviations from albedo_dn_ref")
 
     # --- illumination --------------------------------------------------------------------------------------
     sun_azimuth_deg: Angle_deg = Field(135.0, description="direction to the sun, clockwise from north")
@@ -224,6 +242,21 @@ class TerrainParams(BaseModel):
             raise ValueError("site_x_m/site_y_m are raster-CRS coordinates: they need dem_path")
         if self.mask_path is not None and self.dem_path is None:
             raise ValueError("mask_path is a raster on the DEM's grid: it needs dem_path")
+        if self.albedo_path is not None and self.dem_path is None:
+            raise ValueError(
+                "albedo_path is an orthoimage placed by its georeferencing in the DEM's CRS: it needs dem_path "
+                "(the synthetic valley has no CRS)"
+            )
+        if self.albedo_path is None:
+            for key in ("albedo_nodata", "albedo_dn_ref"):
+                if getattr(self, key) is not None:
+                    raise ValueError(
+                        f"{key}={getattr(self, key)!r} describes the orthoimage: it needs albedo_path"
+                    )
+            if self.albedo_contrast != 1.0:
+                raise ValueError(
+                    f"albedo_contrast={self.albedo_contrast!r} scales the orthoimage: it needs albedo_path"
+                )
         if (self.site_x_m is None) != (self.site_y_m is None):
             raise ValueError("give both site_x_m and site_y_m, or neither")
         return self
@@ -248,7 +281,8 @@ class TerrainParams(BaseModel):
     # --- construction --------------------------------------------------------------------------------------
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, base_dir: str | Path | None = None) -> TerrainParams:
-        """Validate a ``[terrain]`` table; relative ``dem_path``/``mask_path`` resolve against ``base_dir``.
+        """Validate a ``[terrain]`` table; relative ``dem_path``/``mask_path``/``albedo_path`` resolve against
+        ``base_dir``.
 
         Raises:
             TerrainError: unknown key, wrong type or out-of-range value (names the key, the value and the
@@ -261,7 +295,7 @@ class TerrainParams(BaseModel):
                     unknown_key_message("terrain", str(key), cls.model_fields) + " (check the spelling)"
                 )
         if base_dir is not None:
-            for key in ("dem_path", "mask_path"):
+            for key in ("dem_path", "mask_path", "albedo_path"):
                 if d.get(key) is not None and not Path(d[key]).is_absolute():
                     d[key] = str(Path(base_dir) / d[key])
         try:

@@ -1,19 +1,26 @@
-"""The base DEM of the site (synthetic valley or georeferenced GeoTIFF) and its valley-floor mask.
+"""The base DEM of the site (synthetic valley or a georeferenced DTM product) and its valley-floor mask.
 
 Both sources end as a :class:`BaseDEM`: a regular grid in the site frame N (east-north-up, origin at the
 landing site, z = 0 at the site's elevation), row index growing to the north. The base is coarse
 (~100-500 m/px, MOLA-like); the pyramid adds everything finer.
 
-GeoTIFF DEMs (rasterio):
+DEM files (rasterio/GDAL): a GeoTIFF, a PDS3 image (attached or detached label), a PDS4 product or an
+ISIS3 cube, all read through one path (:func:`edl.terrain.products.open_raster` adds the checks specific
+to the planetary formats: a data file given for its detached label, band count, truncated data):
 
-* projected CRS in metres: the site is given as ``site_x_m``/``site_y_m`` in the raster CRS and the site
-  frame is the CRS plane shifted to the site (map-projection scale error and grid convergence are
-  neglected: use an equal-distance/conformal projection centred near the site, as Mars products do);
+* projected CRS in metres (a HiRISE/CTX DTM's equirectangular or polar stereographic, an IAU_2015 code):
+  the site is given as ``site_x_m``/``site_y_m`` in the raster CRS and the site frame is the CRS plane
+  shifted to the site. Map-projection scale error is refused above 1 % at the site
+  (:data:`~edl.terrain.products.MAX_SCALE_ERROR`, e.g. an equirectangular product whose standard parallel
+  is far from the site); the scale factors and the grid convergence (map north vs true north, which the
+  site frame takes as north) are recorded in the meta;
 * geographic CRS (lon/lat degrees): the site is ``site_lon_deg``/``site_lat_deg`` and the DEM is
-  resampled (bicubic) onto a local equirectangular tangent grid on a sphere of ``body_radius_m``.
+  resampled (bicubic) onto a local tangent grid on a sphere of ``body_radius_m`` (the sinusoidal projection
+  centred on the site: x = R (lon - lon0) cos(lat), y = R (lat - lat0)); ``site_x_m`` is refused there.
 
-Values: band 1's stored values times its ``scale`` plus its ``offset`` (GDAL metadata; planetary DEMs ship
-int16 with a scale), metres. Nodata: the value the file declares, ``[terrain] dem_nodata`` (a raw stored
+Values: band 1's stored values times its ``scale`` plus its ``offset`` (GDAL metadata: a PDS3 label's
+SCALING_FACTOR / OFFSET, PDS4 scaling_factor / value_offset; planetary DEMs ship int16 with a scale), metres.
+A PDS label's MISSING_CONSTANT is the file's declared nodata. Nodata: the value the file declares, ``[terrain] dem_nodata`` (a raw stored
 value, for a fill the file does not declare, e.g. -9999) and NaN. A nodata pixel under the coarsest level
 (which holds the site) is refused, not filled; elsewhere it is filled with the mean height.
 
@@ -22,14 +29,15 @@ georeferenced (CRS and a non-identity transform), unrotated, with square pixels,
 a finite non-zero scale, every valid height inside the body's relief (Mars: -9..+22 km, the Moon
 -10..+11.5 km, another radius +-1 % of it: an undeclared fill value or a radius product is caught here),
 the site and the whole coarsest level lie inside it, and no nodata holes under the coarsest level.
+
+A DEM finer than a level's parent texels holds detail the parent cannot carry: such a level samples the
+DEM itself (:meth:`BaseDEM.sample_cells`) instead of refining its parent's base heights.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
@@ -37,6 +45,13 @@ from scipy import ndimage
 from edl.config.terrain import MARS_RADIUS_M, TerrainParams
 from edl.errors import TerrainError
 from edl.terrain.fbm import fbm_surface, psd_constant
+from edl.terrain.products import (
+    MAX_SCALE_ERROR,
+    describe_ungeoreferenced,
+    files_sha256,
+    map_scale,
+    open_raster,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,6 +64,7 @@ class BaseDEM:
     spacing_m: float
     mask: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    _boxed: dict = field(default_factory=dict, repr=False)
 
     def _coords(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.stack([(y - self.y0_m) / self.spacing_m, (x - self.x0_m) / self.spacing_m])
@@ -59,6 +75,20 @@ class BaseDEM:
         return ndimage.map_coordinates(
             arr, self._coords(x, y), order=order, mode="nearest", prefilter=order > 1
         )
+
+    def sample_cells(self, x: np.ndarray, y: np.ndarray, cell_m: float) -> np.ndarray:
+        """Height of cells of side ``cell_m`` centred at site-frame points (x, y), metres.
+
+        Cells wider than 1.5 DEM pixels are box-averaged first (a running mean over the odd number of DEM
+        pixels nearest to ``cell_m``, so the mean stays centred) and the box means are spline-sampled
+        (order 3): a point sample of a finer DEM would alias. Narrower cells are the spline sample itself.
+        """
+        k = 2 * round((cell_m / self.spacing_m - 1.0) / 2.0) + 1 if cell_m > 1.5 * self.spacing_m else 1
+        if k == 1:
+            return self.sample(x, y, order=3)
+        if k not in self._boxed:
+            self._boxed[k] = ndimage.uniform_filter(self.height_m, size=k, mode="nearest")
+        return ndimage.map_coordinates(self._boxed[k], self._coords(x, y), order=3, mode="nearest")
 
     def covers(self, half_extent_m: float, margin_px: float = 2.0) -> bool:
         h, w = self.height_m.shape
@@ -128,35 +158,24 @@ def synthetic_base(params: TerrainParams, half_extent_m: float, rng: np.random.G
     return BaseDEM(z, float(coords[0]), float(coords[0]), s, meta={"source": "synthetic valley"})
 
 
-def _file_sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _read_raster(path: str, field_name: str, nodata: float | None = None):
-    """(values, crs, transform, info) of band 1: the stored values times the band's scale plus its offset
+    """(values, crs, transform, info) of band 1 of a raster product (:func:`~edl.terrain.products.open_raster`):
+    the stored values times the band's scale plus its offset
     (GDAL ``scale``/``offset`` metadata: planetary DEMs ship int16 with a scale), NaN where the pixel is
     nodata: the file's declared nodata value, ``nodata`` (``[terrain] dem_nodata``: a raw stored value,
-    compared before scale/offset) or NaN. ``info``: the scale, offset and the nodata values used."""
+    compared before scale/offset) or NaN. ``info``: the scale, offset, the nodata values used, the GDAL
+    driver and the fix to print when the product is not georeferenced."""
+    from rasterio.errors import RasterioIOError
+
+    src = open_raster(path, field_name)
     try:
-        import rasterio
-        from rasterio.errors import RasterioIOError
-    except ModuleNotFoundError as exc:  # pragma: no cover - rasterio is part of the [geo] extra
-        raise TerrainError(
-            f"{field_name}: reading GeoTIFFs needs rasterio (pip install 'moc-sim[geo]')"
-        ) from exc
-    if not Path(path).is_file():
-        raise TerrainError(f"{field_name}={path!r}: no such file (give the path of a GeoTIFF)")
-    try:
-        with rasterio.open(path) as src:
+        with src:
             band = src.read(1, masked=True)  # masked: the declared nodata value or the file's mask band
             declared = src.nodata
             scale = float(src.scales[0]) if src.scales and src.scales[0] is not None else 1.0
             offset = float(src.offsets[0]) if src.offsets and src.offsets[0] is not None else 0.0
             crs, transform = src.crs, src.transform
+            driver, ungeo_fix = src.driver, describe_ungeoreferenced(src)
     except RasterioIOError as exc:
         raise TerrainError(f"{field_name}={path!r}: cannot be read as a raster ({exc})") from exc
     if not (math.isfinite(scale) and scale != 0.0 and math.isfinite(offset)):
@@ -171,7 +190,13 @@ def _read_raster(path: str, field_name: str, nodata: float | None = None):
         if np.issubdtype(band.data.dtype, np.floating):
             holes |= band.data == band.data.dtype.type(nodata)
     arr = np.where(holes, np.nan, raw * scale + offset)
-    info = {"scale": scale, "offset": offset, "nodata": [v for v in (declared, nodata) if v is not None]}
+    info = {
+        "scale": scale,
+        "offset": offset,
+        "nodata": [v for v in (declared, nodata) if v is not None],
+        "driver": driver,
+        "ungeo_fix": ungeo_fix,
+    }
     return arr, crs, transform, info
 
 
@@ -210,11 +235,11 @@ def _check_heights(params: TerrainParams, path: str, arr: np.ndarray, info: dict
         )
 
 
-def _check_geo(path: str, field_name: str, crs, transform, shape) -> None:
+def _check_geo(path: str, field_name: str, crs, transform, shape, fix: str | None = None) -> None:
     if crs is None or transform.is_identity:
         raise TerrainError(
             f"{field_name}={path!r} is not georeferenced (CRS={crs}, transform={'identity' if transform.is_identity else 'set'}); "
-            "fix: assign a CRS and geotransform, e.g. `gdal_edit.py -a_srs <CRS> -a_ullr <ulx uly lrx lry>`"
+            + (fix or describe_ungeoreferenced(None))
         )
     if abs(transform.b) > 1e-12 * abs(transform.a) or abs(transform.d) > 1e-12 * abs(transform.e):
         raise TerrainError(
@@ -228,9 +253,12 @@ def _check_geo(path: str, field_name: str, crs, transform, shape) -> None:
         )
 
 
-def _to_site_grid(params: TerrainParams, path: str, field_name: str, arr, crs, transform):
-    """Raster -> (south-up array in the site frame, x0, y0, spacing)."""
-    _check_geo(path, field_name, crs, transform, arr.shape)
+def _to_site_grid(
+    params: TerrainParams, path: str, field_name: str, arr, crs, transform, fix=None, meta=None
+):
+    """Raster -> (south-up array in the site frame, x0, y0, spacing); ``meta`` (a dict) receives the map
+    projection's scale factors and convergence at the site."""
+    _check_geo(path, field_name, crs, transform, arr.shape, fix)
     h, w = arr.shape
     if transform.e < 0:  # north-up raster: row 0 is north; the site frame grows north
         arr = arr[::-1]
@@ -242,6 +270,13 @@ def _to_site_grid(params: TerrainParams, path: str, field_name: str, arr, crs, t
     x_first = transform.c + 0.5 * transform.a
     y_first = transform.f + (h - 0.5) * transform.e if top_to_bottom else transform.f + 0.5 * transform.e
     if crs.is_geographic:
+        if params.site_x_m is not None:
+            raise TerrainError(
+                f"site_x_m={params.site_x_m}, site_y_m={params.site_y_m} are projected coordinates but "
+                f"{field_name}={path!r} is in a geographic CRS (lon/lat degrees: {crs}); fix: give the site as "
+                "site_lon_deg / site_lat_deg, or reproject the DEM to a projected CRS centred near the site "
+                "(`gdalwarp -t_srs '+proj=eqc +lat_ts=<lat> +lon_0=<lon> +R=3396190'`)"
+            )
         lon0, lat0 = params.site_lon_deg, params.site_lat_deg
         col = (lon0 - x_first) / a
         row = (lat0 - y_first) / a
@@ -288,6 +323,19 @@ def _to_site_grid(params: TerrainParams, path: str, field_name: str, arr, crs, t
             f"(x {x_first:.1f}..{x_first + (w - 1) * a:.1f}, y {y_first:.1f}..{y_first + (h - 1) * a:.1f}); "
             "fix: give a site inside the DEM"
         )
+    scale = map_scale(crs, params.site_x_m, params.site_y_m)
+    if scale is not None:
+        kx, ky, conv = scale
+        if max(abs(kx - 1.0), abs(ky - 1.0)) > MAX_SCALE_ERROR:
+            raise TerrainError(
+                f"{field_name}={path!r}: its map projection's scale at the site is {kx:.4f} east and {ky:.4f} "
+                f"north (map metres per ground metre; more than {MAX_SCALE_ERROR:.0%} from 1); the site frame "
+                "takes map metres as ground metres; fix: reproject it centred on the site, e.g. `gdalwarp "
+                "-t_srs '+proj=eqc +lat_ts=<site lat> +lon_0=<site lon> +R=3396190'` (equirectangular) or a "
+                "polar stereographic true at the site's latitude"
+            )
+        if meta is not None:
+            meta.update(map_scale_east=kx, map_scale_north=ky, grid_convergence_deg=conv)
     return np.ascontiguousarray(arr), float(x0), float(y0), float(a)
 
 
@@ -295,9 +343,17 @@ def geotiff_base(params: TerrainParams, half_extent_m: float) -> BaseDEM:
     """Read ``params.dem_path`` (and ``mask_path``) into a site-frame :class:`BaseDEM` (see module doc)."""
     path = params.dem_path
     arr, crs, transform, info = _read_raster(path, "dem_path", params.dem_nodata)
+    _check_geo(path, "dem_path", crs, transform, arr.shape, info["ungeo_fix"])
     _check_heights(params, path, arr, info)
-    height, x0, y0, s = _to_site_grid(params, path, "dem_path", arr, crs, transform)
-    meta = {"source": str(path), "sha256": _file_sha256(path), "crs": str(crs)}
+    meta = {
+        "source": str(path),
+        "sha256": files_sha256(path),
+        "crs": str(crs),
+        "crs_wkt": crs.to_wkt(),
+        "crs_geographic": bool(crs.is_geographic),
+        "driver": info["driver"],
+    }
+    height, x0, y0, s = _to_site_grid(params, path, "dem_path", arr, crs, transform, info["ungeo_fix"], meta)
     if info["scale"] != 1.0 or info["offset"] != 0.0:
         meta.update(scale=info["scale"], offset=info["offset"])
     dem = BaseDEM(height, x0, y0, s, meta=meta)
@@ -326,17 +382,19 @@ def geotiff_base(params: TerrainParams, half_extent_m: float) -> BaseDEM:
     height = height - site_h
     mask = None
     if params.mask_path is not None:
-        marr, mcrs, mtransform, _ = _read_raster(params.mask_path, "mask_path")
+        marr, mcrs, mtransform, minfo = _read_raster(params.mask_path, "mask_path")
         if marr.shape != arr.shape or tuple(mtransform)[:6] != tuple(transform)[:6]:
             raise TerrainError(
                 f"mask_path={params.mask_path!r} is not on the DEM's grid (shape {marr.shape} vs {arr.shape}, "
                 "or a different geotransform); fix: resample it onto the DEM with `gdalwarp -te ... -ts ...`"
             )
-        mh, *_ = _to_site_grid(params, params.mask_path, "mask_path", marr, mcrs, mtransform)
+        mh, *_ = _to_site_grid(
+            params, params.mask_path, "mask_path", marr, mcrs, mtransform, minfo["ungeo_fix"]
+        )
         if np.any(np.isnan(mh)) or np.nanmin(mh) < 0 or np.nanmax(mh) > 1:
             raise TerrainError(f"mask_path={params.mask_path!r}: values must lie in [0, 1] without holes")
         mask = mh
-        dem.meta["mask_sha256"] = _file_sha256(params.mask_path)
+        dem.meta["mask_sha256"] = files_sha256(params.mask_path)
     meta = dict(dem.meta, site_height_m=site_h)
     return BaseDEM(height, x0, y0, s, mask=mask, meta=meta)
 

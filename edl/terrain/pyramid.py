@@ -6,12 +6,18 @@ Construction (the paper §3.1, made consistent). Every level is computed at texe
     h = B + M · (T + C),        albedo = A0 + M · (A + Ca),
 
 with B the base DEM, M the valley-floor mask (artificial terrain only where M > 0, exactly nothing where
-M = 0), T, A the fBm relief and albedo, C, Ca the craters and rocks. Level 0 samples B (bicubic) and M
-(bilinear) from the base DEM and draws T, A in full. A finer level k upsamples its parent's B, M, T, A
+M = 0), T, A the fBm relief and albedo, C, Ca the craters and rocks. With an orthoimage
+(``[terrain] albedo_path``, :class:`~edl.terrain.products.Orthoimage`) the albedo of every texel it covers
+is a(v) + M · Ca instead: its brightness v mapped linearly to normal albedo (the fBm albedo A gives way to
+the real one; the synthetic features keep their albedo offsets where they add relief); texels it does not
+cover (outside its extent or on its nodata) keep A0 + M · (A + Ca). Level 0 samples B (bicubic; box means first
+where its texels span more than 1.5 DEM pixels) and M (bilinear) from the base DEM and draws T, A in full. A finer level k upsamples its parent's B, M, T, A
 over its footprint (separable Catmull-Rom, bilinear for M) and adds
 
 * fBm detail whose spectrum continues the parent's: the same PSD of cell means, high-passed above the
   parent's texel Nyquist frequency (:mod:`edl.terrain.fbm`);
+* (B only, when the DEM is finer than the parent's texels: a real DTM) B sampled from the DEM itself as
+  texel cell means (:meth:`~edl.terrain.base.BaseDEM.sample_cells`), not refined from the parent;
 * an exact mean correction for B, T, A: f += U(X) with X = P⁻¹ E P⁻ᵀ (E the mismatch between the parent
   texels and the r×r block means of the child, P the 1-D block mean of U), so D(child) = parent;
 * the craters and rocks of the band that becomes resolvable here ([min_px · t_k, min_px · t_(k-1)),
@@ -24,8 +30,8 @@ float32 storage). Shading and cast shadows are then computed top-down. The grid 
 the cell means of the texel heights (texture_factor² texels per cell).
 
 The cache key is a SHA-256 of the validated parameters, the code of this package and the content of any
-DEM/mask file. Arrays are stored as raw ``.npy`` with SHA-256 sums checked on load (a corrupt entry is
-rebuilt), so a cached load is bit-identical to a fresh build.
+DEM/mask/orthoimage product (every file GDAL reads for it: a detached label and its data file). Arrays are
+stored as raw ``.npy`` with SHA-256 sums checked on load (a corrupt entry is rebuilt), so a cached load is bit-identical to a fresh build.
 """
 
 from __future__ import annotations
@@ -61,6 +67,7 @@ from edl.terrain.craters import (
 )
 from edl.terrain.fbm import fbm_surface, psd_constant
 from edl.terrain.level import TerrainLevel
+from edl.terrain.products import Orthoimage, files_sha256
 from edl.terrain.shading import ShadowContext, cast_shadows, shade
 
 if TYPE_CHECKING:
@@ -74,6 +81,7 @@ _CODE_FILES = (
     "fbm.py",
     "craters.py",
     "base.py",
+    "products.py",
     "shading.py",
     "backdrop.py",
     "pyramid.py",
@@ -287,13 +295,11 @@ class TerrainPyramid:
 
 # ------------------------------------------------------------------------------------------------ build
 def content_hash(params: TerrainParams) -> str:
-    from edl.terrain.base import _file_sha256
-
     files = {}
-    for key in ("dem_path", "mask_path"):
+    for key in ("dem_path", "mask_path", "albedo_path"):
         path = getattr(params, key)
         if path is not None:
-            files[key] = _file_sha256(path) if Path(path).is_file() else "missing"
+            files[key] = files_sha256(path) if Path(path).is_file() else "missing"
     blob = json.dumps(
         {"params": params.model_dump(mode="json"), "code": code_version(), "files": files}, sort_keys=True
     )
@@ -333,7 +339,14 @@ def _new_rocks(params: TerrainParams, geom: LevelGeometry, d_lo: float, d_hi: fl
     return out
 
 
-def _build_level(params: TerrainParams, geom: LevelGeometry, base: BaseDEM, prev: _State | None, stats: dict):
+def _build_level(
+    params: TerrainParams,
+    geom: LevelGeometry,
+    base: BaseDEM,
+    prev: _State | None,
+    stats: dict,
+    ortho: Orthoimage | None = None,
+):
     """Texel fields of one level: (state for the child, h, albedo, M, meta, new craters, new rocks)."""
     grid = geom.grid
     m, t, r = geom.m, geom.texel_m, params.refinement
@@ -394,18 +407,22 @@ def _build_level(params: TerrainParams, geom: LevelGeometry, base: BaseDEM, prev
     stats[f"level{k}_fbm_s"] = time.perf_counter() - tick
     tick = time.perf_counter()
     # --- consistent fields: base B, mask M, fBm relief T and albedo A ----------------------------------
-    if prev is None:
+    # a DEM finer than the parent's texels holds detail the parent lacks: sample it here, do not refine
+    dem_detail = prev is not None and base.spacing_m < prev.geom.texel_m
+    if prev is None or dem_detail:
         xs = grid.centres()
         X, Y = np.meshgrid(xs, xs)
-        B = base.sample(X, Y, order=3)
-        M = np.clip(base.sample(X, Y, order=1, which="mask"), 0.0, 1.0)
+        B = base.sample_cells(X, Y, t)
+        if prev is None:
+            M = np.clip(base.sample(X, Y, order=1, which="mask"), 0.0, 1.0)
         del X, Y
+    if prev is None:
         T, A = fbm_h, fbm_a
         errs = (0.0, 0.0)
     else:
         mc = m // r
         k0 = m * (r - 1) // (2 * r)
-        B, e_b = _refine(prev.B, k0, mc, r)
+        B, e_b = (B, 0.0) if dem_detail else _refine(prev.B, k0, mc, r)
         M = np.clip(_up(prev.M, k0, mc, r, order=1), 0.0, 1.0)
         T, e_t = _refine(prev.T, k0, mc, r, fbm_h)
         A, _ = _refine(prev.A, k0, mc, r, fbm_a)
@@ -414,7 +431,19 @@ def _build_level(params: TerrainParams, geom: LevelGeometry, base: BaseDEM, prev
     stats[f"level{k}_refine_s"] = time.perf_counter() - tick
     stats[f"level{k}_refine_residual_m"] = max(errs)
     h = B + M * (T + ch)
-    albedo = np.clip(params.albedo_mean + M * (A + ca), 0.01, 0.95).astype(np.float32)
+    albedo = np.clip(params.albedo_mean + M * (A + ca), 0.01, 0.95)
+    extra = {"base_from_dem": bool(dem_detail)}
+    if ortho is not None:
+        tick = time.perf_counter()
+        v = ortho.sample(
+            base.meta["crs_wkt"], params.site_x_m, params.site_y_m, grid.x_edge_m, grid.y_edge_m, t, m
+        )
+        real = ortho.albedo(v, k)
+        covered = np.isfinite(real)
+        albedo = np.where(covered, np.clip(np.where(covered, real, 0.0) + M * ca, 0.01, 0.95), albedo)
+        extra.update(albedo_coverage=float(covered.mean()), albedo_dn_ref=ortho.dn_ref)
+        stats[f"level{k}_orthoimage_s"] = time.perf_counter() - tick
+    albedo = albedo.astype(np.float32)
     meta = {
         "frame": "site ENU (x east, y north, z up), origin at the landing site, metres",
         "height_is": "cell mean of the texel heights",
@@ -423,10 +452,31 @@ def _build_level(params: TerrainParams, geom: LevelGeometry, base: BaseDEM, prev
         "n_craters_new": len(new_craters),
         "n_rocks_rendered": len(rocks),
         "crater_band_m": [crater_lo, float(crater_top)],
+        **extra,
     }
     f32 = np.float32
     state = _State(geom, B, M.astype(f32), T, A.astype(f32), craters, rocks)
     return state, h, albedo, M.astype(f32), meta, new_craters, new_rocks
+
+
+def _open_orthoimage(params: TerrainParams, base: BaseDEM) -> Orthoimage | None:
+    """The ``albedo_path`` orthoimage, placed in the DEM's projected CRS (None without one)."""
+    if params.albedo_path is None:
+        return None
+    if base.meta.get("crs_geographic"):
+        raise TerrainError(
+            f"albedo_path={params.albedo_path!r} is placed in the DEM's projected CRS, but dem_path="
+            f"{params.dem_path!r} is geographic (lon/lat degrees: {base.meta.get('crs')}); fix: reproject the "
+            "DEM to a projected CRS centred near the site (`gdalwarp -t_srs '+proj=eqc +lat_ts=<lat> "
+            "+lon_0=<lon> +R=3396190'`) and give site_x_m / site_y_m"
+        )
+    return Orthoimage(
+        params.albedo_path,
+        params.albedo_nodata,
+        params.albedo_dn_ref,
+        params.albedo_contrast,
+        params.albedo_mean,
+    )
 
 
 def _build(params: TerrainParams, chash: str) -> TerrainPyramid:
@@ -435,13 +485,18 @@ def _build(params: TerrainParams, chash: str) -> TerrainPyramid:
     stats: dict = {}
     base = load_base(params, geoms[0].grid.size_m / 2, _rng(params.seed, 0, "base"))
     stats["base_s"] = time.perf_counter() - t_start
+    ortho = _open_orthoimage(params, base)
     fields, all_craters, all_rocks = [], [], []
     prev = None
-    for geom in geoms:
-        prev, h, albedo, mask, meta, nc, nr = _build_level(params, geom, base, prev, stats)
-        fields.append([h, albedo, mask, meta])
-        all_craters.append(nc)
-        all_rocks.append(nr)
+    try:
+        for geom in geoms:
+            prev, h, albedo, mask, meta, nc, nr = _build_level(params, geom, base, prev, stats, ortho)
+            fields.append([h, albedo, mask, meta])
+            all_craters.append(nc)
+            all_rocks.append(nr)
+    finally:
+        if ortho is not None:
+            ortho.close()
     del prev
     # pull-up: inside a child's footprint the parent becomes the child's block mean, so the features born
     # at the child (1-4 parent texels) count in the parent too and D(child) == parent holds exactly
