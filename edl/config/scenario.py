@@ -16,10 +16,11 @@ Sections (units in the field names; SI):
     [trajectory]   initial state: ``mode = "dynamic"`` (physics from a state) or ``"prescribed"``
                    (the paper's fast spinning descent as MuJoCo mocap motion, edl.truth.world.PrescribedDescent)
     [camera]       fovy, resolution, mount tilt, exposure, offscreen buffer
-    [sensor], [terrain], [bank], [link], [guidance], [nav]
+    [sensor], [terrain], [bank], [link], [guidance], [nav], [map]
                    kept as the plain tables given (so ``model_dump()`` is the file's data), validated at load
-                   against their schemas (edl.config.settings, .bank, .terrain, .link, .sensor); the typed
-                   versions are ``scenario.tables``.
+                   against their schemas (edl.config.settings, .bank, .terrain, .link, .sensor, .map); the
+                   typed versions are ``scenario.tables``. An empty ``[map]`` is left out of the dump (so a
+                   scenario without one dumps, keys its bank and logs its telemetry as before the table existed).
 
 Overrides: :func:`merge_tables` is the one merge, used by ``extends``, :meth:`Scenario.with_overrides` and
 :func:`scenario_with_overrides`: tables merge key by key, every other value (arrays included) replaces.
@@ -48,6 +49,7 @@ from pydantic import (
     PrivateAttr,
     ValidationError,
     field_validator,
+    model_serializer,
     model_validator,
 )
 
@@ -372,6 +374,8 @@ class Scenario(_Section):
     link: dict[str, Any] = Field(default_factory=dict)
     guidance: dict[str, Any] = Field(default_factory=dict)
     nav: dict[str, Any] = Field(default_factory=dict)
+    map: dict[str, Any] = Field(default_factory=dict)
+    """The onboard map the bank planner trains on (edl.config.map, edl.ground.onboard_map)."""
     source: str | None = Field(None, exclude=True)
     """Where the scenario came from (path), for messages."""
     _tables: Tables | None = PrivateAttr(None)
@@ -385,10 +389,18 @@ class Scenario(_Section):
             data = {**data, "trajectory": {**tr, "mode": "dynamic"}}
         return data
 
-    @field_validator("sensor", "terrain", "bank", "link", "guidance", "nav")
+    @field_validator("sensor", "terrain", "bank", "link", "guidance", "nav", "map")
     @classmethod
     def _plain(cls, v: dict[str, Any]) -> dict[str, Any]:
         return dict(v)
+
+    @model_serializer(mode="wrap")
+    def _dump_without_empty_map(self, handler):
+        """No ``map`` key when the table is empty (module docstring: dumps as before ``[map]`` existed)."""
+        out = handler(self)
+        if isinstance(out, dict) and not out.get("map"):
+            out.pop("map", None)
+        return out
 
     @property
     def tables(self) -> Tables:

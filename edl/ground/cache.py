@@ -65,8 +65,9 @@ def cache_dir() -> Path:
 
 
 def bank_scenario(base: Scenario, overrides: Mapping | None) -> Scenario:
-    """The scenario the pre-launch bank is planned for: ``base`` with only [bank]/[terrain]/[camera] overrides."""
-    keep = {k: v for k, v in (overrides or {}).items() if k in ("bank", "terrain", "camera")}
+    """The scenario the pre-launch bank is planned for: ``base`` with only [bank]/[terrain]/[camera]/[map]
+    overrides."""
+    keep = {k: v for k, v in (overrides or {}).items() if k in ("bank", "terrain", "camera", "map")}
     return scenario_with_overrides(base, keep) if keep else base
 
 

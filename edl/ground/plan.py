@@ -49,7 +49,9 @@ cycles them in flight and hands off from one landmark to the next. This module t
    include the site gets it as an *extra* landmark (``BandPlan.extra``, not counted for the band's
    cover): the guidance converges on the site.
 4. **Training views** (:func:`base_views`, :func:`training_views`) rendered with **pyrender from the maps**
-   (``edl.ground.pyrender_view``, never the flight camera): camera pointed at the landmark (so it sits at the
+   (``edl.ground.pyrender_view``, never the flight camera; the scenario's onboard map, ``[map]``,
+   :func:`edl.ground.onboard_map.onboard_map_levels`: the world's own texture by default, or an orbital
+   product with its own sun, sampling, blur, noise and tie error; landmarks are chosen on it too): camera pointed at the landmark (so it sits at the
    principal point, the filter's reference pixel) from ``n_scales`` of the band's nominal poses spread
    over its altitudes, each with its own line of sight (height, nadir angle and azimuth of the camera seen
    from the landmark, :func:`sight_geometry`: the flight's perspective tilt and range), rolled north-up.
@@ -92,6 +94,7 @@ import numpy as np
 from edl.config.bank import BankPlanConfig
 from edl.config.scenario import Scenario
 from edl.errors import ScenarioError
+from edl.ground.onboard_map import onboard_map_levels
 from edl.terrain import terrain_levels
 from edl.truth.camera import CameraIntrinsics, look_at_pose, project, scene_rotation_deg, terrain_height
 
@@ -984,7 +987,9 @@ def plan_bank(
         span += [
             p for p in tr[first:] if h_min * (1 - cfg.band_margin) <= p.altitude_m <= h_max * (1 + cfg.band_margin)
         ]  # fmt: skip
-    plans = tuple(_adaptive_bands(levels, intr, span, h_max, h_min, cfg))
+    # the landmarks are chosen and scored on the onboard map ([map]; the world itself by default), the
+    # flights above were flown over the world
+    plans = tuple(_adaptive_bands(onboard_map_levels(scenario, levels), intr, span, h_max, h_min, cfg))
     for k, bp in enumerate(plans):
         if not bp.landmarks:
             raise ScenarioError(
@@ -1152,7 +1157,7 @@ def build_bank(
         raise ScenarioError(f"build_bank: workers={workers!r}, expected an integer >= 0")
     own = renderer is None
     if own:
-        renderer = pyrender_view(levels, intr)
+        renderer = pyrender_view(onboard_map_levels(scenario, levels), intr)  # the onboard map, not the world
     rng = scenario.rng("bank")
 
     from edl.truth.sensor import SensorModel
@@ -1171,6 +1176,8 @@ def build_bank(
         "bands_m": [list(b.band_m) for b in plan.bands],
         "tilt_deg": [b.tilt_deg for b in plan.bands],
     }
+    if scenario.tables.map.kind != "world":  # (a world-map bank's provenance is what it was before [map])
+        provenance["map"] = scenario.tables.map.model_dump(mode="json")
     synth_kw = {
         "tune": True,
         "slm": cfg.slm,
