@@ -17,7 +17,8 @@ module holds what is specific to the planetary products:
 * :func:`files_sha256`: the content hash of every file GDAL reads for a product (the label and its data
   file), the terrain cache key's input.
 * :func:`map_scale`: the map projection's scale factors and grid convergence at a point, to refuse a site
-  frame whose map metres are not ground metres.
+  frame whose map metres are not ground metres; :func:`site_xy`: a site's lon/lat as the product's map
+  coordinates (``[terrain] site_x_m`` / ``site_y_m``).
 * :class:`Orthoimage`: an orthoimage resampled onto a level's texel grid and mapped to normal albedo.
 """
 
@@ -258,6 +259,32 @@ def map_scale(crs, x: float, y: float) -> tuple[float, float, float] | None:
     ex, nx = ground(1)
     ey, ny = ground(2)
     return d / math.hypot(ex, nx), d / math.hypot(ey, ny), math.degrees(math.atan2(ey, ny))
+
+
+def site_xy(path: str, lon_deg: float, lat_deg: float) -> tuple[float, float]:
+    """``(site_x_m, site_y_m)``: the map coordinates, in the projected CRS of the product at ``path``, of the
+    point at longitude ``lon_deg`` (east positive) and latitude ``lat_deg`` on that CRS's own datum (the
+    latitude type its label declares: planetocentric for the IAU_2015 spheres HiRISE and CTX DTMs use).
+
+    Raises:
+        TerrainError: the product cannot be read, is not georeferenced, or is not in a projected CRS.
+    """
+    from rasterio.warp import transform
+
+    with open_raster(path, "dem_path") as src:
+        crs = src.crs
+        if crs is None or src.transform.is_identity:
+            raise TerrainError(f"dem_path={path!r} is not georeferenced; {describe_ungeoreferenced(src)}")
+    if not crs.is_projected:
+        raise TerrainError(
+            f"dem_path={path!r} is in a geographic CRS ({crs}): give the site as site_lon_deg / site_lat_deg "
+            "instead of site_x_m / site_y_m"
+        )
+    geog, _ = _geogcs(crs)
+    if geog is None:
+        raise TerrainError(f"dem_path={path!r}: its CRS names no ellipsoid GDAL can report ({crs})")
+    xs, ys = transform(geog, crs, [lon_deg], [lat_deg])
+    return float(xs[0]), float(ys[0])
 
 
 class Orthoimage:

@@ -485,6 +485,10 @@ def _build(params: TerrainParams, chash: str) -> TerrainPyramid:
     stats: dict = {}
     base = load_base(params, geoms[0].grid.size_m / 2, _rng(params.seed, 0, "base"))
     stats["base_s"] = time.perf_counter() - t_start
+    dem_meta = None  # what the DEM product gave, for the user: level 0's meta["dem"]
+    if params.dem_path is not None:
+        dem_meta = {k: v for k, v in base.meta.items() if k != "crs_wkt"}
+        log.info("terrain DEM %s", dem_meta)
     ortho = _open_orthoimage(params, base)
     fields, all_craters, all_rocks = [], [], []
     prev = None
@@ -535,7 +539,8 @@ def _build(params: TerrainParams, chash: str) -> TerrainPyramid:
                 shaded=shaded,
                 mask=block_mean(mask, tf).astype(np.float32),
                 texture_factor=tf,
-                meta={**meta, "lit_fraction": float(lit.mean())},
+                meta={**meta, "lit_fraction": float(lit.mean())}
+                | ({"dem": dem_meta} if geom.index == 0 and dem_meta is not None else {}),
             )
         )
         parent = ShadowContext(geom.grid, horizon)

@@ -167,6 +167,8 @@ def test_dtm_products_land_where_their_labels_say(tmp_path, kind):
     assert abs(base.meta["map_scale_east"] - 1.0) < 1e-3 and abs(base.meta["map_scale_north"] - 1.0) < 1e-3
 
     pyr = build_pyramid(params, use_cache=False)
+    assert pyr.levels[0].meta["dem"]["site_height_m"] == site_h
+    assert pyr.levels[0].meta["dem"]["driver"] == base.meta["driver"]
     bx, by, _sig, _amp = BUMP
     for lv, want in zip(pyr.levels, expected_cells(pyr), strict=True):
         t = lv.spacing_m / lv.texture_factor
@@ -423,3 +425,112 @@ def test_albedo_keys_are_validated(table, match):
 def test_relative_albedo_path_resolves_against_the_scenario_folder(tmp_path):
     p = TerrainParams.from_dict({"dem_path": "d.LBL", "albedo_path": "o.LBL"}, base_dir=tmp_path)
     assert p.albedo_path == str(tmp_path / "o.LBL") and p.dem_path == str(tmp_path / "d.LBL")
+
+
+# ---- the whole chain: a PDS3 DTM + orthoimage -> terrain -> bank -> a short rendered descent --------------------
+def write_site(folder) -> str:
+    """A PDS3 site: a 20 km DTM (50 m, attached label, int16 + SCALING_FACTOR) and a 600 m orthoimage (0.5 m,
+    detached label, uint8 with MISSING_CONSTANT 0) of smoothed noise around the site; the tiny scenario of
+    tests/edl/ground (its 300 -> 231 m window) over them. Returns the scenario file's path."""
+    from scipy import ndimage
+
+    from tests.edl.ground._bank_cases import TOML
+
+    s = 50.0
+    grid = Grid(x_left=round((X_SITE - 10_000) / s) * s, y_top=round((Y_SITE + 10_000) / s) * s, s=s, n_rows=400,
+                n_cols=400)  # fmt: skip
+    xs, ys = grid.centres()
+    u, v = xs[None, :] - X_SITE, ys[:, None] - Y_SITE
+    z = Z0 + GX * u + GY * v + 60.0 * np.exp(-((u - 3000) ** 2 + (v - 2000) ** 2) / (2 * 1500.0**2))
+    write_pds3(str(folder / "dtm"), grid, np.round((z - OFFSET) / SCALE), "int16", attached=True, scaling=SCALE,
+               offset=OFFSET, missing=-32768)  # fmt: skip
+    so = 0.5
+    ortho = Grid(x_left=X_SITE - 300 + so / 2, y_top=Y_SITE + 300 - so / 2, s=so, n_rows=1200, n_cols=1200)
+    noise = ndimage.gaussian_filter(np.random.default_rng(23).standard_normal((1200, 1200)), 2.0)
+    dn = np.clip(np.round(128 + 45 * noise / noise.std()), 1, 255)
+    write_pds3(str(folder / "ortho"), ortho, dn, "uint8", attached=False, missing=0)
+    terrain = (
+        f'dem_path = "dtm.IMG"\nalbedo_path = "ortho.LBL"\nsite_x_m = {X_SITE!r}\nsite_y_m = {Y_SITE!r}\n'
+        "albedo_contrast = 1.0\n"
+    )
+    path = folder / "real-site.toml"
+    path.write_text(TOML.replace("[terrain]\n", "[terrain]\n" + terrain, 1).replace("tiny-bank", "real-site"))
+    return str(path)
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_a_pds3_site_flies_terrain_bank_and_descent(tmp_path_factory):
+    import contextlib
+    import io
+    import time
+
+    from correlator.bank import FilterBank
+    from edl.cli import main
+    from edl.config.scenario import load_scenario
+    from edl.ground import descent_eval as de
+    from edl.ground import plan as bp
+    from tests.edl.ground._bank_cases import H_HI
+
+    folder = tmp_path_factory.mktemp("real_site")
+    toml = write_site(folder)
+    tick = time.perf_counter()
+    sc = load_scenario(toml)
+    levels = bp.terrain_levels(sc)
+    t_terrain = time.perf_counter() - tick
+    fine = levels[-1]
+    assert fine.meta["albedo_coverage"] == 1.0 and levels[0].meta["albedo_coverage"] < 0.01
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["bank", "build", toml, "--out", str(folder / "bank"), "--max-altitude", str(H_HI)])
+    assert rc == 0, buf.getvalue()[-2000:]
+    t_bank = time.perf_counter() - tick - t_terrain
+    bank = FilterBank.load(folder / "bank")
+    res = de.run_descent(sc, levels, bank, config=de.EvalConfig(start_altitude_m=H_HI))
+    s = de.summarize(res)
+    t_all = time.perf_counter() - tick
+    print(f"real site: terrain {t_terrain:.1f} s, bank {t_bank:.1f} s ({len(bank)} filters), total {t_all:.1f} s; "
+          f"lock {s['lock_fraction']:.3f} of {s['frames']} frames, median {s['err_med_px']:.3f} px, "
+          f"p95 {s['err_p95_px']:.3f} px")  # fmt: skip
+    n = s["frames"]
+    assert n >= 15  # the window 300 -> 231 m at 10 Hz (tests/edl/ground/test_descent_eval.py)
+    assert s["lock_fraction"] >= (n - 2) / n  # the tracker's M = 3 of N = 5 start
+    assert s["err_med_px"] <= 0.5 and s["err_p95_px"] <= 2.0  # the issue's bars
+
+
+def test_site_xy_gives_the_labels_map_coordinates(tmp_path):
+    from edl.terrain.products import site_xy
+
+    path, _ = write_dtm(tmp_path, "pds3-attached-int16")
+    lon, lat = 30.5, -20.1
+    # equirectangular on the label's sphere: x = R cos(lat_ts) (lon - lon0), y = R lat (radians)
+    want = (R_MARS * math.cos(math.radians(LAT_TS)) * math.radians(lon - LON_0), R_MARS * math.radians(lat))
+    assert site_xy(path, lon, lat) == pytest.approx(want, abs=1e-3)
+    geo = tmp_path / "geo.tif"
+    write_gdal(
+        geo,
+        "GTiff",
+        Grid(30.0, -20.0, 0.001, 8, 8),
+        np.zeros((8, 8)),
+        "float32",
+        CRS.from_string("IAU_2015:49900"),
+    )
+    with pytest.raises(TerrainError, match=r"geographic CRS.*site_lon_deg"):
+        site_xy(str(geo), lon, lat)
+
+
+def test_the_real_site_example_validates_and_names_its_missing_files():
+    """examples/real-site-example.toml points at user-provided products: it loads (every key validated)
+    and building its terrain without them says which file is missing."""
+    from pathlib import Path
+
+    from edl.config.scenario import load_scenario
+    from edl.terrain.pyramid import terrain_levels
+
+    path = Path(__file__).resolve().parents[3] / "examples" / "real-site-example.toml"
+    sc = load_scenario(str(path))
+    params = TerrainParams.from_dict(sc.terrain, base_dir=path.parent)
+    assert params.dem_path.endswith(".IMG") and params.albedo_path.endswith(".IMG")
+    assert Path(params.dem_path).parent == path.parent / "site"
+    with pytest.raises(TerrainError, match=r"dem_path=.*DTEEC_.*no such file"):
+        terrain_levels(sc)
