@@ -213,14 +213,14 @@ def test_a_tie_offset_appears_in_a_fix_made_from_the_map(tiny_orbital):
     clean = sc.with_overrides(map={**clean, "tie_east_m": d_e, "tie_north_m": d_n})
     intr = CameraIntrinsics(512, 512, sc.camera.fovy_deg)
     h = 250.0
-    p = h / intr.f_px  # m/px at the principal point
+    p = (h - float(levels[-1].height_at(0.0, 0.0))) / intr.f_px  # m/px on the ground at the principal point
     r, R = look_at_pose(np.zeros(3), h, 0.0)
     frames = {}
     for name, lv in (("world", levels), ("map", onboard_map_levels(clean, levels))):
         with pyrender_view(lv, intr) as view:
             frames[name] = view.render(r, R).rgb[..., 0].astype(np.float32) / 255.0
-    # 0.25 px (1/8 texel): the renders sample the uint8 texture bilinearly at 2 px a texel (measured 0.05 and
-    # 0.14 px off the 2.68 / 4.97 px expected)
+    # 0.25 px (1/8 texel): the renders sample the uint8 texture bilinearly at 2 px a texel (measured: rows
+    # 2.63, columns 5.11 against 2.69, 5.00 expected; correlator.match dx -5.11, dy -2.59)
     rows, cols = _shift(frames["map"], frames["world"], crop=64)
     assert rows == pytest.approx(-d_n / p, abs=0.25)
     assert cols == pytest.approx(d_e / p, abs=0.25)
