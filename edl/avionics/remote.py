@@ -61,7 +61,7 @@ DTYPES = {1: np.dtype("<f4"), 2: np.dtype("<u2"), 3: np.dtype("u1"), 4: np.dtype
 _CODES = {v: k for k, v in DTYPES.items()}
 #: the announce line ``moc-sim moc-node`` prints on stdout once it listens
 ANNOUNCE = "moc-node listening on "
-CLOCKS = ("lockstep",)
+CLOCKS = ("lockstep", "realtime")
 
 
 class Kind(IntEnum):
@@ -356,45 +356,28 @@ def serve(bank, bus_factory, endpoint: str = "tcp://127.0.0.1:0", *, announce=No
                 f"({len(bank)} filters); start the node with the simulation's bank"
             )
         clock = SimClock(0)
-        port_bus = WirePort(bus_factory(), clock)
+        realtime = clock_mode == "realtime"
+        port_bus = WirePort(bus_factory(), clock if realtime else None)
         node, processor, faulty = build_moc(session, bank, port_bus, clock)
         link.send_json(Kind.READY, {"bank_digest": digest, "filters": len(bank), "pid": os.getpid()})
-        n_done = 0
-        while True:
-            kind, msg = link.recv()
-            if kind is Kind.FRAME:
-                fid, t_exp, img = msg
-                node.submit_frame(fid, t_exp, img)
-            elif kind is Kind.STEP:
-                port_bus.expect([tuple(x) for x in msg["rx"]], timeout_s=timeout_s)
-                clock.set(int(msg["t_ns"]))
-                node.step()
-                new = processor.results[n_done:]
-                inputs = processor.inputs[n_done:]
-                n_done = len(processor.results)
-                link.send_json(
-                    Kind.DONE,
-                    {
-                        "tx": port_bus.take_sent(),
-                        "results": [
-                            [t, result_to_json(r), k, n] for (t, r, k), n in zip(new, inputs, strict=True)
-                        ],
-                        "moc_s": processor.seconds,
-                    },
-                )
-            elif kind is Kind.BYE:
-                final = {
-                    "counters": asdict(node.counters),
-                    "faults": fault_counts(faulty),
-                    "device": device_record(processor.device),
-                    "wire": asdict(port_bus.counters),
-                    "video": link.stats(),
-                    "predictions": processor.predictions,
-                }
-                link.send_json(Kind.FINAL, final)
-                return final
-            else:
-                raise LinkError(f"moc-node: unexpected {kind.name} from the simulation")
+
+        def final_record(extra: dict) -> dict:
+            return {
+                "counters": asdict(node.counters),
+                "faults": fault_counts(faulty),
+                "device": device_record(processor.device),
+                "wire": asdict(port_bus.counters),
+                "video": link.stats(),
+                "predictions": processor.predictions,
+                **extra,
+            }
+
+        if realtime:
+            final = _serve_realtime(link, node, processor, clock, final_record)
+        else:
+            final = _serve_lockstep(link, node, processor, port_bus, clock, final_record, timeout_s)
+        link.send_json(Kind.FINAL, final)
+        return final
     except Exception as exc:
         with contextlib.suppress(LinkError):
             link.send_json(Kind.ERROR, {"error": f"{type(exc).__name__}: {exc}"})
@@ -405,11 +388,76 @@ def serve(bank, bus_factory, endpoint: str = "tcp://127.0.0.1:0", *, announce=No
         link.close()
 
 
+def _serve_lockstep(link, node, processor, port_bus, clock, final_record, timeout_s: float) -> dict:
+    """Lock-step: one MocNode.step per STEP, on the simulation's time (module docstring)."""
+    n_done = 0
+    while True:
+        kind, msg = link.recv()
+        if kind is Kind.FRAME:
+            fid, t_exp, img = msg
+            node.submit_frame(fid, t_exp, img)
+        elif kind is Kind.STEP:
+            port_bus.expect([tuple(x) for x in msg["rx"]], timeout_s=timeout_s)
+            clock.set(int(msg["t_ns"]))
+            node.step()
+            new, inputs = processor.results[n_done:], processor.inputs[n_done:]
+            n_done = len(processor.results)
+            link.send_json(
+                Kind.DONE,
+                {
+                    "tx": port_bus.take_sent(),
+                    "results": [
+                        [t, result_to_json(r), k, n] for (t, r, k), n in zip(new, inputs, strict=True)
+                    ],
+                    "moc_s": processor.seconds,
+                },
+            )
+        elif kind is Kind.BYE:
+            return final_record({})
+        else:
+            raise LinkError(f"moc-node: unexpected {kind.name} from the simulation")
+
+
+def _serve_realtime(link, node, processor, clock, final_record, poll_s: float = 1e-3) -> dict:
+    """Wall-clock pacing: the node's clock is the simulation's epoch (its first STEP) plus the wall time
+    since, times the real-time ``factor``; it steps every ``poll_s`` and after every batch of messages.
+    Frames that arrive while a frame is processed wait in the stream; all waiting messages are read before
+    the next step, so a newer frame overwrites an older one (counted ``video_dropped``, a frame grabber's
+    one slot). Results go back with FINAL."""
+    import select
+
+    epoch = None  # (wall ns, sim ns, factor)
+    sock = link.sock
+    while True:
+        ready, _, _ = select.select([sock], [], [], poll_s)
+        while ready:
+            kind, msg = link.recv()
+            if kind is Kind.FRAME:
+                fid, t_exp, img = msg
+                node.submit_frame(fid, t_exp, img)
+            elif kind is Kind.STEP:  # the clock's epoch
+                epoch = (int(msg["epoch_wall_ns"]), int(msg["t_ns"]), float(msg["factor"]))
+            elif kind is Kind.BYE:
+                res = [
+                    [t, result_to_json(r), k, n]
+                    for (t, r, k), n in zip(processor.results, processor.inputs, strict=True)
+                ]
+                return final_record({"results": res, "moc_s": processor.seconds})
+            else:
+                raise LinkError(f"moc-node: unexpected {kind.name} from the simulation")
+            ready, _, _ = select.select([sock], [], [], 0)
+        if epoch is not None:
+            t = epoch[1] + int((time.time_ns() - epoch[0]) * epoch[2])
+            if t > clock():
+                clock.set(t)
+            node.step()
+
+
 # ---------------------------------------------------------------------------------------- simulation side
 class RemoteMoc:
     """The simulation's handle on a MOC node in another process: the surface of :class:`MocNode` the loop
     drives (``submit_frame``, ``step``) and of its processor it reads (``results``, ``inputs``,
-    ``seconds``), over the video link (lock-step, module docstring).
+    ``seconds``), over the video link (module docstring).
 
     Args:
         endpoint: the node's video link address (``tcp://host:port``).
@@ -418,18 +466,39 @@ class RemoteMoc:
         clock: the simulation's integer-ns clock.
         process: the node's ``subprocess.Popen`` when this simulation spawned it (waited for at close).
         timeout_s: longest wait for any answer of the node.
+        realtime_factor: None = lock-step; a number = wall-clock pacing at that many simulated seconds per
+            wall second (1.0 = real time): each ``step`` waits until the wall clock reaches the simulated
+            time and, when the simulation is behind, records by how much (``lateness_ns``; a step later than
+            ``deadline_ns`` is a deadline miss). The node runs free on the same clock; its results come with
+            its FINAL record.
+        deadline_ns: the lateness that counts as a missed deadline (the link tick period).
     """
 
     def __init__(
-        self, endpoint: str, session: MocSession, gnc_port, clock, *, process=None, timeout_s: float = 120.0
+        self,
+        endpoint: str,
+        session: MocSession,
+        gnc_port,
+        clock,
+        *,
+        process=None,
+        timeout_s: float = 120.0,
+        realtime_factor: float | None = None,
+        deadline_ns: int = 2_000_000,
     ):
         host, port = parse_endpoint(endpoint)
         if port == 0:
             raise LinkError(
                 f"video link address {endpoint!r}: give the node's port (it prints it when it listens)"
             )
+        if realtime_factor is not None and not (math.isfinite(realtime_factor) and realtime_factor > 0):
+            raise LinkError(f"realtime_factor={realtime_factor!r}: expected a finite number > 0")
         self.endpoint, self.clock, self.gnc_port, self.process = endpoint, clock, gnc_port, process
         self.timeout_s = float(timeout_s)
+        self.realtime_factor = realtime_factor
+        self.deadline_ns = int(deadline_ns)
+        self.lateness_ns: list[int] = []
+        self._epoch: tuple[int, int] | None = None
         try:
             sock = socket.create_connection((host, port), timeout=self.timeout_s)
         except OSError as exc:
@@ -440,10 +509,11 @@ class RemoteMoc:
         self.link = VideoLink(sock, timeout_s=self.timeout_s)
         self.results: list = []
         self.inputs: list[int] = []
-        self.seconds = 0.0  # wall time waiting for the node's steps (its processing + transport)
+        self.seconds = 0.0  # wall time in step (lock-step: waiting for the node; real time: pacing sleeps)
         self.node_seconds = 0.0  # the node's own processing time (its MocProcessor.seconds)
         self.final: dict | None = None
-        self.link.send_json(Kind.HELLO, {"session": session.to_json(), "clock": "lockstep"})
+        mode = "lockstep" if realtime_factor is None else "realtime"
+        self.link.send_json(Kind.HELLO, {"session": session.to_json(), "clock": mode})
         ready = self.link.expect(Kind.READY)
         if ready.get("bank_digest") != session.bank_digest:
             raise LinkError(f"MOC node at {endpoint} holds another bank ({ready.get('bank_digest')!r})")
@@ -453,17 +523,49 @@ class RemoteMoc:
         self.link.send_frame(frame_id, t_exposure_ns, image)
 
     def step(self) -> None:
-        from edl.avionics.moc_node import MocCounters  # noqa: F401  (documented surface)
-
         t0 = time.perf_counter()
-        self.link.send_json(Kind.STEP, {"t_ns": int(self.clock()), "rx": self.gnc_port.take_sent()})
-        done = self.link.expect(Kind.DONE)
-        self.gnc_port.expect([tuple(x) for x in done["tx"]], timeout_s=self.timeout_s)
-        for t, res, nsched, n_in in done["results"]:
+        if self.realtime_factor is not None:
+            self._pace()
+        else:
+            self.link.send_json(Kind.STEP, {"t_ns": int(self.clock()), "rx": self.gnc_port.take_sent()})
+            done = self.link.expect(Kind.DONE)
+            self.gnc_port.expect([tuple(x) for x in done["tx"]], timeout_s=self.timeout_s)
+            self._add_results(done["results"])
+            self.node_seconds = float(done.get("moc_s", self.node_seconds))
+        self.seconds += time.perf_counter() - t0
+
+    def _pace(self) -> None:
+        t = int(self.clock())
+        now = time.time_ns()
+        if self._epoch is None:
+            self._epoch = (now, t)
+            self.link.send_json(Kind.STEP, {"t_ns": t, "epoch_wall_ns": now, "factor": self.realtime_factor})
+            return
+        target = self._epoch[0] + int((t - self._epoch[1]) / self.realtime_factor)
+        if now < target:
+            time.sleep((target - now) * 1e-9)
+            self.lateness_ns.append(0)
+        else:
+            self.lateness_ns.append(now - target)
+
+    def _add_results(self, rows) -> None:
+        for t, res, nsched, n_in in rows:
             self.results.append((int(t), result_from_json(res), int(nsched)))
             self.inputs.append(int(n_in))
-        self.node_seconds = float(done.get("moc_s", self.node_seconds))
-        self.seconds += time.perf_counter() - t0
+
+    def pacing(self) -> dict:
+        """Wall-clock pacing statistics (real-time mode): steps, deadline misses, lateness percentiles [ms]."""
+        lat = np.asarray(self.lateness_ns, dtype=np.float64) * 1e-6
+        if not lat.size:
+            return {"steps": 0, "deadline_misses": 0}
+        return {
+            "steps": int(lat.size),
+            "deadline_ms": self.deadline_ns * 1e-6,
+            "deadline_misses": int(np.sum(lat > self.deadline_ns * 1e-6)),
+            "lateness_ms_p50": float(np.percentile(lat, 50)),
+            "lateness_ms_p99": float(np.percentile(lat, 99)),
+            "lateness_ms_max": float(lat.max()),
+        }
 
     @property
     def counters(self):
@@ -473,11 +575,15 @@ class RemoteMoc:
         return None if self.final is None else MocCounters(**self.final["counters"])
 
     def finish(self) -> dict:
-        """BYE -> the node's FINAL record (counters, fault counts, device record, wire and video stats)."""
+        """BYE -> the node's FINAL record (counters, fault counts, device record, wire and video stats; in
+        real time also every frame's result)."""
         if self.final is None:
             self.link.send_json(Kind.BYE, {})
             self.final = self.link.expect(Kind.FINAL)
             self.final["video_sim"] = self.link.stats()
+            if "results" in self.final:
+                self._add_results(self.final.pop("results"))
+                self.node_seconds = float(self.final.get("moc_s", 0.0))
         return self.final
 
     def close(self) -> None:

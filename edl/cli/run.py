@@ -8,8 +8,10 @@ path. ``--compare`` flies the same scenario and seed with the three sensor sets 
 
 ``--moc`` sets ``[link] moc`` (``spawn``: the run starts a ``moc-sim moc-node`` process; ``external``: it
 talks to the node at ``--frames``), on ``--interface`` (default for a separate MOC: ``udp_multicast``) and
-``--udp-port`` (a spawned node gets a free one); see ``edl.avionics.remote``. Lock-step: the telemetry is
-the in-process run's.
+``--udp-port`` (a spawned node gets a free one); see ``edl.avionics.remote``. Lock-step (default): the
+telemetry is the in-process run's. ``--realtime [FACTOR]`` paces the run and the node on the wall clock
+(FACTOR simulated seconds per wall second) and reports deadline misses, dropped frames and the latency from
+exposure to the fix's use, with its histogram.
 
 Options are checked before anything flies: ``--max-sim-s`` finite in (0, 1e6], ``--seed`` in [0, 2**63),
 ``--out`` a folder that can be written (created). Errors exit 2 with one line (``edl.cli``).
@@ -20,7 +22,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from edl.cli.options import SIM_SECONDS, integer, seed, writable_dir
+from edl.cli.options import SIM_SECONDS, integer, number, seed, writable_dir
 
 # = edl.config.scenario.DEFAULT_SCENARIO (tests/edl/cli/test_cli_errors.py checks), not imported here: that
 # module loads the whole stack (torch, CasADi), and `moc-sim run --help` or a bad option should answer at once.
@@ -56,12 +58,27 @@ def register(subparsers) -> None:
     p.add_argument("--frames", default=None, help="the external node's video link address tcp://HOST:PORT")
     p.add_argument("--interface", choices=("virtual", "udp_multicast", "socketcan"), default=None)
     p.add_argument("--udp-port", type=integer(1, 65535), default=None, help="udp_multicast port of the link")
+    p.add_argument(
+        "--realtime",
+        nargs="?",
+        type=number(1e-3, 100.0),
+        const=1.0,
+        default=None,
+        metavar="FACTOR",
+        help="pace the run and a MOC node on the wall clock, FACTOR simulated s per wall s (default 1); "
+        "implies --moc spawn unless --moc is given",
+    )
     p.set_defaults(func=main)
 
 
 def link_overrides(args: argparse.Namespace) -> dict:
     """The ``[link]`` keys the transport options set (none given: the scenario's own)."""
     link = {}
+    if args.realtime is not None:
+        link["clock"] = "realtime"
+        link["realtime_factor"] = args.realtime
+        if args.moc is None:
+            args.moc = "spawn"
     if args.moc is not None:
         link["moc"] = args.moc
         if args.moc != "inprocess" and args.interface is None:

@@ -263,6 +263,14 @@ class LinkSettings(_Table):
     ``moc_frames`` (another terminal or machine). The last two need a networked ``interface``."""
     moc_frames: str = "tcp://127.0.0.1:0"
     """The MOC node's video link address ``tcp://HOST:PORT`` (``"external"``: the address it printed)."""
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    """How a MOC node process keeps time (``edl.avionics.remote``): ``"lockstep"`` on the simulation's
+    clock, tick by tick (the telemetry equals the in-process run's); ``"realtime"`` on the wall clock: the
+    simulation paces itself to it and the node runs free, so late frames, dropped frames and the latency
+    from exposure to the fix's use are what the machine gives (reported, not reproducible)."""
+    realtime_factor: float = Field(1.0, gt=0.0, le=100.0)
+    """Simulated seconds per wall second under ``clock = "realtime"`` (1 = real time; below 1 for a machine
+    that cannot fly the scenario in real time, e.g. 0.25 here with the MOC's renders)."""
 
     @model_validator(mode="after")
     def _transport(self):
@@ -275,6 +283,11 @@ class LinkSettings(_Table):
             raise ValueError(
                 f'moc = "external" needs the node\'s video link address, got moc_frames = {self.moc_frames!r}: '
                 "give the tcp://HOST:PORT that moc-sim moc-node printed"
+            )
+        if self.clock == "realtime" and self.moc == "inprocess":
+            raise ValueError(
+                'clock = "realtime" paces a MOC node process on the wall clock: set moc = "spawn" or '
+                '"external" (the in-process MOC runs inside the simulation\'s step)'
             )
         if not self.moc_frames.startswith("tcp://"):
             raise ValueError(f"moc_frames = {self.moc_frames!r}: expected tcp://HOST:PORT")

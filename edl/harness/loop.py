@@ -443,6 +443,7 @@ class Simulation:
         if lk.moc == "inprocess":
             moc_port = WirePort(open_bus(cfg), self.clock, own_echo=echo)
             self._buses = [moc_port]
+            self._wire_ports = [moc_port]
             node, self.processor, self.moc_bus = build_moc(self.session, self.bank, moc_port, self.clock)
             self.moc = LockstepNode(node, moc_port, self.gnc_bus)
             return
@@ -457,8 +458,15 @@ class Simulation:
             )
             self.link_transport["node_log"] = str(log)
         self.moc = self.processor = RemoteMoc(
-            endpoint, self.session, self.gnc_bus, self.clock, process=process
+            endpoint,
+            self.session,
+            self.gnc_bus,
+            self.clock,
+            process=process,
+            realtime_factor=lk.realtime_factor if lk.clock == "realtime" else None,
+            deadline_ns=self.every["link"] * self.dt_ns,
         )
+        self.link_transport["clock"] = lk.clock
         self.link_transport["endpoint"] = endpoint
 
     def close(self) -> None:
@@ -750,6 +758,31 @@ class Simulation:
             return dict(self.moc.final[what])
         return device_record(self.processor.device) if what == "device" else fault_counts(self.moc.bus)
 
+    def _transport_record(self) -> dict | None:
+        """:attr:`RunSummary.transport`: the networked link's description and counters (None: virtual)."""
+        from dataclasses import asdict as _asdict
+
+        from edl.avionics.remote import RemoteMoc
+
+        rec = getattr(self, "link_transport", None)
+        if rec is None:
+            return None
+        rec = dict(rec)
+        if isinstance(self.moc, RemoteMoc) and self.moc.final is not None:
+            rec["video"] = self.moc.final["video"]
+            rec["wire"] = self.moc.final["wire"]
+            rec["node_seconds"] = self.moc.node_seconds
+            rec["frames_dropped"] = int(self.moc.final["counters"]["video_dropped"])
+            if self.moc.realtime_factor is not None:
+                rec["realtime_factor"] = self.moc.realtime_factor
+                rec["pacing"] = self.moc.pacing()
+                rec["latency"] = fix_latency(self.gnc.measurements)
+        else:
+            ports = [b for b in getattr(self, "_wire_ports", ()) if b is not None]
+            if ports:
+                rec["wire"] = _asdict(ports[0].counters)
+        return rec
+
     def _height(self) -> float:
         """The vehicle's true height above the target, m (the progress bar's measure)."""
         return float(self.world.r_BN_N[2] - self.target_N[2])
@@ -813,7 +846,31 @@ class Simulation:
             telemetry_sha256=sha,
             consistency=self.consistency.result().to_dict(),
             guided=self.guided,
+            transport=self._transport_record(),
         )
+
+
+LATENCY_BINS_MS = (0.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, math.inf)
+"""Histogram bins of :func:`fix_latency`, ms (the last open)."""
+
+
+def fix_latency(measurements) -> dict:
+    """Latency from a frame's exposure to its fix's receipt by the GN&C (which uses it in the same link
+    tick), simulated ms, over ``edl.avionics.Measurement``s: count, p50 / p90 / p99 / max and the histogram
+    over :data:`LATENCY_BINS_MS`."""
+    lat = np.array([(m.t_received_ns - m.t_exposure_ns) * 1e-6 for m in measurements], dtype=np.float64)
+    if not lat.size:
+        return {"fixes": 0}
+    counts, _ = np.histogram(lat, bins=np.array(LATENCY_BINS_MS))
+    return {
+        "fixes": int(lat.size),
+        "p50_ms": float(np.percentile(lat, 50)),
+        "p90_ms": float(np.percentile(lat, 90)),
+        "p99_ms": float(np.percentile(lat, 99)),
+        "max_ms": float(lat.max()),
+        "histogram_bins_ms": [b if math.isfinite(b) else None for b in LATENCY_BINS_MS],
+        "histogram": counts.tolist(),
+    }
 
 
 def fly(

@@ -39,6 +39,9 @@ class RunSummary:
     acquisition, first acquisition height, nav error at 1 km / 100 m / powered descent); None if not taken
     (a truth-navigation run). guided: False for a prescribed profile (guidance off; "landing error" is then
     the final position's horizontal distance to the target, not a guidance result).
+    transport: where the MOC ran and the link it used (``[link] interface``, channel, port, ``moc``; a node
+    process's video link: frames, bytes, transfer time p50 / p99 / max in ms on the host's wall clock, and
+    the lock-step waits), None for the in-process virtual bus. Wall-clock figures: not in the telemetry.
     """
 
     scenario: str
@@ -59,6 +62,7 @@ class RunSummary:
     covered_frames: int = 0
     consistency: dict | None = None
     guided: bool = True
+    transport: dict | None = None
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -89,7 +93,51 @@ class RunSummary:
         c = self.consistency
         if c:
             lines.append("  " + format_consistency(c, moc="moc" in self.nav_sensors))
+        if self.transport:
+            lines.append("  " + format_transport(self.transport))
         return "\n".join(lines)
+
+
+def format_transport(t: dict) -> str:
+    """One line on :attr:`RunSummary.transport`."""
+    where = {
+        "inprocess": "in process",
+        "spawn": "in a spawned moc-node",
+        "external": "in an external moc-node",
+    }
+    head = f"MOC {where.get(t.get('moc'), t.get('moc'))} over {t.get('interface')} {t.get('channel')}:{t.get('port')}"
+    v = t.get("video")
+    if v:
+        head += (
+            f"; video link {v['frames_received']} frames, {v['bytes_received'] / 1e6:.1f} MB, transfer "
+            f"p50 {v['transfer_ms_p50']:.2f} / p99 {v['transfer_ms_p99']:.2f} / max {v['transfer_ms_max']:.2f} ms"
+        )
+    if t.get("frames_dropped"):
+        head += f"; {t['frames_dropped']} frames dropped by the node (overwritten before processing)"
+    p = t.get("pacing")
+    if p and p.get("steps"):
+        head += (
+            f"\n  real time x{t.get('realtime_factor', 1.0):g}: {p['deadline_misses']} of {p['steps']} link ticks "
+            f"late by more than {p['deadline_ms']:.1f} ms (lateness p50 {p['lateness_ms_p50']:.1f} / p99 "
+            f"{p['lateness_ms_p99']:.1f} / max {p['lateness_ms_max']:.1f} ms)"
+        )
+    lat = t.get("latency")
+    if lat and lat.get("fixes"):
+        bins = lat["histogram_bins_ms"]
+        hist = ", ".join(
+            f"{lo:g}-{'' if hi is None else f'{hi:g}'}: {n}"
+            for lo, hi, n in zip(bins[:-1], bins[1:], lat["histogram"], strict=True)
+            if n
+        )
+        head += (
+            f"\n  exposure -> fix use latency over {lat['fixes']} fixes: p50 {lat['p50_ms']:.1f} / p90 "
+            f"{lat['p90_ms']:.1f} / p99 {lat['p99_ms']:.1f} / max {lat['max_ms']:.1f} ms (simulated); "
+            f"histogram ms {hist}"
+        )
+    w = t.get("wire")
+    if w:
+        head += f"; CAN {w['sent']} frames sent, {w['received']} received, own loop-back dropped {w['own_dropped']}"
+    return head
 
 
 def _m(x) -> str:
