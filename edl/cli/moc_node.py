@@ -47,8 +47,15 @@ def main(args: argparse.Namespace) -> int:
     from correlator.bank import FilterBank
     from edl.avionics.bus import DEFAULT_UDP_GROUP, LinkBusConfig, open_bus
     from edl.avionics.remote import ANNOUNCE, parse_endpoint, serve
+    from edl.cli.options import OptionError
+    from edl.errors import LinkError
 
-    parse_endpoint(args.frames)  # a bad address fails before the bank is read
+    try:
+        parse_endpoint(args.frames)  # a bad address fails before the bank is read
+    except LinkError as exc:
+        raise OptionError(
+            f"--frames {args.frames!r}: expected tcp://HOST:PORT (port 0: any free port)"
+        ) from exc
     bank = FilterBank.load(args.bank)
     if args.interface == "udp_multicast":
         cfg = LinkBusConfig(

@@ -55,7 +55,12 @@ def register(subparsers) -> None:
         default=None,
         help="where the MOC runs: this process, a spawned moc-node, or a node already at --frames",
     )
-    p.add_argument("--frames", default=None, help="the external node's video link address tcp://HOST:PORT")
+    p.add_argument(
+        "--frames",
+        dest="frames_addr",
+        default=None,
+        help="the external node's video link address tcp://HOST:PORT",
+    )
     p.add_argument("--interface", choices=("virtual", "udp_multicast", "socketcan"), default=None)
     p.add_argument("--udp-port", type=integer(1, 65535), default=None, help="udp_multicast port of the link")
     p.add_argument(
@@ -71,24 +76,31 @@ def register(subparsers) -> None:
     p.set_defaults(func=main)
 
 
-def link_overrides(args: argparse.Namespace) -> dict:
-    """The ``[link]`` keys the transport options set (none given: the scenario's own)."""
+def link_overrides(
+    moc: str | None = None,
+    frames_addr: str | None = None,
+    interface: str | None = None,
+    udp_port: int | None = None,
+    realtime: float | None = None,
+) -> dict:
+    """The ``[link]`` keys the transport options set (none given: the scenario's own). ``realtime``: the
+    wall-clock factor (implies a spawned node unless ``moc`` is given); a separate MOC implies
+    ``udp_multicast`` unless ``interface`` is given."""
     link = {}
-    if args.realtime is not None:
+    if realtime is not None:
         link["clock"] = "realtime"
-        link["realtime_factor"] = args.realtime
-        if args.moc is None:
-            args.moc = "spawn"
-    if args.moc is not None:
-        link["moc"] = args.moc
-        if args.moc != "inprocess" and args.interface is None:
+        link["realtime_factor"] = realtime
+        moc = moc or "spawn"
+    if moc is not None:
+        link["moc"] = moc
+        if moc != "inprocess" and interface is None:
             link["interface"] = "udp_multicast"
-    if args.interface is not None:
-        link["interface"] = args.interface
-    if args.frames is not None:
-        link["moc_frames"] = args.frames
-    if args.udp_port is not None:
-        link["udp_port"] = args.udp_port
+    if interface is not None:
+        link["interface"] = interface
+    if frames_addr is not None:
+        link["moc_frames"] = frames_addr
+    if udp_port is not None:
+        link["udp_port"] = udp_port
     return {"link": link} if link else {}
 
 
@@ -99,7 +111,11 @@ def main(args: argparse.Namespace) -> int:
     from edl.mission import run_scenario
 
     sc = load_scenario(args.scenario)
-    overrides = link_overrides(args)
+    overrides = link_overrides(args.moc, args.frames_addr, args.interface, args.udp_port, args.realtime)
+    if overrides:
+        from edl.config.scenario import scenario_with_overrides
+
+        scenario_with_overrides(sc, overrides)  # a bad transport is refused now, before a bank is planned
     seed_ = sc.seed if args.seed is None else args.seed
     out = args.out if args.out is not None else Path("runs") / f"{sc.name}-{seed_}"
     writable_dir(out, "--out")  # now, not after the flight

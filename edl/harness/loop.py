@@ -197,6 +197,8 @@ class Simulation:
         self.bank = bank
         self.renderer = self.sensor = self.processor = None
         self.moc = self.gnc = self.moc_bus = self.gnc_bus = None
+        self.last_frame = None
+        """(t_exposure_ns, image, edl.truth.camera.CameraTruth) of the last frame given to the MOC."""
         self._build_world()
         self._build_nav()
         self._build_guidance()
@@ -607,6 +609,7 @@ class Simulation:
         if s.k % self.every["moc"] == 0:
             self.moc.submit_frame(s.frame_id, t_exp, img)
             s.frames_truth[t_exp] = truth
+            self.last_frame = (t_exp, img, truth)  # the viewer's overlay
             keep = self.record_frames and s.frame_id % self.sensor_cfg.thumbnail_every == 0
             self.rec.frame(s.frame_id, t_exp, truth, img if keep else None)
             s.frame_id += 1
@@ -686,50 +689,95 @@ class Simulation:
 
         The file's ``status``: ``complete`` (touched down) or ``stopped: max_sim_s`` / ``stopped:
         duration_s``; an exception is recorded as ``crashed: <type>: <message>`` with every row so far,
-        the file renamed to ``telemetry``, and re-raised."""
+        the file renamed to ``telemetry``, and re-raised. The same as :meth:`start`, :meth:`step` until
+        False, :meth:`finish` (the viewer steps the loop that way)."""
         from edl.harness.progress import AltitudeBar
-        from edl.harness.telemetry import TelemetryWriter
         from edl.truth.phases import Phase
 
-        wall0 = time.perf_counter()
-        sc, w, every = self.scenario, self.world, self.every
-        limit_ns = round((max_sim_s if max_sim_s is not None else sc.sim.duration_s) * 1e9)
-        self.rec = TelemetryWriter(sc, self.nav_sensors, self.target_N)
-        self.timing = dict.fromkeys(TIMING_STAGES, 0.0)
-        self.state = s = LoopState(m_fsw=self.m_lander)
-        self.consistency = NavConsistency()
+        self.start(max_sim_s, telemetry)
         bar = None
         try:
             try:
-                if telemetry is not None:
-                    self.rec.open(telemetry)
-                bar = AltitudeBar(f"{sc.name} [{self.nav_sensors}]", self._height) if self.progress else None
-                while w.time_ns < limit_ns and not self.seq.done:
-                    t = w.time_ns
-                    if self.use_moc and s.k % every["link"] == 0:
-                        self.link_tick(t)
-                    if s.k % every["nav"] == 0:
-                        self.nav_tick(t)
-                    if s.k % every["camera"] == 0:
-                        self.camera_tick(t)
-                    if s.k % every["guidance"] == 0 and self.seq.phase is Phase.POWERED_DESCENT:
-                        self.guidance_tick(t)
-                    self.physics_step()
+                bar = (
+                    AltitudeBar(f"{self.scenario.name} [{self.nav_sensors}]", self._height)
+                    if self.progress
+                    else None
+                )
+                while self.step():
                     if bar is not None:
-                        bar.update(w.time_ns)
+                        bar.update(self.world.time_ns)
                 if bar is not None and self.seq.phase is Phase.TOUCHDOWN:
                     bar.finish()
-                if self.use_moc:
-                    self.gnc.finalize()  # drain: let the last fixes arrive, so the counters are complete
             finally:
                 if bar is not None:
                     bar.close()
+        except BaseException as exc:
+            self.close()
+            self._record_crash(exc, telemetry)
+            raise
+        return self.finish()
+
+    def start(self, max_sim_s: float | None = None, telemetry: str | Path | None = None) -> None:
+        """Open the run: the telemetry writer (and ``telemetry``'s file), the loop state, the time limit."""
+        from edl.harness.telemetry import TelemetryWriter
+
+        self._wall0 = time.perf_counter()
+        sc = self.scenario
+        self._max_sim_s, self._telemetry = max_sim_s, telemetry
+        self._limit_ns = round((max_sim_s if max_sim_s is not None else sc.sim.duration_s) * 1e9)
+        self.rec = TelemetryWriter(sc, self.nav_sensors, self.target_N)
+        self.timing = dict.fromkeys(TIMING_STAGES, 0.0)
+        self.state = LoopState(m_fsw=self.m_lander)
+        self.consistency = NavConsistency()
+        try:
+            if telemetry is not None:
+                self.rec.open(telemetry)
+        except BaseException as exc:
+            self.close()
+            self._record_crash(exc, telemetry)
+            raise
+
+    @property
+    def running(self) -> bool:
+        """Before the time limit and the sequencer's end."""
+        return self.world.time_ns < self._limit_ns and not self.seq.done
+
+    def step(self) -> bool:
+        """One physics step with the ticks due before it (link, nav, camera, guidance); False (nothing done)
+        once :attr:`running` is over."""
+        from edl.truth.phases import Phase
+
+        if not self.running:
+            return False
+        s, every = self.state, self.every
+        t = self.world.time_ns
+        if self.use_moc and s.k % every["link"] == 0:
+            self.link_tick(t)
+        if s.k % every["nav"] == 0:
+            self.nav_tick(t)
+        if s.k % every["camera"] == 0:
+            self.camera_tick(t)
+        if s.k % every["guidance"] == 0 and self.seq.phase is Phase.POWERED_DESCENT:
+            self.guidance_tick(t)
+        self.physics_step()
+        return True
+
+    def finish(self) -> RunSummary:
+        """Close the run: drain the link, release the renderer / MOC / buses, write the telemetry, summarise."""
+        from edl.truth.phases import Phase
+
+        telemetry = self._telemetry
+        try:
+            try:
+                if self.use_moc:
+                    self.gnc.finalize()  # drain: let the last fixes arrive, so the counters are complete
+            finally:
                 self.close()
             if self.seq.phase is Phase.TOUCHDOWN:
                 status = "complete"
             else:
-                status = "stopped: max_sim_s" if max_sim_s is not None else "stopped: duration_s"
-            return self._summary(telemetry, wall0, status)
+                status = "stopped: max_sim_s" if self._max_sim_s is not None else "stopped: duration_s"
+            return self._summary(telemetry, self._wall0, status)
         except BaseException as exc:
             self._record_crash(exc, telemetry)
             raise
@@ -777,6 +825,7 @@ class Simulation:
                 rec["realtime_factor"] = self.moc.realtime_factor
                 rec["pacing"] = self.moc.pacing()
                 rec["latency"] = fix_latency(self.gnc.measurements)
+                rec["fixes_stale"] = int(self.gnc.stats.summary()["fix_rejected"].get("stale", 0))
         else:
             ports = [b for b in getattr(self, "_wire_ports", ()) if b is not None]
             if ports:

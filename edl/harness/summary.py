@@ -132,7 +132,7 @@ def format_transport(t: dict) -> str:
         head += (
             f"\n  exposure -> fix use latency over {lat['fixes']} fixes: p50 {lat['p50_ms']:.1f} / p90 "
             f"{lat['p90_ms']:.1f} / p99 {lat['p99_ms']:.1f} / max {lat['max_ms']:.1f} ms (simulated); "
-            f"histogram ms {hist}"
+            f"histogram ms {hist}; {t.get('fixes_stale', 0)} fixes arrived older than [link] max_fix_age_ms"
         )
     w = t.get("wire")
     if w:

@@ -1,8 +1,12 @@
 """``moc-sim view [scenario]``: MuJoCo's interactive viewer on a running scenario, with the camera image.
 
-Two parts:
+Three parts:
 
-- :class:`ViewerSession` (non-interactive, testable headless): the scenario's :class:`edl.truth.world.World`,
+- :class:`LoopViewerSession` (the default of ``moc-sim view``): the closed loop of ``moc-sim run`` over the
+  scenario's own terrain pyramid (guidance, navigation, the MOC over the CAN link: in process or a
+  ``moc-node``), its overlay the MOC's camera frame with the tracked landmarks, their PSR and fix residuals,
+  and the navigation estimate beside the truth.
+- :class:`ViewerSession` (``--terrain calibration|flat``, a quick look with no bank) (non-interactive, testable headless): the scenario's :class:`edl.truth.world.World`,
   the EDL sequencer, the truth-side descent controller, and the navigation camera rendered once per camera
   tick (``[sim] camera_rate_hz``) with ``edl.truth.camera.CameraRenderer`` (terrain LOD) over the terrain. It
   produces the overlay: a thumbnail of the camera image and the status text (time, phase, altitude,
@@ -152,11 +156,155 @@ class ViewerSession:
             self._renderer = None
 
 
-def run_viewer(session: ViewerSession, *, realtime: float = 1.0, max_ticks: int | None = None) -> int:
+STATE_RGB = {"lock": (40, 230, 60), "acquire": (250, 220, 40), "coast": (255, 140, 0), "lost": (230, 40, 40)}
+"""Marker colour of a landmark's track state on the camera overlay."""
+RESIDUAL_GAIN = 10.0
+"""The overlay draws a fix's residual (fix minus the true pixel) magnified this many times."""
+
+
+class LoopViewerSession:
+    """The closed loop (``edl.harness.loop.Simulation``: truth world, camera, sensor chain, the MOC over the
+    CAN link, navigation, guidance) stepped one camera tick at a time, with the overlay a user watching a
+    descent expects: the MOC's camera frame with the tracked landmarks (a box per fix, coloured by track
+    state, its PSR, and the residual to the landmark's true pixel drawn x :data:`RESIDUAL_GAIN`) and the
+    status text (phase, altitude, speed, the navigation estimate beside the truth, its error and σ, the
+    MOC's locks and fixes).
+
+    Args:
+        scenario: the scenario (flown over its own terrain pyramid).
+        bank: the MOC's ``correlator.bank.FilterBank`` (required with the MOC; ``moc-sim view`` plans or
+            loads the scenario's).
+        nav_sensors: as :class:`edl.harness.loop.Simulation`.
+        thumbnail_px: side of the overlay image; must divide the camera's width and height.
+        overrides: laid over the scenario (``[link] moc = "spawn"`` etc.).
+    """
+
+    def __init__(self, scenario: Scenario, bank=None, *, nav_sensors: str = "imu+alt+moc",
+                 thumbnail_px: int = THUMBNAIL_PX, overrides=None) -> None:  # fmt: skip
+        from edl.config.scenario import scenario_with_overrides
+        from edl.harness.loop import Simulation
+
+        sc = scenario_with_overrides(scenario, overrides)
+        cam = sc.camera
+        if cam.width % thumbnail_px or cam.height % thumbnail_px:
+            raise RenderError(
+                f"LoopViewerSession: thumbnail_px = {thumbnail_px} must divide the camera size {cam.width}x{cam.height}"
+            )
+        self.scenario = sc
+        self.thumbnail_px = int(thumbnail_px)
+        self.sim = Simulation(sc, nav_sensors=nav_sensors, bank=bank, record_frames=False)
+        self.world = self.sim.world
+        self.sequencer = self.sim.seq
+        self.steps_per_tick = sc.sim.steps_per_tick("camera_rate_hz")
+        self.frames = 0
+        self.summary = None
+        self.sim.start()
+
+    @property
+    def done(self) -> bool:
+        return not self.sim.running
+
+    def tick(self) -> bool:
+        """Advance one camera tick of the closed loop; False when the run is over."""
+        for _ in range(self.steps_per_tick):
+            if not self.sim.step():
+                break
+        if self.sim.last_frame is not None:
+            self.frames += 1
+        return not self.done
+
+    def _last_result(self):
+        """The MOC's last tracker result and the truth of its frame, or (None, None)."""
+        proc = self.sim.processor
+        results = getattr(proc, "results", None)
+        if not results:
+            return None, None
+        t, res, _ = results[-1]
+        return res, self.sim.state.frames_truth.get(int(t))
+
+    def overlay_full(self) -> np.ndarray | None:
+        """(H, W, 3) uint8: the MOC's last frame (1st-99th percentile stretch) with the landmark markers, or
+        None before the first frame (the heat shield still on)."""
+        from PIL import Image, ImageDraw
+
+        if self.sim.last_frame is None:
+            return None
+        img = np.asarray(self.sim.last_frame[1], dtype=np.float32)
+        lo, hi = np.percentile(img, (1.0, 99.0))
+        g = np.clip((img - lo) / max(hi - lo, 1e-12) * 255.0, 0, 255).astype(np.uint8)
+        pic = Image.fromarray(np.repeat(g[:, :, None], 3, axis=2))
+        draw = ImageDraw.Draw(pic)
+        res, truth = self._last_result()
+        for f in () if res is None else res.fixes:
+            col = STATE_RGB.get(str(f.state.value), (255, 255, 255))
+            u, v = float(f.u), float(f.v)
+            draw.rectangle((u - 12, v - 12, u + 12, v + 12), outline=col, width=2)
+            draw.text((u + 14, v - 12), f"{f.landmark_id} {f.psr:.0f}", fill=col)
+            if truth is not None:
+                ut, vt = truth.project(np.asarray(f.r_LN_N, dtype=np.float64)[None])[0]
+                if np.all(np.isfinite((ut, vt))):
+                    draw.line(
+                        (ut, vt, ut + RESIDUAL_GAIN * (u - ut), vt + RESIDUAL_GAIN * (v - vt)),
+                        fill=(255, 0, 255),
+                        width=2,
+                    )
+                    draw.ellipse((ut - 2, vt - 2, ut + 2, vt + 2), fill=(255, 0, 255))
+        return np.asarray(pic)
+
+    def overlay_image(self) -> np.ndarray | None:
+        """The overlay decimated to (thumbnail_px, thumbnail_px, 3) uint8, or None before the first frame."""
+        full = self.overlay_full()
+        return None if full is None else thumbnail(full, self.thumbnail_px)
+
+    def status(self) -> tuple[str, str]:
+        """(labels, values) columns of the status overlay."""
+        w, sim = self.world, self.sim
+        est = sim.nav.estimate()
+        err = np.asarray(est.r_BN_N) - w.r_BN_N
+        sig = np.sqrt(np.maximum(np.diag(est.P)[0:3], 0.0))
+        res, truth = self._last_result()
+        locks = 0 if res is None else len(res.locked)
+        resid = []
+        if res is not None and truth is not None:
+            for f in res.fixes:
+                ut, vt = truth.project(np.asarray(f.r_LN_N, dtype=np.float64)[None])[0]
+                resid.append(float(np.hypot(f.u - ut, f.v - vt)))
+        last = self.sequencer.events[-1].name if self.sequencer.events else "-"
+        labels = ["scenario", "time", "phase", "altitude AGL", "speed", "truth E/N/U", "nav E/N/U",
+                  "nav error", "nav 1-sigma", "MOC", "fixes used", "events"]  # fmt: skip
+        values = [
+            self.scenario.name,
+            f"{w.time_s:8.2f} s",
+            self.sequencer.phase.value,
+            f"{w.altitude:10.1f} m",
+            f"{np.linalg.norm(w.v_BN_N):8.1f} m/s",
+            "/".join(f"{x:.1f}" for x in w.r_BN_N) + " m",
+            "/".join(f"{x:.1f}" for x in est.r_BN_N) + " m",
+            f"{np.linalg.norm(err):.2f} m (" + "/".join(f"{x:+.2f}" for x in err) + ")",
+            "/".join(f"{x:.2f}" for x in sig) + " m",
+            "-"
+            if res is None
+            else f"{locks} locked, {len(res.fixes)} fixes, residual max "
+            + (f"{max(resid):.2f} px" if resid else "-"),
+            f"{int(sim.nav.counters.get('landmark_accepted', 0))}",
+            f"{len(self.sequencer.events)} (last: {last})",
+        ]
+        return "\n".join(labels), "\n".join(values)
+
+    def close(self):
+        """End the run (:meth:`edl.harness.loop.Simulation.finish`: the MOC, buses and renderer released);
+        the run's summary is kept in :attr:`summary`."""
+        if self.summary is None:
+            self.summary = self.sim.finish()
+        return self.summary
+
+
+def run_viewer(session, *, realtime: float = 1.0, max_ticks: int | None = None, screenshot=None) -> int:
     """Open ``mujoco.viewer.launch_passive`` on the session and run it; returns the number of synced ticks.
 
     ``realtime``: simulated seconds per wall second (0 = as fast as possible). Stops when the viewer window
-    closes, the scenario ends, or after ``max_ticks`` ticks.
+    closes, the scenario ends, or after ``max_ticks`` ticks. ``screenshot``: a PNG path; the X display
+    (``$DISPLAY``) is grabbed there after the last tick, window and overlay drawn (Pillow's XCB grab).
     """
     import mujoco
     import mujoco.viewer
@@ -189,6 +337,13 @@ def run_viewer(session: ViewerSession, *, realtime: float = 1.0, max_ticks: int 
                 lag = synced * tick_s / realtime - (time.perf_counter() - t0)
                 if lag > 0:
                     time.sleep(lag)
+        if screenshot is not None:
+            import os
+
+            from PIL import ImageGrab
+
+            time.sleep(1.0)  # the viewer thread draws the last sync
+            ImageGrab.grab(xdisplay=os.environ.get("DISPLAY")).save(screenshot)
     # launch_passive runs the window in a daemon thread and Handle.close() only requests its exit: wait for
     # it, or the interpreter can finalise while that thread still tears down its GL context (SIGSEGV at
     # exit after a complete run: seen once under load in CI, exit code -11).

@@ -85,6 +85,12 @@ OPTION_CASES = [
     (["bank", "build", "mars-edl", "--min-altitude", "500", "--max-altitude", "100"], ["--min-altitude"]),
     (["bank", "build", "mars-edl", "--max-altitude", "-5"], ["--max-altitude", ">= 0"]),
     (["bank", "show", "{file}.no-bank"], ["moc-sim bank show: error: refused:"]),
+    (["moc-node", "--bank", "{file}.no-bank"], ["moc-sim moc-node: error:", "no-bank"]),
+    (["moc-node", "--bank", "{file}", "--frames", "udp://1.2.3.4:5"], ["--frames", "expected tcp://HOST:PORT"]),
+    (["moc-node", "--bank", "{file}", "--port", "70000"], ["moc-sim moc-node: error:", "--port"]),
+    (["run", "--moc", "external"], ["moc-sim run: error:", "needs the node's video link address"]),
+    (["run", "--moc", "spawn", "--interface", "virtual"], ["virtual bus cannot reach", "udp_multicast"]),
+    (["run", "--realtime", "0"], ["moc-sim run: error:", "--realtime"]),
 ]
 
 

@@ -70,10 +70,10 @@ def test_a_spawned_moc_node_over_udp_multicast_gives_the_in_process_telemetry(te
     differ = [k for k in d_in if not np.array_equal(d_in[k], d_sp[k])]
     assert not differ, f"datasets differ between the in-process and the spawned MOC: {differ}"
     assert a_in == a_sp
-    assert sc_sp["link"]["moc"] == "spawn" and sc_in["link"]["moc"] == "inprocess"
+    assert sc_sp["link"]["moc"] == "spawn" and sc_in["link"].get("moc", "inprocess") == "inprocess"
     for k in TRANSPORT_KEYS:
-        sc_in["link"].pop(k)
-        sc_sp["link"].pop(k)
+        sc_in["link"].pop(k, None)
+        sc_sp["link"].pop(k, None)
     assert sc_in == sc_sp
     faults = json.loads(a_in["faults"])
     assert any(k.startswith("dropped_random") for k in faults) and any(

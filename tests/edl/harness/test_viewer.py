@@ -16,7 +16,7 @@ from skimage.transform import downscale_local_mean
 from edl.cli import main as cli_main
 from edl.config.scenario import load_scenario
 from edl.errors import RenderError
-from edl.harness.viewer import ViewerSession, thumbnail
+from edl.harness.viewer import STATE_RGB, ViewerSession, thumbnail
 from edl.terrain.scene import calibration_levels
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -61,6 +61,34 @@ def test_session_renders_the_camera_every_tick():
         s.close()
 
 
+GREEN = np.array(STATE_RGB["lock"])
+
+
+def _marker_pixels(rgb: np.ndarray) -> int:
+    """Pixels of the LOCK marker colour (the terrain is grey: R = G = B)."""
+    return int(np.all(rgb[:, :, :3] == GREEN, axis=2).sum())
+
+
+@pytest.mark.gl
+def test_cli_view_flies_the_closed_loop_over_the_scenario_terrain_with_the_moc(capsys, tmp_path):
+    """``moc-sim view mars-edl-terminal --frames N``: the closed loop of ``moc-sim run`` (guidance off until
+    powered descent, navigation, the MOC over the CAN link, its bank from the cache) on the scenario's own
+    terrain; the overlay shows the tracked landmarks (LOCK boxes) and the status the navigation error."""
+    rc = cli_main(["view", "mars-edl-terminal", "--frames", "25", "--save-overlay", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "phase heatshield_off" in out
+    locked = int(out.split("MOC: ")[1].split(" locked")[0])
+    assert locked >= 2  # two landmarks locked 1.5 s after the heat shield went (measured 3)
+    nav_err = float(out.split("nav error: ")[1].split(" m")[0])
+    assert nav_err < 30.0  # from the 3 km prior: the fixes pulled it in (measured 3.8 m)
+    pngs = sorted(tmp_path.glob("overlay_*.png"))
+    assert len(pngs) >= 10
+    from PIL import Image
+
+    assert _marker_pixels(np.asarray(Image.open(pngs[-1]))) > 100  # the LOCK boxes are drawn
+
+
 def test_cli_view_headless(capsys):
     rc = cli_main(["view", "seed-fast-descent", "--terrain", "flat", "--no-camera", "--frames", "4"])
     assert rc == 0
@@ -97,3 +125,38 @@ def test_interactive_viewer_under_xvfb(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+@pytest.mark.gl
+def test_the_viewer_window_under_xvfb_shows_the_closed_loop_overlay(tmp_path):
+    """The interactive window on the closed loop (mars-edl-terminal, the MOC in the loop) under Xvfb, grabbed
+    after 20 ticks: the overlay's LOCK boxes are on the screen (docs/hil.md shows such a screenshot)."""
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        pytest.skip("Xvfb not installed (Debian package xvfb)")
+    display = f":{190 + os.getpid() % 100}"
+    proc = subprocess.Popen(
+        [xvfb, display, "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    shot = tmp_path / "window.png"
+    try:
+        time.sleep(1.0)
+        if proc.poll() is not None:
+            pytest.skip(f"Xvfb could not start on {display}")
+        env = {**os.environ, "DISPLAY": display, "MUJOCO_GL": "glfw"}
+        env.pop("PYOPENGL_PLATFORM", None)
+        run = subprocess.run(
+            [sys.executable, "-m", "edl.cli", "view", "mars-edl-terminal", "--max-ticks", "20", "--realtime", "0",
+             "--screenshot", str(shot)],
+            cwd=ROOT, env=env, capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert "ticks 20" in run.stdout
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    from PIL import Image
+
+    assert _marker_pixels(np.asarray(Image.open(shot).convert("RGB"))) > 20
