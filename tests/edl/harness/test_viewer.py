@@ -97,12 +97,13 @@ def test_cli_view_headless(capsys):
     assert cli_main(["view", "no-such-scenario", "--frames", "1"]) == 2
 
 
-@pytest.mark.gl
-def test_interactive_viewer_under_xvfb(tmp_path):
+@pytest.fixture
+def xvfb_env():
+    """A virtual X server for the test (skipped without Xvfb), and the environment the viewer runs in there."""
     xvfb = shutil.which("Xvfb")
     if xvfb is None:
         pytest.skip("Xvfb not installed (Debian package xvfb)")
-    display = f":{90 + os.getpid() % 100}"
+    display = f":{90 + os.getpid() % 200}"
     proc = subprocess.Popen(
         [xvfb, display, "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
         stdout=subprocess.DEVNULL,
@@ -114,49 +115,36 @@ def test_interactive_viewer_under_xvfb(tmp_path):
             pytest.skip(f"Xvfb could not start on {display}")
         env = {**os.environ, "DISPLAY": display, "MUJOCO_GL": "glfw"}
         env.pop("PYOPENGL_PLATFORM", None)
-        run = subprocess.run(
-            [sys.executable, "-m", "edl.cli", "view", "seed-fast-descent", "--terrain", "flat",
-             "--max-ticks", "8", "--realtime", "0"],
-            cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
-        assert run.returncode == 0, run.stderr[-2000:]
-        # 8 ticks synced with the window, camera rendered for each (plus the initial frame).
-        assert "ticks 8, camera frames 9" in run.stdout
+        yield env
     finally:
         proc.terminate()
         proc.wait(timeout=10)
 
 
+def _view(env, *args, timeout=120):
+    return subprocess.run(
+        [sys.executable, "-m", "edl.cli", "view", *args], cwd=ROOT, env=env, capture_output=True, text=True,
+        timeout=timeout,
+    )  # fmt: skip
+
+
 @pytest.mark.gl
-def test_the_viewer_window_under_xvfb_shows_the_closed_loop_overlay(tmp_path):
+def test_interactive_viewer_under_xvfb(xvfb_env):
+    run = _view(xvfb_env, "seed-fast-descent", "--terrain", "flat", "--max-ticks", "8", "--realtime", "0")
+    assert run.returncode == 0, run.stderr[-2000:]
+    # 8 ticks synced with the window, camera rendered for each (plus the initial frame).
+    assert "ticks 8, camera frames 9" in run.stdout
+
+
+@pytest.mark.gl
+def test_the_viewer_window_under_xvfb_shows_the_closed_loop_overlay(xvfb_env, tmp_path):
     """The interactive window on the closed loop (mars-edl-terminal, the MOC in the loop) under Xvfb, grabbed
     after 20 ticks: the overlay's LOCK boxes are on the screen (docs/hil.md shows such a screenshot)."""
-    xvfb = shutil.which("Xvfb")
-    if xvfb is None:
-        pytest.skip("Xvfb not installed (Debian package xvfb)")
-    display = f":{190 + os.getpid() % 100}"
-    proc = subprocess.Popen(
-        [xvfb, display, "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    shot = tmp_path / "window.png"
-    try:
-        time.sleep(1.0)
-        if proc.poll() is not None:
-            pytest.skip(f"Xvfb could not start on {display}")
-        env = {**os.environ, "DISPLAY": display, "MUJOCO_GL": "glfw"}
-        env.pop("PYOPENGL_PLATFORM", None)
-        run = subprocess.run(
-            [sys.executable, "-m", "edl.cli", "view", "mars-edl-terminal", "--max-ticks", "20", "--realtime", "0",
-             "--screenshot", str(shot)],
-            cwd=ROOT, env=env, capture_output=True, text=True, timeout=600,
-        )  # fmt: skip
-        assert run.returncode == 0, run.stderr[-2000:]
-        assert "ticks 20" in run.stdout
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
     from PIL import Image
 
+    shot = tmp_path / "window.png"
+    args = ("mars-edl-terminal", "--max-ticks", "20", "--realtime", "0", "--screenshot", str(shot))
+    run = _view(xvfb_env, *args, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "ticks 20" in run.stdout
     assert _marker_pixels(np.asarray(Image.open(shot).convert("RGB"))) > 20
