@@ -343,7 +343,7 @@ def serve(bank, bus_factory, endpoint: str = "tcp://127.0.0.1:0", *, announce=No
         except TimeoutError as exc:
             raise LinkError(f"moc-node: no simulation connected to {endpoint} within {timeout_s} s") from exc
     link = VideoLink(conn, timeout_s=timeout_s)
-    port_bus = None
+    port_bus = faulty = None
     try:
         hello = link.expect(Kind.HELLO)
         session = MocSession.from_json(hello.get("session"))
@@ -383,6 +383,8 @@ def serve(bank, bus_factory, endpoint: str = "tcp://127.0.0.1:0", *, announce=No
             link.send_json(Kind.ERROR, {"error": f"{type(exc).__name__}: {exc}"})
         raise
     finally:
+        if faulty is not None:
+            faulty.shutdown()  # the fault wrapper (it does not own the port)
         if port_bus is not None:
             port_bus.shutdown()
         link.close()
