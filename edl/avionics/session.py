@@ -51,13 +51,14 @@ def bank_digest(bank) -> str:
 
 
 def _floats(value, name: str, n: int) -> tuple[float, ...]:
+    """``n`` finite floats (``correlator.bank``'s check), as a LinkError naming the session field."""
+    from correlator.bank import _finite_tuple
+    from correlator.errors import CorrelatorError
+
     try:
-        out = tuple(float(x) for x in value)
-    except (TypeError, ValueError) as exc:
-        raise LinkError(f"MOC session {name}={value!r}: expected {n} numbers") from exc
-    if len(out) != n or not all(math.isfinite(x) for x in out):
-        raise LinkError(f"MOC session {name}={value!r}: expected {n} finite numbers")
-    return out
+        return _finite_tuple(value, f"MOC session {name}", n)
+    except CorrelatorError as exc:
+        raise LinkError(str(exc)) from exc
 
 
 @dataclass(frozen=True)
