@@ -4,7 +4,7 @@ Model (site frame N = landing site's East-North-Up plane, flat Mars, uniform gra
 
 - Nominal state: position ``r_BN_N`` (m), velocity ``v_BN_N`` (m/s), attitude ``q_BN`` (scalar-first unit
   quaternion, see :mod:`guidance.rotation`), accelerometer bias ``b_a`` (m/s^2), gyro bias ``b_g`` (rad/s).
-- Error state (15, plus 2 per landmark-bias slot: "Landmark bias" below): ``[dr, dv, dtheta, db_a, db_g]`` with the attitude error composed on the right in the
+- Error state (15, plus 2 per landmark-bias slot: "Landmark bias" below, plus up to 3 map-tie states: "Map tie"): ``[dr, dv, dtheta, db_a, db_g]`` with the attitude error composed on the right in the
   body frame, ``q_true = q_hat ⊗ exp(dtheta)`` (Trawny & Roumeliotis 2005, *Indirect Kalman filter for 3D
   attitude estimation*; Solà 2017, *Quaternion kinematics for the error-state Kalman filter*, §5, §7).
 - IMU: ``f_meas = f_B + b_a + n_a``, ``omega_meas = omega_BN_B + b_g + n_g`` with white noise densities
@@ -60,6 +60,22 @@ landmarks have a state at once (a new landmark takes the slot used longest ago, 
 marginalised out: its rows and columns of P are reset to σ_b² I, uncorrelated). Tested: fixes with a
 0.3 px per-landmark bias over 0.1 px white noise give a position NEES averaging 336 (3 expected) without
 the states, 3.5 with them (tests/guidance/test_nav.py). :attr:`NavEstimate.P` is the 15 core states'.
+
+Map tie: the landmark positions the fixes carry are the onboard map's, and an orbital map is registered to
+the world only to its orthorectification's accuracy (metres for HiRISE products controlled to CTX/HRSC): the
+map shows a world point ``q`` at ``p = R(θ) q + d`` (``d`` a horizontal offset, ``θ`` a small rotation about
+the site's up axis through the frame origin). That error is common to every landmark of the map and
+constant over the descent; treated as white it is averaged away by N fixes that all share it, and the
+filter reports centimetres while it is metres off. With ``map_tie_sigma_m`` > 0 (and/or
+``map_tie_rotation_sigma_rad`` > 0) the filter carries it as random-constant states ``m = (d_E, d_N[, θ])``
+with that prior, and the fix model takes the landmark's world position ``q = p - d - θ ẑ × p`` (first order
+in θ), so ``∂uv/∂d = ∂uv/∂r_B`` (horizontal columns) and ``∂uv/∂θ = -∂uv/∂r_B · (p_y, -p_x, 0)``. From the
+fixes alone ``d`` is not observable (they measure the vehicle against the map, ``r_B + d``): its estimate
+stays at the prior and the position covariance keeps its ``σ_d²``, so a tie error becomes a landing error of
+about its size, but a reported one. Only an independent absolute reference (the altimeter's ranges over a
+DEM that is not tied with the image, a second map) could estimate it. Tested: fixes from landmarks whose map
+positions are off by a 3 m tie give a position NEES mean ~300 without the states and ~3 with them
+(tests/guidance/test_nav.py). :attr:`NavEstimate.map_tie` / ``map_tie_sigma`` hold it.
 
 Latency: every processed event (IMU sample or measurement) is kept for ``history_ns`` together with the
 filter state after it. A measurement stamped before the filter time (a MOC fix arrives after its exposure
@@ -318,6 +334,9 @@ class NavConfig:
     landmark_bias_tau_s: correlation time of a landmark's bias (first-order Gauss-Markov), s.
     landmark_bias_slots: landmarks with a bias state at once (2 states each); a new landmark takes the
         slot used longest ago (its old bias is marginalised out).
+    map_tie_sigma_m: 1-σ per horizontal axis of the onboard map's registration to the world (its
+        orthorectification tie error, m; module docstring, "Map tie"); 0 (default): the map is the world.
+    map_tie_rotation_sigma_rad: 1-σ of the map's rotation about the site's up axis (rad); 0: none.
     """
 
     imu: ImuNoise
@@ -332,11 +351,24 @@ class NavConfig:
     landmark_bias_sigma_px: float = 0.0
     landmark_bias_tau_s: float = 30.0
     landmark_bias_slots: int = 8
+    map_tie_sigma_m: float = 0.0
+    map_tie_rotation_sigma_rad: float = 0.0
+
+    @property
+    def bias_dim(self) -> int:
+        """Landmark-bias states: 2 per slot, none without a bias."""
+        return 2 * self.landmark_bias_slots if self.landmark_bias_sigma_px > 0 else 0
+
+    @property
+    def tie_axes(self) -> tuple[int, ...]:
+        """Which of (d_E, d_N, θ) the filter estimates (0, 1 with ``map_tie_sigma_m``; 2 with the rotation)."""
+        offset = (0, 1) if self.map_tie_sigma_m > 0 else ()
+        return offset + ((2,) if self.map_tie_rotation_sigma_rad > 0 else ())
 
     @property
     def dim(self) -> int:
-        """Error-state size: :data:`STATE_DIM` plus 2 per landmark-bias slot (none without a bias)."""
-        return STATE_DIM + (2 * self.landmark_bias_slots if self.landmark_bias_sigma_px > 0 else 0)
+        """Error-state size: :data:`STATE_DIM`, plus 2 per landmark-bias slot, plus the map-tie states."""
+        return STATE_DIM + self.bias_dim + len(self.tie_axes)
 
     def __post_init__(self) -> None:
         if not isinstance(self.imu, ImuNoise):
@@ -383,6 +415,13 @@ class NavConfig:
         if isinstance(tau, bool) or not isinstance(tau, int | float) or not (math.isfinite(tau) and tau > 0):
             raise GuidanceInputError(f"NavConfig.landmark_bias_tau_s must be a positive time in s, got {tau!r}")
         object.__setattr__(self, "landmark_bias_tau_s", float(tau))
+        for name, hi in (("map_tie_sigma_m", 1.0e4), ("map_tie_rotation_sigma_rad", 0.1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and 0 <= v <= hi):
+                raise GuidanceInputError(
+                    f"NavConfig.{name} must be a number in [0, {hi}] (0: no such state), got {v!r}"
+                )
+            object.__setattr__(self, name, float(v))
         n = self.landmark_bias_slots
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
             raise GuidanceInputError(f"NavConfig.landmark_bias_slots must be an int in [1, 64], got {n!r}")
@@ -417,7 +456,11 @@ class LandmarkFix:
 
 @dataclass(frozen=True, eq=False)
 class NavEstimate:
-    """A snapshot of the filter: time (ns), nominal state and 15x15 error covariance (all copies)."""
+    """A snapshot of the filter: time (ns), nominal state and 15x15 error covariance (all copies).
+
+    map_tie: the map-tie estimate (d_E m, d_N m, θ rad), zeros where not estimated; map_tie_sigma: its 1-σ
+    (0 where not estimated). Module docstring, "Map tie".
+    """
 
     t_ns: int
     r_BN_N: np.ndarray
@@ -426,6 +469,8 @@ class NavEstimate:
     b_a: np.ndarray
     b_g: np.ndarray
     P: np.ndarray
+    map_tie: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    map_tie_sigma: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def position_sigma_m(self) -> np.ndarray:
@@ -455,11 +500,12 @@ class _State:
     b: np.ndarray = field(default_factory=lambda: np.zeros(0))  # landmark pixel biases, 2 per slot (px)
     slots: tuple = ()  # the landmark key of each bias slot (None: free)
     used: tuple = ()  # time (ns) each slot last took a fix
+    m: np.ndarray = field(default_factory=lambda: np.zeros(0))  # map tie, NavConfig.tie_axes of (d_E, d_N, θ)
 
     def copy(self) -> _State:
         return _State(
             self.t_ns, self.r.copy(), self.v.copy(), self.q.copy(), self.ba.copy(), self.bg.copy(),
-            self.P.copy(), self.held, self.b.copy(), self.slots, self.used,
+            self.P.copy(), self.held, self.b.copy(), self.slots, self.used, self.m.copy(),
         )  # fmt: skip
 
 
@@ -509,15 +555,23 @@ class NavFilter:
             held=None,
         )
         self._dim = config.dim
-        if self._dim > STATE_DIM:  # landmark-bias slots, all free: their rows of P are set when taken
+        self._nb = nb = config.bias_dim
+        self._tie0 = STATE_DIM + nb  # first map-tie state
+        self._tie_axes = config.tie_axes
+        if self._dim > STATE_DIM:  # bias slots (free: their rows of P are set when taken), the map tie
             P = np.zeros((self._dim, self._dim))
             P[:STATE_DIM, :STATE_DIM] = self._x.P
-            nb = self._dim - STATE_DIM
-            P[STATE_DIM:, STATE_DIM:] = np.eye(nb) * config.landmark_bias_sigma_px**2
+            P[STATE_DIM : self._tie0, STATE_DIM : self._tie0] = np.eye(nb) * config.landmark_bias_sigma_px**2
+            tie_sig = (config.map_tie_sigma_m, config.map_tie_sigma_m, config.map_tie_rotation_sigma_rad)
+            for k, a in enumerate(self._tie_axes):
+                P[self._tie0 + k, self._tie0 + k] = tie_sig[a] ** 2
             self._x.P = P
             self._x.b = np.zeros(nb)
             self._x.slots = (None,) * (nb // 2)
             self._x.used = (-1,) * (nb // 2)
+            self._x.m = np.zeros(len(self._tie_axes))
+        # extra states' decay per step (landmark biases: Gauss-Markov; map tie: random constant)
+        self._extra_gm = np.array([1.0] * nb + [0.0] * len(self._tie_axes))
         imu = config.imu
         self._Qc = np.diag(
             [imu.accel_noise_density**2] * 3
@@ -580,9 +634,13 @@ class NavFilter:
                 x = self._x
             finally:
                 self._x = saved
+        tie, tie_sig = np.zeros(3), np.zeros(3)
+        for k, a in enumerate(self._tie_axes):
+            tie[a] = x.m[k]
+            tie_sig[a] = math.sqrt(max(float(x.P[self._tie0 + k, self._tie0 + k]), 0.0))
         return NavEstimate(
             x.t_ns, x.r.copy(), x.v.copy(), x.q.copy(), x.ba.copy(), x.bg.copy(),
-            x.P[:STATE_DIM, :STATE_DIM].copy(),
+            x.P[:STATE_DIM, :STATE_DIM].copy(), tie, tie_sig,
         )  # fmt: skip
 
     def imu(self, t_ns: int, f_B: Sequence[float], omega_B: Sequence[float]) -> None:
@@ -708,22 +766,22 @@ class NavFilter:
         n = STATE_DIM
         if self._dim == n:
             P = Phi @ x.P @ Phi.T + Qd
-        else:  # landmark biases: first-order Gauss-Markov, decay d = exp(-dt / tau), uncoupled from the rest
+        else:  # landmark biases: first-order Gauss-Markov, decay d = exp(-dt / tau); the map tie: constant
             d = math.exp(-dt / self.config.landmark_bias_tau_s)
+            dv = 1.0 - self._extra_gm * (1.0 - d)  # d for the biases, 1 for the tie
             P = x.P.copy()
             P[:n, :n] = Phi @ x.P[:n, :n] @ Phi.T + Qd
-            P[:n, n:] = (Phi @ x.P[:n, n:]) * d
+            P[:n, n:] = (Phi @ x.P[:n, n:]) * dv
             P[n:, :n] = P[:n, n:].T
-            P[n:, n:] = x.P[n:, n:] * (d * d) + np.eye(self._dim - n) * (
-                self.config.landmark_bias_sigma_px**2 * (1.0 - d * d)
+            P[n:, n:] = x.P[n:, n:] * np.outer(dv, dv) + np.diag(
+                self._extra_gm * (self.config.landmark_bias_sigma_px**2 * (1.0 - d * d))
             )
             x.b = x.b * d
         x.P = 0.5 * (P + P.T)
         x.t_ns = t_ns
 
     # -------------------------------------------------------------------------------- updates
-    @staticmethod
-    def _compose(x: _State, e: np.ndarray) -> _State:
+    def _compose(self, x: _State, e: np.ndarray) -> _State:
         y = x.copy()
         y.r = x.r + e[0:3]
         y.v = x.v + e[3:6]
@@ -731,7 +789,8 @@ class NavFilter:
         y.ba = x.ba + e[9:12]
         y.bg = x.bg + e[12:15]
         if len(e) > STATE_DIM:
-            y.b = x.b + e[STATE_DIM:]
+            y.b = x.b + e[STATE_DIM : self._tie0]
+            y.m = x.m + e[self._tie0 :]
         return y
 
     def _iekf(
@@ -800,7 +859,7 @@ class NavFilter:
         otherwise). A landmark without a slot takes a free one, else the one used longest ago by a landmark
         not in ``fixes``: its bias is reset to 0 with variance σ_b² and no correlation (the old landmark's
         bias marginalised out). More landmarks than slots in one frame: the rest stay without a bias."""
-        if self._dim == STATE_DIM:
+        if not self._nb:
             return x
         keys = list(dict.fromkeys(self._key(f) for f in fixes))
         slots = list(x.slots)
@@ -826,14 +885,27 @@ class NavFilter:
         return y
 
     def _project(self, x: _State, R_NB: np.ndarray, fix: LandmarkFix):
-        """(predicted pixel incl. the landmark's bias, Jacobian over the filter's state) or None."""
+        """(predicted pixel incl. the landmark's bias and the map tie, Jacobian over the filter's state) or
+        None."""
         cam = self.config.camera
-        out = cam.project(x.r, R_NB, fix.r_LN_N)  # type: ignore[union-attr]
+        p = fix.r_LN_N
+        if self._tie_axes:  # the landmark's world position q = p - d - θ ẑ × p (module docstring, "Map tie")
+            tie = np.zeros(3)
+            tie[list(self._tie_axes)] = x.m
+            q = np.array([p[0] - tie[0] + tie[2] * p[1], p[1] - tie[1] - tie[2] * p[0], p[2]])
+        else:
+            q = p
+        out = cam.project(x.r, R_NB, q)  # type: ignore[union-attr]
         if out is None:
             return None
         uv, H = out
         H = self._pad(H)
-        if self._dim > STATE_DIM:
+        if self._tie_axes:  # ∂uv/∂q = -∂uv/∂r_B; ∂q/∂(d_E, d_N, θ) = (-e_E, -e_N, (p_y, -p_x, 0))
+            Hr = H[:, 0:3]
+            dm = {0: Hr[:, 0], 1: Hr[:, 1], 2: Hr[:, 1] * p[0] - Hr[:, 0] * p[1]}
+            for k, a in enumerate(self._tie_axes):
+                H[:, self._tie0 + k] = dm[a]
+        if self._nb:
             k = self._key(fix)
             if k in x.slots:
                 j = 2 * x.slots.index(k)
@@ -1066,7 +1138,7 @@ class NavFilter:
         self._x = self._with_slots(self._x, fixes)
         z, Rm, measure = self._fix_model(fixes)
         self._iekf(measure, z, Rm)
-        if self._dim > STATE_DIM:
+        if self._nb:
             used = list(self._x.used)
             for f in fixes:
                 k = self._key(f)

@@ -76,6 +76,12 @@ class _Table(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+ORBITAL_MAP_TIE_SIGMA_M = 3.0
+"""The navigation's default map-tie 1-σ per horizontal axis for an orbital map, m: the tie error of issue
+19's realistic orbital map (3 m). HiRISE DTMs and orthoimages are controlled to MOLA through lower-resolution
+images (Kirk et al. 2008, JGR 113, E00A24); a mission states its own map's registration accuracy here."""
+
+
 class NavSettings(_Table):
     """The scenario's ``[nav]`` table: sensor truth models and the filter's tuning (SI)."""
 
@@ -126,6 +132,21 @@ class NavSettings(_Table):
     """Correlation time of a landmark's fix bias, s: its appearance changes with scale and perspective
     across a band (a band is crossed in ~5-30 s)."""
     landmark_bias_slots: bounded(Count, lo=1, hi=64) = _default(NavConfig, "landmark_bias_slots")
+    map_tie_sigma_m: bounded(Sigma, hi=1.0e4) | None = None
+    """1-σ per horizontal axis of the onboard map's registration to the world that the flight software is
+    told (the product's stated orthorectification accuracy, m; guidance.nav, "Map tie": two random-constant
+    states). None (default): 0 with ``[map] kind = "world"`` (the map is the world: no state),
+    :data:`ORBITAL_MAP_TIE_SIGMA_M` with an orbital map. Not the map's actual tie (``[map] tie_east_m`` …,
+    the truth the flight software does not know)."""
+    map_tie_rotation_sigma_deg: bounded(Sigma, hi=5.0) = 0.0
+    """1-σ of the map's rotation about the site's up axis, deg (a third state); 0: none."""
+
+    def map_tie_sigma_for(self, map_kind: str) -> float:
+        """:attr:`map_tie_sigma_m`, or its default for a map of ``map_kind`` ("world": 0; orbital:
+        :data:`ORBITAL_MAP_TIE_SIGMA_M`)."""
+        if self.map_tie_sigma_m is not None:
+            return float(self.map_tie_sigma_m)
+        return 0.0 if map_kind == "world" else ORBITAL_MAP_TIE_SIGMA_M
 
 
 class GuidanceSettings(_Table):
@@ -408,6 +429,7 @@ def settings_of(scenario) -> dict[str, Any]:
 
 __all__ = [
     "MOC_OPTICS",
+    "ORBITAL_MAP_TIE_SIGMA_M",
     "SENSOR_EFFECTS",
     "GuidanceSettings",
     "LinkSettings",

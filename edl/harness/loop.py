@@ -314,6 +314,8 @@ class Simulation:
             landmark_bias_sigma_px=nc.landmark_bias_sigma_px,
             landmark_bias_tau_s=nc.landmark_bias_tau_s,
             landmark_bias_slots=nc.landmark_bias_slots,
+            map_tie_sigma_m=nc.map_tie_sigma_for(sc.tables.map.kind),
+            map_tie_rotation_sigma_rad=math.radians(nc.map_tie_rotation_sigma_deg),
         )
         rng = sc.rng("nav_init")
         e_v = rng.standard_normal(3) * nc.initial_velocity_sigma_mps
@@ -859,6 +861,7 @@ class Simulation:
         td = self.seq.event("touchdown")
         r_end = w.r_BN_N
         used = int(nav.counters["landmark_accepted"])
+        map_tie = self._map_tie_record(est)
         rec.finish(
             status=status,
             counters=dict(nav.counters),
@@ -874,6 +877,7 @@ class Simulation:
                 "fallback_reasons": dict(law.fallback_reasons),
             },
             touchdown=None if td is None else {"time_ns": td.time_ns, "r_N": r_end.tolist()},
+            **({"map_tie": map_tie} if map_tie else {}),
         )
         sha = rec.write(telemetry) if telemetry is not None else None
         return RunSummary(
@@ -896,7 +900,25 @@ class Simulation:
             consistency=self.consistency.result().to_dict(),
             guided=self.guided,
             transport=self._transport_record(),
+            map_tie=map_tie,
         )
+
+    def _map_tie_record(self, est) -> dict | None:
+        """The navigation's map-tie estimate and 1-σ at the end against the map's actual tie (``[map]``:
+        the truth, which the flight software does not know); None without map-tie states."""
+        sig = np.asarray(getattr(est, "map_tie_sigma", np.zeros(3)))
+        if not np.any(sig > 0):
+            return None
+        m = self.scenario.tables.map
+        tie = np.asarray(est.map_tie)
+        return {
+            "estimate_m": [float(tie[0]), float(tie[1])],
+            "sigma_m": [float(sig[0]), float(sig[1])],
+            "rotation_deg": math.degrees(float(tie[2])),
+            "rotation_sigma_deg": math.degrees(float(sig[2])),
+            "actual_m": [float(m.tie_east_m), float(m.tie_north_m)] if m.kind != "world" else [0.0, 0.0],
+            "actual_rotation_deg": float(m.tie_rotation_deg) if m.kind != "world" else 0.0,
+        }
 
 
 LATENCY_BINS_MS = (0.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, math.inf)

@@ -42,6 +42,10 @@ class RunSummary:
     transport: where the MOC ran and the link it used (``[link] interface``, channel, port, ``moc``; a node
     process's video link: frames, bytes, transfer time p50 / p99 / max in ms on the host's wall clock, and
     the lock-step waits), None for the in-process virtual bus. Wall-clock figures: not in the telemetry.
+    map_tie: with map-tie states in the navigation (``[nav] map_tie_sigma_m``; an orbital map), its final
+    estimate and 1-σ (``estimate_m``, ``sigma_m`` east/north, ``rotation_deg``, ``rotation_sigma_deg``) beside
+    the map's actual tie (``actual_m``, ``actual_rotation_deg``: ``[map]``, unknown to the flight software);
+    None otherwise. Also the telemetry's ``map_tie`` root attribute.
     """
 
     scenario: str
@@ -63,6 +67,7 @@ class RunSummary:
     consistency: dict | None = None
     guided: bool = True
     transport: dict | None = None
+    map_tie: dict | None = None
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -93,9 +98,26 @@ class RunSummary:
         c = self.consistency
         if c:
             lines.append("  " + format_consistency(c, moc="moc" in self.nav_sensors))
+        if self.map_tie:
+            lines.append("  " + format_map_tie(self.map_tie))
         if self.transport:
             lines.append("  " + format_transport(self.transport))
         return "\n".join(lines)
+
+
+def format_map_tie(t: dict) -> str:
+    """One line on :attr:`RunSummary.map_tie`."""
+    (e, n), (se, sn), (ae, an) = t["estimate_m"], t["sigma_m"], t["actual_m"]
+    line = (
+        f"map tie: nav estimate ({e:+.2f}, {n:+.2f}) m +- ({se:.2f}, {sn:.2f}) m east/north, the map's actual "
+        f"tie ({ae:+.2f}, {an:+.2f}) m"
+    )
+    if t.get("rotation_sigma_deg"):
+        line += (
+            f"; rotation {t['rotation_deg']:+.4f} +- {t['rotation_sigma_deg']:.4f} deg, actual "
+            f"{t['actual_rotation_deg']:+.4f} deg"
+        )
+    return line + " (the fixes alone cannot see it: it stays in the position sigma)"
 
 
 def format_transport(t: dict) -> str:

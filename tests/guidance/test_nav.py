@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -151,27 +152,34 @@ def test_nees_monte_carlo_within_chi_square_bounds():
     assert abs(avg.mean() - STATE_DIM) / STATE_DIM < 0.15
 
 
-def _biased_run(cfg, seed, sigma_w, sigma_b):
-    """Position NEES (3 dof) every 0.5 s of one 20 s descent at 3 km with 10 Hz fixes of the 4 landmarks
-    nearest the image centre, each landmark's fixes offset by its own constant bias ~ N(0, sigma_b² I)
-    (px) plus white noise sigma_w; the fixes carry cov sigma_w² I (what the correlator's PSR says)."""
-    cam = cfg.camera
-    lm = landmark_grid(3000.0, 300.0)
-    rng = np.random.default_rng(seed)
-    bias = rng.standard_normal((len(lm), 2)) * sigma_b
+GRID_3KM = landmark_grid(3000.0, 300.0)
+
+
+def _nees_descent(cfg, rng, sigma_w, alter):
+    """Position NEES (3 dof) every 0.5 s of one 20 s descent at 3 km with 10 Hz fixes (white noise sigma_w,
+    which their cov says) of the 4 :data:`GRID_3KM` landmarks nearest the image centre, each fix passed
+    through ``alter`` before the filter gets it; returns (NEES samples, the final estimate)."""
     truth = _manoeuvring_truth(rng, 20.0)
     nav = make_filter(cfg, truth, rng)
     out = []
     for k, t in enumerate(truth.t_ns):
         nav.imu(int(t), truth.f_meas[k], truth.w_meas[k])
         if k and k % 5 == 0:
-            fixes = landmark_fixes(rng, cam, truth.r[k], truth.q[k], lm, sigma_w, max_fixes=4)
-            nav.landmarks(int(t), [replace(f, uv_px=f.uv_px + bias[f.landmark_id]) for f in fixes])
+            fixes = landmark_fixes(rng, cfg.camera, truth.r[k], truth.q[k], GRID_3KM, sigma_w, max_fixes=4)
+            nav.landmarks(int(t), [alter(f) for f in fixes])
         if k and k % 25 == 0:
             est = nav.estimate()
             e = truth.r[k] - est.r_BN_N
             out.append(float(e @ np.linalg.solve(est.P[0:3, 0:3], e)))
-    return out
+    return out, nav.estimate()
+
+
+def _biased_run(cfg, seed, sigma_w, sigma_b):
+    """:func:`_nees_descent` with each landmark's fixes offset by its own constant bias ~ N(0, sigma_b² I)
+    (px) over the white noise."""
+    rng = np.random.default_rng(seed)
+    bias = rng.standard_normal((len(GRID_3KM), 2)) * sigma_b
+    return _nees_descent(cfg, rng, sigma_w, lambda f: replace(f, uv_px=f.uv_px + bias[f.landmark_id]))[0]
 
 
 def test_landmark_bias_states_make_biased_fixes_consistent():
@@ -198,6 +206,84 @@ def test_landmark_bias_states_make_biased_fixes_consistent():
         NavConfig(imu=IMU, landmark_bias_sigma_px=-1.0)
     with pytest.raises(GuidanceInputError, match="landmark_bias_slots"):
         NavConfig(imu=IMU, landmark_bias_slots=0)
+
+
+def _tie_run(cfg, seed, sigma_tie_m, sigma_rot_rad):
+    """:func:`_nees_descent` (0.1 px fixes) with the landmark positions the map's: it shows world point q at
+    p = R(θ) q + d, d ~ N(0, σ_tie² I) horizontal, θ ~ N(0, σ_rot²) (one draw per run, common to all
+    landmarks); returns (NEES samples, the run's (d_E, d_N, θ), the final estimate)."""
+    rng = np.random.default_rng(seed)
+    tie = np.array([*rng.standard_normal(2) * sigma_tie_m, rng.standard_normal() * sigma_rot_rad])
+    c, s = np.cos(tie[2]), np.sin(tie[2])
+    lm_map = GRID_3KM @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T + [tie[0], tie[1], 0.0]
+    out, est = _nees_descent(cfg, rng, 0.1, lambda f: replace(f, r_LN_N=lm_map[f.landmark_id]))
+    return out, tie, est
+
+
+def test_map_tie_states_make_a_tied_map_consistent():
+    """Every landmark position the fixes carry is off by the map's tie (3 m per horizontal axis, 1e-3 rad
+    about the site; one draw per run, common to all landmarks). Without map-tie states the filter averages
+    800 fixes of 0.1 px (0.7 m at 3 km) down to centimetres and its position NEES averages far above 3;
+    with them (σ = the draw's) the average NEES over M runs lies in the two-sided 95 % χ²(3 M) / M band at
+    >= 80 % of the samples and its grand mean within 25 % of 3 (the landmark-bias test's criteria). The
+    offset is not observable from the fixes (they measure the vehicle against the map): its estimate's σ
+    stays within 2 % of the prior, and the position σ is at least the tie's (the tie becomes a reported error).
+    Without the states the NEES grows as the fixes pile up (measured 3.4 at 0.5 s to 14 at 20 s): over the
+    last quarter of the run it is above the band's upper edge at every sample."""
+    M = 12
+    cam = nadir_camera(60.0)
+    white = NavConfig(imu=IMU, camera=cam)
+    tied = NavConfig(imu=IMU, camera=cam, map_tie_sigma_m=3.0, map_tie_rotation_sigma_rad=1e-3)
+    assert tied.dim == STATE_DIM + 3 and tied.tie_axes == (0, 1, 2)
+    plain = np.mean([_tie_run(white, 500 + r, 3.0, 1e-3)[0] for r in range(M)], axis=0)
+    runs = [_tie_run(tied, 500 + r, 3.0, 1e-3) for r in range(M)]
+    avg = np.mean([r[0] for r in runs], axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * M) / M
+    inside = np.mean((avg >= lo) & (avg <= hi))
+    print(f"position NEES avg: no tie states {plain.mean():.1f} (last {plain[-1]:.1f}, band {lo:.2f}-{hi:.2f}), "
+          f"tie states {avg.mean():.2f} (3), inside {inside:.0%}")  # fmt: skip
+    assert np.all(plain[-len(plain) // 4 :] > hi)
+    assert inside >= 0.80
+    assert abs(avg.mean() - 3.0) / 3.0 < 0.25
+    for _, _, est in runs:
+        np.testing.assert_allclose(est.map_tie_sigma[0:2], [3.0, 3.0], rtol=0.02)
+        # the rotation is seen a little against the attitude's yaw prior (2e-3 rad): measured 0.90e-3
+        assert 0.5e-3 < est.map_tie_sigma[2] <= 1e-3
+        assert np.all(est.position_sigma_m[0:2] >= 3.0 * 0.98)
+    with pytest.raises(GuidanceInputError, match="map_tie_sigma_m"):
+        NavConfig(imu=IMU, map_tie_sigma_m=-1.0)
+    with pytest.raises(GuidanceInputError, match="map_tie_rotation_sigma_rad"):
+        NavConfig(imu=IMU, map_tie_rotation_sigma_rad=math.nan)
+
+
+def test_map_tie_jacobian_matches_finite_differences():
+    """The fix model's columns for (d_E, d_N, θ) against central differences of the projection of the
+    landmark's world position q = R(θ)ᵀ (p - d) (the exact rotation, not the filter's first-order model:
+    the difference at θ = 0 is second order in the step), with landmark-bias slots beside them."""
+    cam = nadir_camera(30.0)
+    cfg = NavConfig(imu=IMU, camera=cam, landmark_bias_sigma_px=0.2, landmark_bias_slots=2,
+                    map_tie_sigma_m=2.0, map_tie_rotation_sigma_rad=1e-3)  # fmt: skip
+    assert cfg.dim == STATE_DIM + 4 + 3
+    r = np.array([120.0, -80.0, 1500.0])
+    q = quat_exp(np.array([0.05, -0.08, 0.3]))
+    nav = NavFilter(cfg, 0, r, [0.0, 0.0, -50.0], q, np.diag(SIG0**2))
+    p = np.array([200.0, 50.0, 10.0])
+    fix = LandmarkFix([256.0, 256.0], p, np.eye(2), 0)
+    x = nav._with_slots(nav._x, [fix])
+    _, H = nav._project(x, dcm_NB(q), fix)
+
+    def world(tie):
+        c, s = np.cos(tie[2]), np.sin(tie[2])
+        d = p - [tie[0], tie[1], 0.0]
+        return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]])
+
+    t0 = STATE_DIM + 4
+    for j, h in ((0, 1e-3), (1, 1e-3), (2, 1e-6)):
+        e = np.zeros(3)
+        e[j] = h
+        fd = (cam.project(r, dcm_NB(q), world(e))[0] - cam.project(r, dcm_NB(q), world(-e))[0]) / (2 * h)
+        np.testing.assert_allclose(H[:, t0 + j], fd, rtol=1e-6, atol=1e-9)
+    assert np.all(H[:, STATE_DIM : STATE_DIM + 2] == np.eye(2))  # the landmark's bias slot beside them
 
 
 def test_converges_from_3km_initial_error_with_landmark_fixes():
