@@ -13,7 +13,11 @@ made from that terrain, as an orbiter camera and its ground processing would del
   map pixel: ``snr`` = mean I/F / sigma, or ``noise_sigma`` in I/F), drawn from ``scenario.rng("map")``;
 - an orthorectification tie error: the map shows a ground point at its true position rotated by
   ``tie_rotation_deg`` (counter-clockwise seen from above, about the site) and then moved by
-  (``tie_east_m``, ``tie_north_m``), so a landmark's map position, and every fix made from it, is off by it.
+  (``tie_east_m``, ``tie_north_m``), so a landmark's map position, and every fix made from it, is off by it;
+- a surface changed since it was imaged: the map lacks ``missing_crater_fraction`` of the world's craters
+  up to ``missing_crater_max_diameter_m`` (default 50 m: fresh impacts are small), drawn per crater from
+  the terrain's own stream (``[terrain] crater_omit_fraction`` of the map's re-built pyramid); the heights
+  stay the world's, the map's texture (shading and albedo) does not show them.
 
 Defaults of an orbital map (HiRISE-like: 0.25 m/px, MTF at Nyquist ~0.3, SNR ~100; Kirk et al. 2008, McEwen
 et al. 2007): ``gsd_m = 0.25``, ``psf_sigma_px = 0.5`` (MTF_N = exp(-pi^2/8) = 0.29), ``snr = 100``, no tie
@@ -48,6 +52,8 @@ _Mtf = quantity("an MTF value", "", 0.0, 1.0, lo_open=True)
 _Snr = quantity("a signal-to-noise ratio", "", 0.0, 1.0e6, lo_open=True)
 _NoiseIF = quantity("a noise sigma", "I/F", 0.0, 1.0, why="I/F itself is in [0, 1]")
 _TieRot = bounded(Angle_deg, lo=-180.0, hi=180.0, why="half a turn either way")
+_Fraction = quantity("a fraction", "", 0.0, 1.0)
+_CraterD_m = quantity("a crater diameter", "m", 0.0, 1.0e5, lo_open=True)
 _SunEl = quantity("a sun elevation", "deg", 0.5, 90.0, lo_open=True, why="below 0.5 deg it is night")
 
 _ORBITAL_ONLY = (
@@ -62,6 +68,8 @@ _ORBITAL_ONLY = (
     "tie_east_m",
     "tie_north_m",
     "tie_rotation_deg",
+    "missing_crater_fraction",
+    "missing_crater_max_diameter_m",
 )
 
 
@@ -82,6 +90,10 @@ class MapConfig(BaseModel):
     tie_east_m: Offset_m = Field(0.0, description="tie error east, m")
     tie_north_m: Offset_m = Field(0.0, description="tie error north, m")
     tie_rotation_deg: _TieRot = Field(0.0, description="tie error rotation about the site, ccw from above")
+    missing_crater_fraction: _Fraction = Field(
+        0.0, description="fraction of the world's craters up to missing_crater_max_diameter_m the map lacks"
+    )
+    missing_crater_max_diameter_m: _CraterD_m = Field(50.0, description="largest crater the map may lack, m")
 
     @field_validator("acquisition_utc", mode="before")
     @classmethod

@@ -121,6 +121,15 @@ class TerrainParams(BaseModel):
     crater_degradation_max: float = Field(0.8, ge=0.0, lt=1.0, description="max degradation state")
     crater_ejecta_albedo: float = Field(-0.04, ge=-0.3, le=0.3, description="fresh ejecta albedo offset")
     crater_fill_albedo: float = Field(0.04, ge=-0.3, le=0.3, description="dust-fill albedo offset")
+    crater_omit_fraction: Fraction = Field(
+        0.0,
+        description="fraction of the craters up to crater_omit_max_diameter_m left out (one draw per crater, "
+        "its own stream: the others stay where they are); the onboard map of a surface that has changed since "
+        "it was imaged ([map] missing_crater_fraction, edl.ground.onboard_map); 0: none",
+    )
+    crater_omit_max_diameter_m: bounded(Length_m, hi=1.0e6) = Field(
+        50.0, description="largest crater crater_omit_fraction applies to"
+    )
 
     # --- rocks (Golombek & Rapp 1997) ----------------------------------------------------------------------
     rock_abundance_k: float = Field(0.05, ge=0.0, lt=0.5, description="total rock area fraction k")
@@ -202,8 +211,12 @@ class TerrainParams(BaseModel):
     def _dump_without_derived_sun(self, handler):
         """With ``landing_utc`` the dump carries the time, not the sun it gives (re-validating a dump, as
         :meth:`replace` and the terrain cache do, recomputes it); without, no ``landing_utc`` key (the dump of
-        a table without it is what it was before the key existed)."""
+        a table without it is what it was before the key existed). Likewise no ``crater_omit_*`` keys while
+        ``crater_omit_fraction`` is 0 (every terrain built before them keeps its cache key)."""
         out = handler(self)
+        if not self.crater_omit_fraction:
+            out.pop("crater_omit_fraction", None)
+            out.pop("crater_omit_max_diameter_m", None)
         if self.landing_utc is None:
             out.pop("landing_utc", None)
         else:

@@ -147,16 +147,25 @@ def _same_geometry(a: Sequence[TerrainLevel], b: Sequence[TerrainLevel]) -> bool
 def map_sun_shaded(
     terrain: TerrainParams, levels: Sequence[TerrainLevel], cfg: MapConfig
 ) -> list[np.ndarray]:
-    """Step 1: each level's radiance factor at the map's sun (the levels' own ``shaded`` when it is the
-    terrain's sun; else the pyramid of ``terrain`` re-built with that sun, from the terrain cache).
+    """Step 1: each level's radiance factor at the map's sun, of the surface the map saw (the levels' own
+    ``shaded`` when it is the terrain's sun and the map misses no crater; else the pyramid of ``terrain``
+    re-built with that sun and without the ``missing_crater_fraction`` of its craters up to
+    ``missing_crater_max_diameter_m``, from the terrain cache).
 
     Raises:
         ScenarioError: ``levels`` are not the levels of ``terrain`` (another geometry).
     """
     az, el = cfg.sun(terrain)
-    if (az, el) == (terrain.sun_azimuth_deg, terrain.sun_elevation_deg):
+    if (az, el) == (terrain.sun_azimuth_deg, terrain.sun_elevation_deg) and not cfg.missing_crater_fraction:
         return [np.asarray(lv.shaded) for lv in levels]
-    lit = build_pyramid(terrain.replace(landing_utc=None, sun_azimuth_deg=az, sun_elevation_deg=el)).levels
+    seen = terrain.replace(
+        landing_utc=None,
+        sun_azimuth_deg=az,
+        sun_elevation_deg=el,
+        crater_omit_fraction=cfg.missing_crater_fraction,
+        crater_omit_max_diameter_m=cfg.missing_crater_max_diameter_m,
+    )
+    lit = build_pyramid(seen).levels
     if not _same_geometry(lit, levels):
         raise ScenarioError(
             '[map] kind = "orbital": the terrain levels given are not those of the scenario\'s [terrain] '

@@ -86,7 +86,7 @@ _CODE_FILES = (
     "backdrop.py",
     "pyramid.py",
 )
-_COMPONENTS = {"base": 0, "fbm": 1, "albedo": 2, "craters": 3, "rocks": 4, "backdrop": 5}
+_COMPONENTS = {"base": 0, "fbm": 1, "albedo": 2, "craters": 3, "rocks": 4, "backdrop": 5, "crater_omit": 6}
 _MARGIN = 3  # parent texels of margin for the cubic upsampling
 
 
@@ -320,6 +320,9 @@ def _new_craters(params: TerrainParams, geom: LevelGeometry, d_lo: float, d_hi: 
     out["y_m"] = geom.grid.y_edge_m - margin + rng.random(len(d)) * side
     out["degradation"] = rng.random(len(d)) * params.crater_degradation_max
     out["level"] = geom.index
+    if params.crater_omit_fraction > 0:  # a surface imaged before these craters formed (its own stream)
+        u = _rng(params.seed, geom.index, "crater_omit").random(len(d))
+        out = out[~((u < params.crater_omit_fraction) & (d <= params.crater_omit_max_diameter_m))]
     return out
 
 

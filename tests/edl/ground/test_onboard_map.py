@@ -19,8 +19,15 @@ from skimage.registration import phase_cross_correlation
 from edl.config.map import MapConfig
 from edl.config.mars_time import sun_at_site
 from edl.config.scenario import load_scenario
+from edl.errors import ScenarioError
 from edl.ground import cache as bank_cache
-from edl.ground.onboard_map import area_matrix, onboard_map_levels, orbital_map_levels, orbital_texture
+from edl.ground.onboard_map import (
+    area_matrix,
+    onboard_map_levels,
+    orbital_map_levels,
+    orbital_texture,
+    texel_edge_m,
+)
 from edl.terrain import TerrainParams, build_pyramid, terrain_levels
 from tests.edl.ground._bank_cases import TOML
 from tests.edl.terrain._terrain_cases import NO_ARTIFICIAL, SMALL
@@ -163,6 +170,48 @@ def test_noise_has_the_configured_sigma_per_map_pixel_and_follows_the_seed(small
     )
     finest = levels[-1].shaded
     assert float(np.std(snr[-1].shaded - finest)) == pytest.approx(float(finest.mean()) / 50.0, rel=0.03)
+
+
+def test_a_map_missing_craters_lacks_exactly_those_and_is_the_world_elsewhere(small):
+    """``missing_crater_fraction`` = 0.5 of the craters up to 300 m (the small pyramid's finest craters are
+    64 m: 4 texels of 16 m): the map's surface has a subset of the world's craters (same positions, sizes),
+    the left-out ones all <= 300 m and half of those within a binomial 4-sigma; its texture (same sun,
+    resolution, no blur / noise / tie) differs from the world's over every left-out crater on the finest
+    level and is bit-identical outside their ejecta blankets plus a shadow margin (nothing else changed)."""
+    params, levels = small
+    d_max = 300.0
+    cfg = _clean(gsd_m=16.0, missing_crater_fraction=0.5, missing_crater_max_diameter_m=d_max)
+    world = build_pyramid(params).craters
+    seen = build_pyramid(params.replace(crater_omit_fraction=0.5, crater_omit_max_diameter_m=d_max)).craters
+    key = lambda c: set(zip(c["x_m"].tolist(), c["y_m"].tolist(), c["diameter_m"].tolist(), strict=True))  # noqa: E731
+    assert key(seen) < key(world)
+    missing = np.array(sorted(key(world) - key(seen)))
+    small_n = int((world["diameter_m"] <= d_max).sum())
+    assert np.all(missing[:, 2] <= d_max)
+    assert abs(len(missing) - 0.5 * small_n) <= 4 * math.sqrt(0.25 * small_n)
+    out = orbital_map_levels(params, levels, cfg, None)
+    lv, m = levels[-1], out[-1]
+    t = lv.spacing_m / lv.texture_factor
+    x0, y0 = texel_edge_m(lv)
+    n = lv.shaded.shape[0]
+    xs, ys = x0 + (np.arange(n) + 0.5) * t, y0 + (np.arange(n) + 0.5) * t
+    X, Y = np.meshgrid(xs, ys)  # rows north, columns east
+    near = np.zeros(X.shape, bool)
+    shown = 0
+    for x, y, d in missing:
+        r = np.hypot(X - x, Y - y)
+        near |= r <= params.crater_ejecta_extent * d / 2 + 4 * t  # ejecta blanket + 4 texels of shadow
+        inside = r <= d / 2
+        if inside.sum() >= 4:  # on this level's grid
+            shown += 1
+            assert float(np.abs(m.shaded - lv.shaded)[inside].max()) > 1e-3
+    print(f"{len(missing)} of {small_n} craters <= {d_max} m left out, {shown} on the finest level")
+    assert shown >= 3
+    assert np.array_equal(m.shaded[~near], lv.shaded[~near])
+    with pytest.raises(ScenarioError, match="orbital"):
+        MapConfig.from_dict({"missing_crater_fraction": 0.2})  # a world map misses nothing
+    with pytest.raises(ScenarioError, match="missing_crater_fraction"):
+        _orbital(missing_crater_fraction=1.5)
 
 
 def test_mtf_at_nyquist_sets_the_gaussian_psf():
