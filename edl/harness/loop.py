@@ -728,6 +728,7 @@ class Simulation:
         self._max_sim_s, self._telemetry = max_sim_s, telemetry
         self._limit_ns = round((max_sim_s if max_sim_s is not None else sc.sim.duration_s) * 1e9)
         self.rec = TelemetryWriter(sc, self.nav_sensors, self.target_N)
+        self.rec.landmark_world = map_to_world(sc.tables.map)
         self.timing = dict.fromkeys(TIMING_STAGES, 0.0)
         self.state = LoopState(m_fsw=self.m_lander)
         self.consistency = NavConsistency()
@@ -919,6 +920,19 @@ class Simulation:
             "actual_m": [float(m.tie_east_m), float(m.tie_north_m)] if m.kind != "world" else [0.0, 0.0],
             "actual_rotation_deg": float(m.tie_rotation_deg) if m.kind != "world" else 0.0,
         }
+
+
+def map_to_world(cfg):
+    """The onboard map's tie undone, ``q = R(θ)ᵀ (p − d)`` for map positions ``p`` (M, 3) (``[map]``
+    ``tie_east_m``, ``tie_north_m``, ``tie_rotation_deg``: the map shows world point q at R q + d;
+    edl.ground.onboard_map), or None when the map has no tie error (the world, or an exact orbital map)."""
+    if cfg.kind == "world" or not cfg.has_tie_error:
+        return None
+    th = math.radians(cfg.tie_rotation_deg)
+    c, s = math.cos(th), math.sin(th)
+    Rt = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    d = np.array([cfg.tie_east_m, cfg.tie_north_m, 0.0])
+    return lambda p: (np.asarray(p, dtype=np.float64) - d) @ Rt.T
 
 
 LATENCY_BINS_MS = (0.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, math.inf)

@@ -67,11 +67,16 @@ def pixel_resolution_m(h_m: float, fov_deg: float = 30.0, n_px: int = 512) -> fl
     return 2.0 * h_m * math.tan(math.radians(fov_deg) / 2.0) / n_px
 
 
-def _fix_errors(mf) -> tuple[np.ndarray, np.ndarray]:
-    """(pixel error, metre error) of every MOC fix row against its true pixel."""
-    a = {k: np.asarray(mf.get(k, []), dtype=np.float64) for k in ("u_px", "u_true_px", "v_px", "v_true_px")}
-    err_px = np.hypot(a["u_px"] - a["u_true_px"], a["v_px"] - a["v_true_px"])
-    return err_px, np.asarray(mf.get("error_m", []), dtype=np.float64)
+def _fix_errors(mf, against: str = "true") -> tuple[np.ndarray, np.ndarray]:
+    """(pixel error, metre error) of every MOC fix row against its true pixel: ``against = "true"`` the
+    landmark's map position projected (what navigation is told; a map tie error included), ``"feature"``
+    its world position (the correlator's own error; telemetry without ``u_feature_px``: the map position)."""
+    col = "feature" if against == "feature" and "u_feature_px" in mf else "true"
+    a = {k: np.asarray(mf.get(k, []), dtype=np.float64) for k in ("u_px", f"u_{col}_px", "v_px", f"v_{col}_px")}
+    err_px = np.hypot(a["u_px"] - a[f"u_{col}_px"], a["v_px"] - a[f"v_{col}_px"])
+    fp = np.asarray(mf.get("footprint_m", []), dtype=np.float64)
+    err_m = np.asarray(mf.get("error_m", []), dtype=np.float64) if col == "true" else err_px * fp
+    return err_px, err_m
 
 
 def table1_rows(tel, fov_deg: float, n_px: int) -> list[dict]:
@@ -82,7 +87,7 @@ def table1_rows(tel, fov_deg: float, n_px: int) -> list[dict]:
     hs = np.array(TABLE1_HEIGHTS_M)
     mf = tel.groups.get("moc_fixes", {})
     h = np.asarray(mf.get("height_m", []), dtype=np.float64)
-    err_px, err_m = _fix_errors(mf)
+    err_px, err_m = _fix_errors(mf, "feature")
     ok = np.isfinite(h) & (h > 0) & np.isfinite(err_px)
     idx = (
         np.argmin(np.abs(np.log(h[ok, None]) - np.log(hs[None, :])), axis=1)
@@ -150,6 +155,9 @@ def tracking_summary(
     frames farther than ``correct_px`` from the truth (or without one). Fix errors: every LOCK fix of the covered frames,
     px and m (px x the ground sampling at the camera's height), overall and per band of
     :data:`TRACKING_BANDS_M`, each with the ground sampling ``p = 2 h tan(f/2) / N`` at its top.
+    The truth is the feature the filter was trained on (the landmark's world position: the correlator's
+    error); with an onboard map tie error (``[map] tie_*``) the errors against the map positions, which
+    navigation is told, are ``map_tie`` (overall median / p95 px, median m).
     """
     mf, fr = tel.groups.get("moc_fixes", {}), tel.groups.get("moc_frames", {})
     t_fr = np.asarray(fr.get("t_ns", []), dtype=np.int64)
@@ -159,7 +167,8 @@ def tracking_summary(
     cov = covered_frames(fr["scheduled"], h_fr, min_height_m)
     t_fx = np.asarray(mf.get("t_ns", []), dtype=np.int64)
     lock = np.asarray(mf.get("state", []), dtype=np.int64) == TRACK_STATES.index("lock")
-    err, err_m = _fix_errors(mf)
+    err, err_m = _fix_errors(mf, "feature")
+    err_map, err_map_m = _fix_errors(mf, "true")
     locked = np.isin(t_fr, t_fx[lock])
     correct = np.isin(t_fr, t_fx[lock & (err <= correct_px)])
     ci = np.flatnonzero(cov)
@@ -209,6 +218,13 @@ def tracking_summary(
             }
         )
     n = int(cov.sum())
+    map_tie = None
+    if fx.any() and not np.allclose(err[fx], err_map[fx], rtol=0.0, atol=1e-9, equal_nan=True):
+        map_tie = {
+            "median_px": float(np.median(err_map[fx])),
+            "p95_px": float(np.percentile(err_map[fx], 95)),
+            "median_m": float(np.median(err_map_m[fx])),
+        }
     n_in = np.asarray(fr.get("inputs", []), dtype=np.int64)
     dev = tel.attrs.get("moc_device")
     dev = json.loads(dev) if isinstance(dev, str | bytes) else dev
@@ -230,6 +246,7 @@ def tracking_summary(
         "handoff_gap_frames": int(sum(g["frames"] for g in gap_rows if not g["start_gap"])),
         "false_lock_fixes": int((fx & ~(err <= correct_px)).sum()),
         **stats(fx),
+        "map_tie": map_tie,
         "bands": bands,
     }
 
@@ -248,7 +265,9 @@ def format_tracking(s: dict) -> str:
         "hand-off / loss gaps: "
         f"{s['handoff_gap_frames']} frames",
         f"LOCK fix error: median {f(s['median_px'], '.2f')} px, p95 {f(s['p95_px'], '.2f')} px "
-        f"(median {f(s['median_m'], '.3f')} m) over {s['fixes']} fixes",
+        f"(median {f(s['median_m'], '.3f')} m) over {s['fixes']} fixes (against the feature the filter was "
+        "trained on)",
+        *_map_tie_line(s.get("map_tie")),
         *_input_line(s.get("inputs")),
         "",
         "| height band | frames | locked | LOCK fixes | median (px) | p95 (px) | median (m) | p at band top (m/px) |",
@@ -270,6 +289,16 @@ def format_tracking(s: dict) -> str:
                 f"{g['height_m'][0]:.0f} → {g['height_m'][1]:.0f} m ({kind})"
             )
     return "\n".join(lines) + "\n"
+
+
+def _map_tie_line(t) -> list[str]:
+    """The map-tie line of :func:`format_tracking` (none when the map positions are the features')."""
+    if not t:
+        return []
+    return [
+        f"Against the onboard map's landmark positions (what navigation is told; the map's tie error "
+        f"included): median {t['median_px']:.2f} px, p95 {t['p95_px']:.2f} px (median {t['median_m']:.3f} m)"
+    ]
 
 
 def _input_line(inp) -> list[str]:

@@ -14,9 +14,11 @@ Layout (every time is integer ns on the simulation clock; SI units; frames as in
 ``/nav_fixes``  per nav update call: ``t_exposure_ns``, ``accepted``, ``rejected``
 ``/moc_fixes``  every tracker fix of the MOC with its ground truth: ``t_ns``, ``landmark``, ``u_px``,
                 ``v_px``, ``u_true_px``, ``v_true_px`` (the landmark's map position projected with the true
-                camera pose of the frame), ``psr``, ``state`` (index into ``track_states``),
-                ``height_m`` (camera above the ground below), ``footprint_m`` (m per px at that height),
-                ``error_m`` (pixel error x footprint)
+                camera pose of the frame), ``u_feature_px``, ``v_feature_px`` (the landmark's world
+                position projected: where the feature the filter was trained on is; the same pixel
+                unless the onboard map has a tie error, ``[map] tie_*``), ``psr``, ``state`` (index into
+                ``track_states``), ``height_m`` (camera above the ground below), ``footprint_m`` (m per px
+                at that height), ``error_m`` (pixel error against the map position x footprint)
 ``/moc_frames`` per MOC frame: ``t_ns``, ``scheduled``, ``fixes``, ``locked``, ``height_m``, ``inputs``
 (input-SLM images the frame used: ``correlator.device.MocDevice.last_inputs``)
 ``/frames``     camera frames sent to the MOC: ``t_ns``, ``frame_id``, ``r_CN_N``, ``R_NC`` (n, 3, 3),
@@ -129,6 +131,9 @@ class TelemetryWriter:
         self._n_thumbs = 0
         self._written: set[str] = set()  # root attributes already in the file
         self.chunks_written = 0
+        self.landmark_world = None
+        """Map position (M, 3) -> the landmark's world position (M, 3): the onboard map's tie undone (None:
+        the map is registered exactly, the feature is at its map position). Set by the runner."""
 
     def _add(self, group: str, **cols) -> None:
         g = self.rows.setdefault(group, {})
@@ -222,10 +227,13 @@ class TelemetryWriter:
         )
         for f in result.fixes:
             if truth is not None:
-                uv = truth.project(np.asarray(f.r_LN_N, dtype=np.float64)[None])[0]
+                p = np.asarray(f.r_LN_N, dtype=np.float64)[None]
+                uv = truth.project(p)[0]
+                feat = uv if self.landmark_world is None else truth.project(self.landmark_world(p))[0]
                 fp = float(truth.footprint_m)
             else:
-                uv, fp = np.array([np.nan, np.nan]), float("nan")
+                uv = feat = np.array([np.nan, np.nan])
+                fp = float("nan")
             err_px = float(np.hypot(f.u - uv[0], f.v - uv[1]))
             self._add(
                 "moc_fixes",
@@ -235,6 +243,8 @@ class TelemetryWriter:
                 v_px=float(f.v),
                 u_true_px=float(uv[0]),
                 v_true_px=float(uv[1]),
+                u_feature_px=float(feat[0]),
+                v_feature_px=float(feat[1]),
                 psr=float(f.psr),
                 state=TRACK_STATES.index(str(f.state.value)) if str(f.state.value) in TRACK_STATES else -1,
                 height_m=h,

@@ -27,6 +27,7 @@ from correlator.bank import FilterBank
 from edl.config.scenario import scenario_with_overrides
 from edl.ground.cache import scenario_bank
 from edl.harness.loop import fly
+from edl.harness.report import tracking_summary
 from edl.harness.telemetry import read_telemetry
 from tests.edl.harness.sim_cases import terminal_scenario
 
@@ -77,3 +78,16 @@ def test_a_map_tie_is_carried_by_the_fixes_and_kept_in_the_navigation_covariance
           f"{var_e - var_e0:.2f} m^2 (tie^2 = 9)")  # fmt: skip
     assert var_e - var_e0 == pytest.approx(TIE_M[0] ** 2, rel=0.05)
     assert s.consistency["within_3sigma"][0] == 1.0  # east error within 3 sigma at every tick
+    # the tracking report scores the correlator against the feature it was trained on (the tie undone:
+    # its own error, a fraction of a pixel) and reports the map-position error (the tie) beside it
+    tr = tracking_summary(tel)
+    print(f"LOCK vs feature median {tr['median_px']:.2f} px, vs map {tr['map_tie']['median_m']:.2f} m")
+    assert tr["median_px"] < 0.5
+    assert tr["map_tie"]["median_m"] == pytest.approx(TIE_M[0], abs=0.6)
+    fx = tel["moc_fixes"]
+    gap_px = np.hypot(
+        np.asarray(fx["u_true_px"]) - np.asarray(fx["u_feature_px"]),
+        np.asarray(fx["v_true_px"]) - np.asarray(fx["v_feature_px"]),
+    )  # a landmark's map pixel against its world pixel: the tie, seen from the camera (nadir within ~10 deg)
+    gap_m = gap_px * np.asarray(fx["footprint_m"])
+    assert np.median(gap_m[np.isfinite(gap_m)]) == pytest.approx(TIE_M[0], rel=0.1)
