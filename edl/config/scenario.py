@@ -523,13 +523,18 @@ def merge_tables(base: Mapping, over: Mapping) -> dict:
     return out
 
 
-def _overlay(sc: Scenario, overrides: Mapping, source: str) -> Scenario:
-    if not isinstance(overrides, Mapping):
-        raise ScenarioError(f"overrides: expected a mapping of sections, got {type(overrides).__name__}")
+def _check_sections(sections: Any, what: str) -> None:
+    """ScenarioError unless ``sections`` is a mapping of the scenario's section names."""
+    if not isinstance(sections, Mapping):
+        raise ScenarioError(f"{what}: expected a mapping of sections, got {type(sections).__name__}")
     known = [k for k in Scenario.model_fields if k != "source"]
-    unknown = sorted(str(k) for k in overrides if k not in known)
+    unknown = sorted(str(k) for k in sections if k not in known)
     if unknown:
-        raise ScenarioError(f"overrides: unknown section(s) {unknown}; known sections: {sorted(known)}")
+        raise ScenarioError(f"{what}: unknown section(s) {unknown}; known sections: {sorted(known)}")
+
+
+def _overlay(sc: Scenario, overrides: Mapping, source: str) -> Scenario:
+    _check_sections(overrides, "overrides")
     return _validate(merge_tables(sc.model_dump(), overrides), source)
 
 
@@ -543,6 +548,16 @@ def scenario_with_overrides(scenario: Scenario | str | Path, overrides: Mapping 
     if not overrides:
         return sc
     return _overlay(sc, overrides, (sc.source or sc.name) + " + overrides")
+
+
+def scenario_with_tables(scenario: Scenario | str | Path, tables: Mapping) -> Scenario:
+    """The scenario with whole sections replaced (not merged, as :func:`scenario_with_overrides` does) and
+    re-validated: ``{"trajectory": {"mode": "prescribed", ...}}`` switches the trajectory mode, whose
+    dynamic keys an overlay would keep. Unknown sections raise :class:`ScenarioError` naming them."""
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    _check_sections(tables, "tables")
+    data = {**sc.model_dump(), **{k: dict(v) if isinstance(v, Mapping) else v for k, v in tables.items()}}
+    return _validate(data, (sc.source or sc.name) + " + replaced " + ", ".join(sorted(tables)))
 
 
 def available_scenarios() -> list[str]:

@@ -12,6 +12,8 @@ from edl.config.scenario import (
     available_scenarios,
     load_scenario,
     parse_scenario,
+    scenario_with_overrides,
+    scenario_with_tables,
 )
 from edl.errors import ScenarioError
 
@@ -184,3 +186,17 @@ def test_issue22_config_messages(tmp_path, monkeypatch):
     (sub / "bad.toml").write_text('extends = "nope.toml"\n')
     with pytest.raises(ScenarioError, match=r"nope\.toml.*extending file's folder"):
         load_scenario(sub / "bad.toml")
+
+
+def test_scenario_with_tables_replaces_a_whole_section():
+    """An overlay keeps the dynamic trajectory's keys, which the prescribed mode refuses; replacing the
+    section switches the mode (the map-quality benchmark's low window)."""
+    prescribed = {"mode": "prescribed", "start_altitude_m": 150.0, "end_altitude_m": 20.0,
+                  "initial_descent_speed_mps": 10.0}  # fmt: skip
+    with pytest.raises(ScenarioError):
+        scenario_with_overrides(load_scenario("mars-edl-terminal"), {"trajectory": prescribed})
+    sc = scenario_with_tables("mars-edl-terminal", {"trajectory": prescribed})
+    assert sc.trajectory.mode == "prescribed" and sc.trajectory.start_altitude_m == 150.0
+    assert sc.tables.nav == load_scenario("mars-edl-terminal").tables.nav  # the rest as it was
+    with pytest.raises(ScenarioError, match=r"unknown section\(s\) \['trajectroy'\]"):
+        scenario_with_tables("mars-edl-terminal", {"trajectroy": prescribed})

@@ -7,7 +7,8 @@ and the first 3 s are flown (the heat shield goes at 1 s). The flight camera see
 landmark the MOC reports is where the map has it, 3 m from where the world has it: the LOCK fixes' error
 against the truth, in metres on the ground (telemetry ``moc_fixes/error_m``), is the tie error (median
 within 0.6 m), and a common offset, not scatter (90 % within 1 m of it). With the map = the world the
-same fixes' error is the fix noise alone (~0.15 m median at this height, 0.12 px x 1.2 m/px).
+same fixes' error is the fix noise alone (0.19 m median at this height: 0.08 px x 2.1-2.6 m/px, the camera's
+ground sampling 2 h tan(15 deg) / 512 at 2.0-2.5 km; benchmarks/bench_map_quality.py, docs/map_quality.md).
 """
 
 from __future__ import annotations
@@ -58,5 +59,5 @@ def test_a_map_tie_error_appears_as_that_offset_in_the_fixes_with_the_optical_de
     assert err.size >= 10
     assert np.median(err) == pytest.approx(TIE_EAST_M, abs=0.6)  # the tie error, whole
     # a common offset, not scatter: 90 % of the fixes within 1 m of it (the map = world case's fix noise at
-    # this height is ~0.15 m median: tests/edl/harness/test_regression_closed_loop.py, 0.12 px x 1.2 m/px)
+    # this height is 0.19 m median, 0.08 px x 2.1-2.6 m/px: docs/map_quality.md)
     assert np.percentile(np.abs(err - np.median(err)), 90) < 1.0
