@@ -136,6 +136,42 @@ TRACKING_BANDS_M = (
 (seed-fast-descent) to a powered descent's last 20 m (mars-edl's camera sees the ground from ~8 km)."""
 
 
+def _lock_gaps(cov, locked, t_fr, h_fr) -> list[dict]:
+    """Runs of covered frames without a lock (:func:`tracking_summary`): frames, time and height span, and
+    whether the run precedes the first lock (``start_gap``)."""
+    ci = np.flatnonzero(cov)
+    gaps: list[list[int]] = []  # [first, last] frame index of each run of covered frames without a lock
+    for k in ci:
+        if locked[k]:
+            continue
+        if gaps and gaps[-1][1] == k - 1:
+            gaps[-1][1] = k
+        else:
+            gaps.append([k, k])
+    first_lock = next((k for k in ci if locked[k]), None)
+    return [
+        {
+            "frames": int(b - a + 1),
+            "t_s": (float(t_fr[a] * 1e-9), float(t_fr[b] * 1e-9)),
+            "height_m": (float(h_fr[a]), float(h_fr[b])),
+            "start_gap": first_lock is None or b < first_lock,
+        }
+        for a, b in gaps
+    ]
+
+
+def _map_tie_errors(fx, err, err_map, err_map_m) -> dict | None:
+    """The LOCK fixes ``fx``' errors against the map positions (median / p95 px, median m), or None where
+    they equal the errors against the features (no map tie)."""
+    if not fx.any() or np.allclose(err[fx], err_map[fx], rtol=0.0, atol=1e-9, equal_nan=True):
+        return None
+    return {
+        "median_px": float(np.median(err_map[fx])),
+        "p95_px": float(np.percentile(err_map[fx], 95)),
+        "median_m": float(np.median(err_map_m[fx])),
+    }
+
+
 def tracking_summary(
     tel,
     *,
@@ -171,25 +207,7 @@ def tracking_summary(
     err_map, err_map_m = _fix_errors(mf, "true")
     locked = np.isin(t_fr, t_fx[lock])
     correct = np.isin(t_fr, t_fx[lock & (err <= correct_px)])
-    ci = np.flatnonzero(cov)
-    gaps: list[list[int]] = []  # [first, last] frame index of each run of covered frames without a lock
-    for k in ci:
-        if locked[k]:
-            continue
-        if gaps and gaps[-1][1] == k - 1:
-            gaps[-1][1] = k
-        else:
-            gaps.append([k, k])
-    first_lock = next((k for k in ci if locked[k]), None)
-    gap_rows = [
-        {
-            "frames": int(b - a + 1),
-            "t_s": (float(t_fr[a] * 1e-9), float(t_fr[b] * 1e-9)),
-            "height_m": (float(h_fr[a]), float(h_fr[b])),
-            "start_gap": first_lock is None or b < first_lock,
-        }
-        for a, b in gaps
-    ]
+    gap_rows = _lock_gaps(cov, locked, t_fr, h_fr)
     fx = lock & np.isin(t_fx, t_fr[cov])
 
     def stats(sel):
@@ -218,13 +236,7 @@ def tracking_summary(
             }
         )
     n = int(cov.sum())
-    map_tie = None
-    if fx.any() and not np.allclose(err[fx], err_map[fx], rtol=0.0, atol=1e-9, equal_nan=True):
-        map_tie = {
-            "median_px": float(np.median(err_map[fx])),
-            "p95_px": float(np.percentile(err_map[fx], 95)),
-            "median_m": float(np.median(err_map_m[fx])),
-        }
+    map_tie = _map_tie_errors(fx, err, err_map, err_map_m)
     n_in = np.asarray(fr.get("inputs", []), dtype=np.int64)
     dev = tel.attrs.get("moc_device")
     dev = json.loads(dev) if isinstance(dev, str | bytes) else dev
