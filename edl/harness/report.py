@@ -160,6 +160,22 @@ def _lock_gaps(cov, locked, t_fr, h_fr) -> list[dict]:
     ]
 
 
+def _input_slm_use(tel, fr, n_frames: int) -> dict | None:
+    """Input-SLM images per MOC frame (max, mean) and the device's budget (:func:`tracking_summary`); None for
+    telemetry without the per-frame count."""
+    n_in = np.asarray(fr.get("inputs", []), dtype=np.int64)
+    if n_in.size != n_frames:
+        return None
+    dev = tel.attrs.get("moc_device")
+    dev = json.loads(dev) if isinstance(dev, str | bytes) else dev
+    return {
+        "max": int(n_in.max()),
+        "mean": float(n_in.mean()),
+        "budget": None if not dev else dev.get("input_budget"),
+        "rate_hz": None if not dev else dev.get("input_slm_rate_hz"),
+    }
+
+
 def _map_tie_errors(fx, err, err_map, err_map_m) -> dict | None:
     """The LOCK fixes ``fx``' errors against the map positions (median / p95 px, median m), or None where
     they equal the errors against the features (no map tie)."""
@@ -237,17 +253,7 @@ def tracking_summary(
         )
     n = int(cov.sum())
     map_tie = _map_tie_errors(fx, err, err_map, err_map_m)
-    n_in = np.asarray(fr.get("inputs", []), dtype=np.int64)
-    dev = tel.attrs.get("moc_device")
-    dev = json.loads(dev) if isinstance(dev, str | bytes) else dev
-    inputs = None
-    if n_in.size == t_fr.size:
-        inputs = {
-            "max": int(n_in.max()),
-            "mean": float(n_in.mean()),
-            "budget": None if not dev else dev.get("input_budget"),
-            "rate_hz": None if not dev else dev.get("input_slm_rate_hz"),
-        }
+    inputs = _input_slm_use(tel, fr, t_fr.size)
     return {
         "covered_frames": n,
         "inputs": inputs,
