@@ -38,7 +38,9 @@ Stages, in light-path order (all device imperfections are parameters):
    waves at the Nyquist radius.
 5. :class:`Detector` — intensity ``|c|²`` times ``electrons_per_unit`` (exposure × QE × throughput) plus
    ``dark_e`` mean dark electrons; Poisson shot noise on that mean (``shot_noise``); Gaussian read noise
-   (``read_noise_e``); clip at 0 and at ``full_well_e`` (saturation); ADC of ``bits`` bits over
+   (``read_noise_e``) — drawn exactly, or (``noise_model = "normal"``) as the one normal draw
+   ``N(λ, λ + σ_r²)`` with the sum's mean and variance, whose skewness ``λ/(λ + σ_r²)^{3/2}`` is at most
+   ``2/(3^{3/2} σ_r) ≈ 0.385/σ_r`` over all λ (its maximum at λ = 2σ_r²; 0.038 at 10 e- read noise); clip at 0 and at ``full_well_e`` (saturation); ADC of ``bits`` bits over
    [0, full well] (output re-expressed in electrons, values on the ADC's grid). Random draws come from
    the ``generator`` passed to :meth:`OpticalModel.correlate` — none is ever created here.
 
@@ -212,6 +214,10 @@ class Misalignment:
         )
 
 
+NOISE_MODELS = ("exact", "normal")
+"""Detector noise draws (:attr:`Detector.noise_model`)."""
+
+
 @dataclass(frozen=True)
 class Detector:
     """Correlation-plane camera. ``electrons_per_unit`` None = the detector stage is off (planes are the
@@ -222,6 +228,10 @@ class Detector:
         full_well_e: saturation level in e- (> 0); None = no saturation.
         shot_noise: Poisson noise on the mean electron count (signal + dark).
         read_noise_e: Gaussian read noise std in e- (≥ 0).
+        noise_model: ``"exact"`` (a Poisson draw per pixel, then the read noise) or ``"normal"`` (shot and
+            read noise as one draw ``N(λ, λ + σ_r²)``: the same mean and variance; the sum's skewness is at
+            most 0.385/σ_r over all means (module docstring), against 0.1 that the camera's sensor chain
+            accepts above 100 e-; on a CPU one 512² normal draw costs ~1 ms, the Poisson draw ~9 ms).
         dark_e: mean dark electrons per pixel per exposure (≥ 0).
         bits: ADC bits over [0, full_well_e] (1..24; needs ``full_well_e``); None = no quantisation.
     """
@@ -232,8 +242,14 @@ class Detector:
     read_noise_e: float = 0.0
     dark_e: float = 0.0
     bits: int | None = None
+    noise_model: str = "exact"
 
     def __post_init__(self):
+        if self.noise_model not in NOISE_MODELS:
+            raise CorrelatorError(
+                f"detector.noise_model={self.noise_model!r}: expected one of {list(NOISE_MODELS)} "
+                '("exact": Poisson per pixel; "normal": shot + read noise as one normal draw)'
+            )
         if self.electrons_per_unit is None:
             defaults = {
                 "full_well_e": None,
@@ -241,6 +257,7 @@ class Detector:
                 "read_noise_e": 0.0,
                 "dark_e": 0.0,
                 "bits": None,
+                "noise_model": "exact",
             }
             set_ = [k for k, v in defaults.items() if getattr(self, k) != v]
             if set_:
@@ -422,12 +439,18 @@ class OpticalModel:
         e = intensity * float(d.electrons_per_unit)
         if d.dark_e > 0:
             e = e + float(d.dark_e)
-        if d.shot_noise:
-            e = torch.poisson(e.clamp_min(0.0), generator=generator)
-        if d.read_noise_e > 0:
-            e = e + float(d.read_noise_e) * torch.randn(
-                e.shape, generator=generator, device=e.device, dtype=e.dtype
-            )
+        r2 = float(d.read_noise_e) ** 2
+        if d.noise_model == "normal" and d.random:
+            z = torch.randn(e.shape, generator=generator, device=e.device, dtype=e.dtype)
+            var = e.clamp_min(0.0) if d.shot_noise else torch.zeros_like(e)
+            e = e + torch.sqrt_(var.add_(r2)).mul_(z)
+        else:
+            if d.shot_noise:
+                e = torch.poisson(e.clamp_min(0.0), generator=generator)
+            if d.read_noise_e > 0:
+                e = e + float(d.read_noise_e) * torch.randn(
+                    e.shape, generator=generator, device=e.device, dtype=e.dtype
+                )
         e = e.clamp_min(0.0)
         if d.full_well_e is not None:
             fw = float(d.full_well_e)

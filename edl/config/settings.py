@@ -195,6 +195,7 @@ MOC_OPTICS: dict[str, Any] = {
         "read_noise_e": 10.0,
         "dark_e": 5.0,
         "bits": 12,
+        "noise_model": "normal",
     },
     "seed": 1,
 }
@@ -203,7 +204,10 @@ tables): the paper's filter SLM (8-bit real-valued, ±127) and, where the paper 
 noise, SLM contrast, filter and input SLMs misalignment"), the bench values of
 ``correlator.bench.full_optical_model`` (docs/optics.md): 8-bit input SLM at 100:1 amplitude contrast with
 0.1 % dead pixels, a 0.45 cycles/px pupil, 100:1 filter-SLM contrast, a (0.3, 0.2)-bin / 0.5° / 0.2 %
-misalignment with 0.1 wave of defocus, a 12-bit detector with shot noise, 10 e- read noise and 5 e- dark.
+misalignment with 0.1 wave of defocus, a 12-bit detector with shot noise, 10 e- read noise and 5 e- dark,
+the shot and read noise drawn as one normal N(λ, λ + σ_r²) (``noise_model = "normal"``: at 10 e- read noise
+the exact sum's skewness is ≤ 0.038 at any mean and the two agree within a KS distance of 0.004 after the
+12-bit ADC, tests/correlator/test_optics.py; the Poisson draw was 9 of the 14 ms a 512² plane cost).
 The detector's exposure is not scaled to the planes: at 2e4 e- per unit |c|² a strong 128² match saturates
 the 2e4 e- full well (19 pixels clipped, the fix 2.4 px off; tests/edl/harness/test_moc_device.py); on the
 512² flight frames the plane maxima of a bank's filters on an unrelated scene reach 2-6e3 e-, and whether

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -301,6 +302,61 @@ def test_detector_read_noise(scene):
     assert int(keep.sum()) > 3000
     assert float(r[keep].std()) == pytest.approx(12.0, rel=0.05)
     assert abs(float(r[keep].mean())) < 1.0
+
+
+@pytest.mark.parametrize("mean_e", [5.0, 50.0, 200.0, 2000.0, 15000.0])
+def test_normal_noise_model_matches_poisson_plus_read_noise_after_the_adc(mean_e):
+    # noise_model="normal" draws N(λ, λ + σ_r²) in place of Poisson(λ) + N(0, σ_r²). Checked against an
+    # independent draw of the exact sum (numpy), both through the MOC's 12-bit ADC over a 2e4 e- full well
+    # (4.9 e- a code), at 10 e- read noise: the sum's skewness is ≤ 0.385/σ_r = 0.038 at any λ (largest at
+    # λ = 2σ_r² = 200 e-). n = 2·128² codes per side: the two-sample KS statistic's 99.9 % point is
+    # 1.95·√(2/n) = 0.015; allowed 0.02. Mean within 0.1 e- + 3 standard errors, variance within 4 %
+    # (its standard error ≈ √(2/n) = 0.8 %).
+    sig_r, fw, bits = 10.0, 2.0e4, 12
+    det = Detector(
+        electrons_per_unit=1.0,
+        full_well_e=fw,
+        shot_noise=True,
+        read_noise_e=sig_r,
+        bits=bits,
+        noise_model="normal",
+    )
+    n = 2 * 128 * 128
+    got = (
+        OpticalModel(detector=det)
+        .detect(torch.full((2, 128, 128), mean_e), torch.Generator().manual_seed(11))
+        .double()
+        .flatten()
+        .numpy()
+    )
+    rng = np.random.default_rng(12)
+    step = fw / (2**bits - 1)
+    ref = np.clip(rng.poisson(mean_e, n) + sig_r * rng.standard_normal(n), 0.0, fw)
+    ref = np.round(ref / step) * step
+    assert np.allclose(got / step, np.round(got / step), atol=1e-3)  # on the ADC grid
+    se = math.sqrt((mean_e + sig_r**2) / n)
+    assert abs(got.mean() - ref.mean()) < 0.1 + 3 * math.sqrt(2) * se
+    assert got.var() == pytest.approx(ref.var(), rel=0.04)
+    codes = [np.round(a / step).astype(np.int64) for a in (got, ref)]  # compared as ADC codes
+    grid = np.union1d(*codes)
+    cdf = lambda a: np.searchsorted(np.sort(a), grid, side="right") / a.size  # noqa: E731
+    assert float(np.abs(cdf(codes[0]) - cdf(codes[1])).max()) < 0.02
+    # the exact model draws whole electrons before the read noise: same moments, other draws
+    exact = (
+        OpticalModel(detector=replace(det, noise_model="exact"))
+        .detect(torch.full((2, 128, 128), mean_e), torch.Generator().manual_seed(11))
+        .double()
+        .flatten()
+        .numpy()
+    )
+    assert exact.var() == pytest.approx(ref.var(), rel=0.04) and not np.array_equal(exact, got)
+
+
+def test_noise_model_is_validated():
+    with pytest.raises(CorrelatorError, match=r"detector.noise_model='gauss'.*exact.*normal"):
+        Detector(electrons_per_unit=1.0, noise_model="gauss")
+    with pytest.raises(CorrelatorError, match=r"noise_model set but detector\.electrons_per_unit is None"):
+        Detector(noise_model="normal")
 
 
 def test_detector_saturation_and_bit_depth(scene):
