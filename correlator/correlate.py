@@ -87,6 +87,7 @@ class PreparedFilters:
         self.half, self._full, self.codes, self.lut, self.code_scale = half, full, codes, lut, code_scale
         self.model = model
         self._effective = {} if _effective is None else _effective
+        self._parent: tuple[PreparedFilters, object] | None = None  # (stack, take) of a chunk / select
 
     # ----------------------------------------------------------------- form
     @property
@@ -156,6 +157,12 @@ class PreparedFilters:
         if hit is not None and hit[0] is optics:
             return hit[1][start:stop]
         K, H, W = self._shape
+        if self._parent is not None:  # a subset: the stack it came from computes (and keeps) them once
+            parent, take = self._parent
+            if len(parent) * H * W * 8 <= EFFECTIVE_CACHE_BYTES:
+                eff = take(parent.effective_chunk(optics, 0, len(parent)))
+                self._effective[key] = (optics, eff)
+                return eff[start:stop]
         with torch.no_grad():
             if K * H * W * 8 <= EFFECTIVE_CACHE_BYTES:
                 eff = torch.empty((K, H, W), dtype=torch.complex64, device=self.device)
@@ -172,7 +179,7 @@ class PreparedFilters:
     # ----------------------------------------------------------------- subsets
     def _sub(self, take, k: int) -> PreparedFilters:
         eff = {key: (o, take(e)) for key, (o, e) in self._effective.items()}
-        return PreparedFilters(
+        sub = PreparedFilters(
             shape=(k, *self._shape[1:]),
             half=None if self.half is None else take(self.half),
             full=None if self._full is None else take(self._full),
@@ -184,6 +191,10 @@ class PreparedFilters:
             else PeakModel(take(self.model.templates), self.model.per_px, self.model.radius),
             _effective=eff,
         )
+        sub._parent = (
+            (self, take) if self._parent is None else (self._parent[0], _compose(self._parent[1], take))
+        )
+        return sub
 
     def chunk(self, start: int, stop: int) -> PreparedFilters:
         """Filters ``start:stop`` (views; cached device views kept)."""
@@ -507,6 +518,11 @@ def correlate(
         return out
     parts = [_ideal(x_pre, bank.chunk(s, s + chunk)) for s in range(0, K, chunk)]
     return torch.cat(parts, dim=1)
+
+
+def _compose(first, then):
+    """``then(first(t))``: a subset of a subset, taken from the stack both came from."""
+    return lambda t: then(first(t))
 
 
 def _check_chunk(chunk) -> None:

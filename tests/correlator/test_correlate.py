@@ -210,13 +210,22 @@ def test_match_through_optics_reuses_the_effective_filters_and_equals_correlate(
     try:
         p1 = c.match(frame, bank, model)
         p2 = c.match(frame, bank, model)
+        # the MOC passes a new subset of its bank every frame (MocDevice: select of the scheduled filters):
+        # the subsets take the pattern from the bank they came from, computed once there
+        subs = [c.match(frame, bank.select(i), model) for i in ([1], [0], [1, 0])]
+        subs.append(c.match(frame, bank.select([1, 0]).chunk(1, 2), model))
+        fresh = prepare_filters(bank.full)
+        sub_first = c.match(frame, fresh.select([1]), model)  # subsets asked before (or without) their bank
+        sub_next = c.match(frame, fresh.select([0]), model)
     finally:
         OpticalModel.effective_filters = orig
-    assert calls == [2]  # once for the whole bank, not per call or per chunk
+    assert calls == [2, 2]  # once per bank, not per call, chunk or subset
     ref = c.find_peaks(c.correlate(frame, bank, model))
     for p in (p1, p2):
         torch.testing.assert_close(p.dx, ref.dx, atol=1e-3, rtol=0)
         torch.testing.assert_close(p.psr, ref.psr, rtol=1e-4, atol=1e-3)
+    for p, cols in zip([*subs, sub_first, sub_next], ([1], [0], [1, 0], [0], [1], [0]), strict=True):
+        assert torch.equal(p.dx, p1.dx[:, cols]) and torch.equal(p.psr, p1.psr[:, cols])
 
 
 def test_numpy_preprocessing_of_the_hot_path_equals_torch(scene):

@@ -16,6 +16,7 @@ import pytest
 from edl.errors import RenderError
 from edl.terrain.scene import GratingPattern, calibration_levels, camera_rig_xml, terrain_mjcf
 from edl.truth.camera import (
+    CameraFrame,
     CameraIntrinsics,
     CameraRenderer,
     CameraTruth,
@@ -375,3 +376,16 @@ def test_flight_camera_does_not_see_the_radar_altimeter_ray(levels):
         cam.close()
     assert np.abs(on - off).max() > 50  # the ray is visible when drawn: the check can fail
     assert np.abs(on - off)[:, :200].max() == 0  # ... and only near the centre (nothing else changed)
+
+
+def test_gray_is_the_channel_mean_bit_for_bit():
+    # CameraFrame.gray computes ((r + g + b) / 3) / 255 in float32 (the sum of three uint8 is exact):
+    # equal bit for bit to numpy's float32 mean of the channels / 255, on every code triple's extremes
+    # and a random frame
+    rng = np.random.default_rng(5)
+    rgb = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    rgb[0, :3] = [[0, 0, 0], [255, 255, 255], [255, 0, 1]]
+    fr = CameraFrame(rgb, None, None)
+    ref = rgb.astype(np.float32).mean(axis=2) / 255.0
+    assert fr.gray.dtype == np.float32 and np.array_equal(fr.gray, ref)
+    assert fr.gray[0, 0] == 0.0 and fr.gray[0, 1] == 1.0
