@@ -1,4 +1,4 @@
-"""Training and test views of a reference image under the EDL distortions (kornia, batched).
+"""Training and test views of a reference image under the EDL distortions (OpenCV on the CPU, kornia batched elsewhere).
 
 A view is the reference image seen by a camera that is rotated about its boresight (the vehicle's spin),
 closer or farther (scale), tilted off nadir (perspective) and pointed slightly off the landmark (shift):
@@ -16,7 +16,14 @@ so the true displacement of the landmark in a view is exactly its shift (returne
 by mapping the centre through the homography).
 
 Pixels falling outside the reference are filled by reflection (the scene continues; a zero border would
-plant a strong artificial edge into every training view).
+plant a strong artificial edge into every training view), mirrored about the edge pixels' centres.
+
+Resampling is bilinear at pixel centres on integer coordinates, by OpenCV (``cv2.warpPerspective``,
+``BORDER_REFLECT_101``) for float32 CPU references without gradient, else by kornia (batched, any device,
+differentiable: ``warp_perspective``, ``padding_mode="reflection"``, ``align_corners=True``). The two
+compute the same image to float32 rounding of kornia's normalised grid (``tests/correlator/test_views.py``);
+a 512² view costs ~6 ms in OpenCV against ~60 ms in kornia on this 2-core CPU, and the bank planner makes
+54 of them a filter.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import math
 from dataclasses import dataclass
 from itertools import product
 
+import cv2
 import kornia
 import numpy as np
 import torch
@@ -108,8 +116,22 @@ def view_homographies(
     return out
 
 
-def _apply(ref: torch.Tensor, hom: np.ndarray, batch: int) -> torch.Tensor:
+def _apply(ref: torch.Tensor, hom: np.ndarray, batch: int, backend: str = "auto") -> torch.Tensor:
     h, w = ref.shape
+    if backend == "opencv" or (
+        backend == "auto"
+        and ref.device.type == "cpu"
+        and ref.dtype == torch.float32
+        and not ref.requires_grad
+    ):
+        src = ref.detach().contiguous().numpy()
+        out = np.empty((hom.shape[0], h, w), dtype=np.float32)
+        for i in range(hom.shape[0]):
+            m = hom[i].astype(np.float32).astype(np.float64)  # the float32 matrix kornia is given
+            cv2.warpPerspective(
+                src, m, (w, h), dst=out[i], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
+            )
+        return torch.from_numpy(out)
     outs = []
     src = ref[None, None]
     for s in range(0, hom.shape[0], batch):

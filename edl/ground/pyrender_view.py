@@ -16,7 +16,9 @@ camera's own pixels (MuJoCo). Same conventions as :mod:`edl.truth.camera`, by co
   so texture coordinate v = (y - y_min) / extent puts row 0 at the north edge like MuJoCo.
 - Radiance: ``RenderFlags.FLAT`` (no lighting, no sRGB conversion in pyrender's flat shader) shows the
   baked texture as is, like MuJoCo's emissive, unlit materials. Level choice and clip planes come from
-  :func:`edl.truth.camera.select_level` / :func:`edl.truth.camera.clip_planes`.
+  :func:`edl.truth.camera.select_level` / :func:`edl.truth.camera.clip_planes`; the level is drawn alone
+  (no parent, no backdrop) when :func:`edl.truth.camera.level_covers_frame` proves it fills the frame, as
+  the flight camera does: the same image (tested) at ~60 % of the draw.
 
 Process rules (docs/stack.md): MuJoCo and pyrender share a process only on the same GL platform (both ``egl``
 or both ``osmesa``). On EGL, pyrender's own ``delete()`` terminates the process-wide EGL display under every
@@ -31,7 +33,14 @@ import numpy as np
 
 from edl.errors import RenderError
 from edl.terrain.scene import TerrainScene
-from edl.truth.camera import CameraFrame, CameraIntrinsics, CameraTruth, clip_planes, select_level
+from edl.truth.camera import (
+    CameraFrame,
+    CameraIntrinsics,
+    CameraTruth,
+    clip_planes,
+    level_covers_frame,
+    select_level,
+)
 
 _PYRENDER = None
 
@@ -218,6 +227,11 @@ class PyrenderView:
 
         self._renderer._platform.make_current()
         GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 1)
+        # level k alone (its full variant) when it provably fills the frame, as the flight camera draws it
+        # (edl.truth.camera.level_covers_frame: its parent and the backdrop would be hidden)
+        self._full = {v.level: v.geom for v in scene.variants if not v.sunk}
+        self._z_lo = [float(np.min(lv.height_m)) for lv in scene.levels]
+        self.solo_frames = 0
         self._closed = False
 
     def render(self, r_CN_N, R_NC, *, level: int | None = None) -> CameraFrame:
@@ -236,7 +250,11 @@ class PyrenderView:
         elif not 0 <= level < len(levels):
             raise RenderError(f"PyrenderView.render: level must be in [0, {len(levels) - 1}], got {level!r}")
         znear, zfar, h = clip_planes(levels, self.intrinsics, r, R, level)
-        shown = set(self.scene.level_set(level))
+        if level_covers_frame(self.scene, self.intrinsics, level, r, R, self._z_lo[level]):
+            shown = {self._full[level]} if level in self._full else set(self.scene.level_set(level))
+            self.solo_frames += 1
+        else:
+            shown = set(self.scene.level_set(level))
         for name, node in self._nodes.items():
             node.mesh.is_visible = name in shown
         self._cam.znear, self._cam.zfar = znear, zfar

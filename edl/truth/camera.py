@@ -183,6 +183,37 @@ def _corner_hits(intr: CameraIntrinsics, r_CN_N: np.ndarray, R_NC: np.ndarray, z
     return hits, depth
 
 
+def level_covers_frame(
+    scene, intr: CameraIntrinsics, level: int, r_CN_N, R_NC, z_lo: float | None = None
+) -> bool:
+    """True when terrain level ``level`` of ``scene`` alone provably fills every pixel of a camera at
+    (r_CN_N, R_NC), so its parent and the backdrop would be hidden and can be skipped.
+
+    Every pixel's ray descends from the camera to the plane of the level's lowest height ``z_lo`` (default:
+    the level's minimum); the terrain is at or above ``z_lo``, so the ray meets it on the segment from the
+    camera to that plane hit. The hits of all pixels lie in the convex quadrilateral of the four corner
+    rays' hits; if the camera and those four hits are inside the level's grid (shrunk by two cells of the
+    parent, where the sunk parent is not yet lowered), every segment is, and nothing else can be in view.
+    Used by the flight camera (:class:`CameraRenderer`) and the bank's pyrender views alike.
+    """
+    lv = scene.levels[level]
+    if z_lo is None:
+        z_lo = float(np.min(lv.height_m))
+    r = np.asarray(r_CN_N, dtype=np.float64)
+    # a corner ray that does not descend to z_lo gets an infinite hit, which fails the bounds test
+    hits, _ = _corner_hits(intr, r, np.asarray(R_NC, dtype=np.float64), z_lo, math.inf)
+    pts = np.vstack([r[None, :2], hits[:, :2]])
+    margin = 2.0 * scene.levels[max(level - 1, 0)].spacing_m
+    x0, x1, y0, y1 = lv.bounds_m
+    with np.errstate(invalid="ignore"):
+        return bool(
+            np.all(pts[:, 0] >= x0 + margin)
+            and np.all(pts[:, 0] <= x1 - margin)
+            and np.all(pts[:, 1] >= y0 + margin)
+            and np.all(pts[:, 1] <= y1 - margin)
+        )
+
+
 def select_level(
     levels: Sequence[TerrainLevel],
     intr: CameraIntrinsics,
@@ -415,31 +446,9 @@ class CameraRenderer:
         self._show_ids(ids)
 
     def covers_frame(self, level: int, r_CN_N: np.ndarray, R_NC: np.ndarray) -> bool:
-        """True when level ``level`` alone provably fills every pixel, so its parent and the backdrop can be
-        skipped (they would be hidden: the result is the same image, at ~60 % of the cost per frame).
-
-        Every pixel's ray descends from the camera to the plane of the level's lowest height ``z_lo``; the
-        terrain is at or above ``z_lo``, so the ray meets it on the segment from the camera to that plane
-        hit. The hits of all pixels lie in the convex quadrilateral of the four corner rays' hits; if the
-        camera and those four hits are inside the level's grid (shrunk by two cells of the parent, where the
-        sunk parent is not yet lowered), every segment is, and nothing else can be in view.
-        """
-        lv = self.scene.levels[level]
-        r = np.asarray(r_CN_N, dtype=np.float64)
-        # a corner ray that does not descend to z_lo gets an infinite hit, which fails the bounds test
-        hits, _ = _corner_hits(
-            self.intrinsics, r, np.asarray(R_NC, dtype=np.float64), self._z_lo[level], math.inf
-        )
-        pts = np.vstack([r[None, :2], hits[:, :2]])
-        margin = 2.0 * self.scene.levels[max(level - 1, 0)].spacing_m
-        x0, x1, y0, y1 = lv.bounds_m
-        with np.errstate(invalid="ignore"):
-            return bool(
-                np.all(pts[:, 0] >= x0 + margin)
-                and np.all(pts[:, 0] <= x1 - margin)
-                and np.all(pts[:, 1] >= y0 + margin)
-                and np.all(pts[:, 1] <= y1 - margin)
-            )
+        """True when level ``level`` alone provably fills every pixel (:func:`level_covers_frame`), so its
+        parent and the backdrop can be skipped: the same image at ~60 % of the cost per frame."""
+        return level_covers_frame(self.scene, self.intrinsics, level, r_CN_N, R_NC, self._z_lo[level])
 
     def render(self, data, *, level: int | None = None, geoms: Sequence[str] | None = None) -> CameraFrame:
         """Render the camera's current view.

@@ -75,3 +75,31 @@ def test_bad_parameters(ref, kw, msg):
 def test_random_views_needs_generator(ref):
     with pytest.raises(CorrelatorError, match="Generator"):
         random_views(ref, 3, generator=None)
+
+
+def test_opencv_and_kornia_views_agree_to_float32_grid_rounding():
+    # make_views resamples float32 CPU references with OpenCV and everything else with kornia: the same
+    # bilinear sampling at pixel centres with reflection about the edge pixels (module docstring). On a
+    # 512² planetary-like texture, planner-like homographies (±15°, 0.8-1.2×, tilts to 30°, shifts to
+    # ±80 px: reflected borders included) agree within 2e-4 px × the largest pixel step (kornia's
+    # normalised float32 grid; measured 1.7e-4), as correlator.warp's two backends do
+    from correlator.views import _apply, view_homographies
+
+    ref = torch.from_numpy(np.ascontiguousarray(mars_scene(512, seed=5), dtype=np.float32))
+    rng = np.random.default_rng(1)
+    n = 6
+    hom = view_homographies(
+        512,
+        512,
+        rng.uniform(-15, 15, n),
+        rng.uniform(0.8, 1.2, n),
+        rng.uniform(0, 30, n),
+        rng.uniform(0, 360, n),
+        rng.uniform(-80, 80, (n, 2)),
+    )
+    a, b = _apply(ref, hom, 16, "opencv"), _apply(ref, hom, 16, "kornia")
+    step = max(float((ref[:, 1:] - ref[:, :-1]).abs().max()), float((ref[1:] - ref[:-1]).abs().max()))
+    assert float((a - b).abs().max()) < 2e-4 * step
+    # the auto choice: OpenCV for this float32 CPU reference
+    one = view_homographies(512, 512, [7.0], [1.1], [0.0], [0.0], np.zeros((1, 2)))
+    assert torch.equal(make_views(ref, 7.0, 1.1).images, _apply(ref, one, 16, "opencv"))

@@ -194,3 +194,25 @@ def test_meshes_are_drawn_in_scene_order_so_a_pose_renders_the_same_bits_in_ever
         view.close()
     for f in frames[1:]:
         assert np.array_equal(f, frames[0])
+
+
+@pytest.mark.gl
+def test_a_level_that_fills_the_frame_is_drawn_alone_with_the_same_bits(both, monkeypatch):
+    """PyrenderView draws the finest level alone (no sunk parent, no backdrop) when
+    edl.truth.camera.level_covers_frame proves it fills every pixel, as the flight camera does: the RGB and
+    depth are the same bits as the level set's (measured on mars-edl's map: 1.4-1.7x faster a view), and a
+    pose that sees past the level's edge still draws the set."""
+    import edl.ground.pyrender_view as pv
+
+    view = both[3]
+    inside = (np.array([30.0, -20.0, 250.0]), np.eye(3))  # nadir, 1 km level, footprint ~134 m
+    edge = (np.array([0.0, -450.0, 700.0]), np.eye(3))  # footprint crosses the 1 km level's edge
+    n0 = view.solo_frames
+    solo = view.render(*inside, level=1)
+    assert view.solo_frames == n0 + 1
+    view.render(*edge, level=1)
+    assert view.solo_frames == n0 + 1  # the set there
+    monkeypatch.setattr(pv, "level_covers_frame", lambda *a, **k: False)
+    full = view.render(*inside, level=1)
+    assert solo.rgb.std() > 0
+    assert np.array_equal(solo.rgb, full.rgb) and np.array_equal(solo.depth, full.depth)
