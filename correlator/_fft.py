@@ -1,4 +1,5 @@
-"""CPU hot-path inverse FFTs for the ideal correlator: FFTW plans (pyfftw) cached per shape, torch fallback.
+"""CPU hot-path inverse FFTs of the correlator: FFTW plans (pyfftw) cached per shape for c2r (torch fallback),
+pocketfft (scipy) in place for c2c.
 
 :class:`HalfSpectrumIFFT` (c2r) serves Hermitian banks, :class:`FullSpectrumIFFT` (c2c) the general complex
 banks (e.g. SLM-coded filters that are not Hermitian).
@@ -15,6 +16,7 @@ import os
 import threading
 
 import numpy as np
+import scipy.fft
 import torch
 
 try:  # optional accelerator (extra "fast")
@@ -103,29 +105,35 @@ class HalfSpectrumIFFT:
 
 
 class FullSpectrumIFFT:
-    """Batched c2c inverse FFT of (n, H, W) complex64 spectra into (n, H, W) complex64 planes, on
-    ``torch.fft`` (pocketfft) into preallocated buffers.
+    """Batched c2c inverse FFT of (n, H, W) complex64 spectra into (n, H, W) complex64 planes, in place, on
+    ``scipy.fft`` (pocketfft) with the torch thread count as its workers.
 
     Same contract as :class:`HalfSpectrumIFFT`: fill :meth:`input`, call :meth:`run` (output reused by the
-    next call, **unnormalised**). Not FFTW, by measurement (512², 8 planes, 2 cores, per correlation incl.
-    product, |c|² and peaks): FFTW_MEASURE 1.5–2.0 ms, but its plan is chosen by timing and may differ
-    between processes, and this path feeds the closed loop, whose telemetry must be bit-identical for the
-    same scenario and seed; FFTW_ESTIMATE 6.8 ms; pocketfft 1.9 ms and deterministic.
+    next call, **unnormalised**; here the output *is* the input buffer). Not FFTW, by measurement (512², 8
+    planes, 2 cores, per correlation incl. product, |c|² and peaks): FFTW_MEASURE 1.5–2.0 ms, but its plan is
+    chosen by timing and may differ between processes, and this path feeds the closed loop, whose telemetry
+    must be bit-identical for the same scenario and seed; FFTW_ESTIMATE 6.8 ms. pocketfft is deterministic,
+    and its result does not depend on the worker count (tested). The transform alone, ms a 512² plane,
+    batches of 8, this VM otherwise idle: scipy in place with 2 workers 0.84, torch ``ifft2(out=)`` 1.26,
+    scipy out of place 1.24.
     """
 
     def __init__(self, n: int, H: int, W: int):
         self.n, self.H, self.W = n, H, W
+        self.workers = max(1, torch.get_num_threads())
         key = ("c2c", n, H, W)
         with _lock:
             entry = _plans.get(key)
             if entry is None:
-                entry = (np.empty((n, H, W), dtype=np.complex64), np.empty((n, H, W), dtype=np.complex64))
+                entry = np.empty((n, H, W), dtype=np.complex64)
                 _plans[key] = entry
-        self._a, self._o = entry
+        self._a = entry
 
     def input(self) -> np.ndarray:
         return self._a
 
     def run(self) -> np.ndarray:
-        torch.fft.ifft2(torch.from_numpy(self._a), norm="forward", out=torch.from_numpy(self._o))
-        return self._o
+        out = scipy.fft.ifft2(self._a, norm="forward", workers=self.workers, overwrite_x=True)
+        if out is not self._a and not np.shares_memory(out, self._a):  # pocketfft declined the in-place
+            self._a[...] = out
+        return self._a

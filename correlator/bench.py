@@ -45,7 +45,8 @@ from .slm import SLM, encode_filter
 
 
 def full_optical_model() -> OpticalModel:
-    """Every device stage on, at plausible bench values (documented in docs/optics.md)."""
+    """Every device stage on, at plausible bench values (documented in docs/optics.md), shot and read noise
+    drawn as one normal (``Detector.noise_model``)."""
     return OpticalModel(
         input_slm=InputSLM(levels=256, contrast_ratio=100.0, dead_fraction=1e-3),
         fourier=FourierLens(pupil_cutoff=0.45),
@@ -58,6 +59,7 @@ def full_optical_model() -> OpticalModel:
             read_noise_e=10.0,
             dark_e=5.0,
             bits=12,
+            noise_model="normal",  # as the flight MOC's (edl.config.settings.MOC_OPTICS): docs/optics.md
         ),
         seed=1,
     )
