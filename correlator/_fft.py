@@ -1,5 +1,5 @@
 """CPU hot-path inverse FFTs of the correlator: FFTW plans (pyfftw) cached per shape for c2r (torch fallback),
-pocketfft (scipy) in place for c2c.
+pocketfft for c2c (torch for one plane, scipy in place for several).
 
 :class:`HalfSpectrumIFFT` (c2r) serves Hermitian banks, :class:`FullSpectrumIFFT` (c2c) the general complex
 banks (e.g. SLM-coded filters that are not Hermitian).
@@ -105,17 +105,19 @@ class HalfSpectrumIFFT:
 
 
 class FullSpectrumIFFT:
-    """Batched c2c inverse FFT of (n, H, W) complex64 spectra into (n, H, W) complex64 planes, in place, on
-    ``scipy.fft`` (pocketfft) with the torch thread count as its workers.
+    """Batched c2c inverse FFT of (n, H, W) complex64 spectra into (n, H, W) complex64 planes: one plane on
+    ``torch.fft`` (pocketfft, threaded within the plane) into a second buffer, several in place on
+    ``scipy.fft`` (pocketfft, the torch thread count as workers over the batch).
 
     Same contract as :class:`HalfSpectrumIFFT`: fill :meth:`input`, call :meth:`run` (output reused by the
-    next call, **unnormalised**; here the output *is* the input buffer). Not FFTW, by measurement (512², 8
-    planes, 2 cores, per correlation incl. product, |c|² and peaks): FFTW_MEASURE 1.5–2.0 ms, but its plan is
-    chosen by timing and may differ between processes, and this path feeds the closed loop, whose telemetry
-    must be bit-identical for the same scenario and seed; FFTW_ESTIMATE 6.8 ms. pocketfft is deterministic,
-    and its result does not depend on the worker count (tested). The transform alone, ms a 512² plane,
-    batches of 8, this VM otherwise idle: scipy in place with 2 workers 0.84, torch ``ifft2(out=)`` 1.26,
-    scipy out of place 1.24.
+    next call, **unnormalised**; for n > 1 the output *is* the input buffer). Not FFTW, by measurement
+    (512², 8 planes, 2 cores, per correlation incl. product, |c|² and peaks): FFTW_MEASURE 1.5–2.0 ms, but its
+    plan is chosen by timing and may differ between processes, and this path feeds the closed loop, whose
+    telemetry must be bit-identical for the same scenario and seed; FFTW_ESTIMATE 6.8 ms. pocketfft is
+    deterministic and its result does not depend on the worker count (tested). The transform alone, ms a
+    512² plane, this VM otherwise idle, n = 1 / 2 / 3 / 8 planes: torch ``ifft2(out=)`` 0.79 / 1.18 / 1.19 /
+    1.06, scipy in place with 2 workers 1.07 / 0.83 / 0.86 / 0.87 — hence the split (the closed loop's MOC
+    correlates mostly one filter per input image).
     """
 
     def __init__(self, n: int, H: int, W: int):
@@ -125,15 +127,19 @@ class FullSpectrumIFFT:
         with _lock:
             entry = _plans.get(key)
             if entry is None:
-                entry = np.empty((n, H, W), dtype=np.complex64)
+                a = np.empty((n, H, W), dtype=np.complex64)
+                entry = (a, np.empty((n, H, W), dtype=np.complex64) if n == 1 else a)
                 _plans[key] = entry
-        self._a = entry
+        self._a, self._o = entry
 
     def input(self) -> np.ndarray:
         return self._a
 
     def run(self) -> np.ndarray:
+        if self.n == 1:
+            torch.fft.ifft2(torch.from_numpy(self._a), norm="forward", out=torch.from_numpy(self._o))
+            return self._o
         out = scipy.fft.ifft2(self._a, norm="forward", workers=self.workers, overwrite_x=True)
-        if out is not self._a and not np.shares_memory(out, self._a):  # pocketfft declined the in-place
+        if not np.shares_memory(out, self._a):  # pocketfft declined to work in place
             self._a[...] = out
         return self._a

@@ -239,28 +239,28 @@ def test_numpy_preprocessing_of_the_hot_path_equals_torch(scene):
         np.testing.assert_allclose(_pre_numpy(frames, pre), ref, rtol=0, atol=1e-6 * float(np.abs(ref).max()))
 
 
-def test_the_c2c_inverse_fft_is_in_place_exact_and_the_same_for_any_worker_count():
-    # correlator._fft.FullSpectrumIFFT (the coded bank's hot path) runs pocketfft in place with the torch
-    # thread count as workers: unnormalised inverse DFT (numpy's ifft2 x H·W, float64 reference, to float32
-    # rounding: 1e-6 of the largest value), and bit-identical for 1 and 2 workers, which the closed loop's
-    # bit-identical telemetry relies on
+def test_the_c2c_inverse_fft_is_exact_and_the_same_for_any_thread_count():
+    # correlator._fft.FullSpectrumIFFT (the coded bank's hot path): one plane on torch, several in place on
+    # scipy's pocketfft with the torch thread count as workers. Both: the unnormalised inverse DFT (numpy's
+    # ifft2 x H·W in float64, to float32 rounding: 1e-6 of the largest value) and bit-identical for 1 and 2
+    # threads, which the closed loop's bit-identical telemetry relies on
     from correlator._fft import FullSpectrumIFFT
 
     rng = np.random.default_rng(4)
-    a = (rng.standard_normal((3, 64, 96)) + 1j * rng.standard_normal((3, 64, 96))).astype(np.complex64)
-    ref = np.fft.ifft2(a.astype(np.complex128)) * (64 * 96)
-    outs = []
-    for threads in (1, 2):
-        prev = torch.get_num_threads()
-        torch.set_num_threads(threads)
-        try:
-            f = FullSpectrumIFFT(3, 64, 96)
-        finally:
-            torch.set_num_threads(prev)
-        assert f.workers == threads
-        f.input()[...] = a
-        out = f.run()
-        assert out is f.input()  # in place: the hot loop allocates nothing
-        outs.append(out.copy())
-    np.testing.assert_allclose(outs[0], ref, rtol=0, atol=1e-6 * np.abs(ref).max())
-    assert np.array_equal(outs[0], outs[1])
+    for n in (1, 3):
+        a = (rng.standard_normal((n, 64, 96)) + 1j * rng.standard_normal((n, 64, 96))).astype(np.complex64)
+        ref = np.fft.ifft2(a.astype(np.complex128)) * (64 * 96)
+        outs = []
+        for threads in (1, 2):
+            prev = torch.get_num_threads()
+            torch.set_num_threads(threads)
+            try:
+                f = FullSpectrumIFFT(n, 64, 96)
+                f.input()[...] = a
+                out = f.run()
+            finally:
+                torch.set_num_threads(prev)
+            assert f.workers == threads and (out is f.input()) == (n > 1)  # several: in place
+            outs.append(out.copy())
+        np.testing.assert_allclose(outs[0], ref, rtol=0, atol=1e-6 * np.abs(ref).max())
+        assert np.array_equal(outs[0], outs[1])
