@@ -22,8 +22,8 @@ Resampling is bilinear at pixel centres on integer coordinates, by OpenCV (``cv2
 ``BORDER_REFLECT_101``) for float32 CPU references without gradient, else by kornia (batched, any device,
 differentiable: ``warp_perspective``, ``padding_mode="reflection"``, ``align_corners=True``). The two
 compute the same image to float32 rounding of kornia's normalised grid (``tests/correlator/test_views.py``);
-a 512² view costs ~6 ms in OpenCV against ~60 ms in kornia on this 2-core CPU, and the bank planner makes
-54 of them a filter.
+a 512² view costs 1.4 ms in OpenCV against 8.7 ms in kornia on this 2-core CPU (measured on a planner-like
+set of 12 homographies), and the bank planner makes 54 of them a filter.
 """
 
 from __future__ import annotations
