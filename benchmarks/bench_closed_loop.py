@@ -121,20 +121,10 @@ def kornia_warps(on: bool):
 
 def lock_errors_px(sim) -> list[float]:
     """LOCK fix errors of the run, px: each fix against its landmark projected with the frame's true pose."""
-    import numpy as np
-
     from correlator.tracker import TrackState
+    from edl.harness.loop import fixes_with_truth
 
-    out = []
-    for t, res, _ in sim.processor.results:
-        truth = sim.state.frames_truth.get(int(t))
-        if truth is None:
-            continue
-        for f in res.fixes:
-            if f.state is TrackState.LOCK:
-                uv = truth.project(np.asarray(f.r_LN_N, dtype=np.float64)[None])[0]
-                out.append(float(math.hypot(f.u - uv[0], f.v - uv[1])))
-    return out
+    return [e for _, f, _, e in fixes_with_truth(sim) if f.state is TrackState.LOCK]
 
 
 def time_warps(n: int = 15) -> dict[str, float]:

@@ -131,32 +131,27 @@ def scenario_for(base_name: str, window: str, low_start_m: float, device: str, m
 def fix_records(sim) -> list[dict]:
     """Every MOC fix of the run with its truth: state, error px / m, implied offset east / north (m)."""
     from correlator.tracker import TrackState
+    from edl.harness.loop import fixes_with_truth
 
     out = []
-    for t, res, _ in sim.processor.results:
-        truth = sim.state.frames_truth.get(int(t))
-        if truth is None:
-            continue
-        for f in res.fixes:
-            r_l = np.asarray(f.r_LN_N, dtype=np.float64)
-            uv_true = truth.project(r_l[None])[0]
-            err_px = float(math.hypot(f.u - uv_true[0], f.v - uv_true[1]))
-            ray = truth.intrinsics.ray_C([(f.u, f.v)]) @ np.asarray(truth.R_NC).T
-            r_c = np.asarray(truth.r_CN_N, dtype=np.float64)
-            s = (r_l[2] - r_c[2]) / ray[0, 2]
-            hit = r_c + s * ray[0]
-            out.append(
-                {
-                    "t_ns": int(t),
-                    "landmark": str(f.landmark_id),
-                    "lock": f.state is TrackState.LOCK,
-                    "height_m": float(truth.height_m),
-                    "error_px": err_px,
-                    "error_m": err_px * float(truth.footprint_m),
-                    "offset_e_m": float(r_l[0] - hit[0]),
-                    "offset_n_m": float(r_l[1] - hit[1]),
-                }
-            )
+    for t, f, truth, err_px in fixes_with_truth(sim):
+        r_l = np.asarray(f.r_LN_N, dtype=np.float64)
+        ray = truth.intrinsics.ray_C([(f.u, f.v)]) @ np.asarray(truth.R_NC).T
+        r_c = np.asarray(truth.r_CN_N, dtype=np.float64)
+        s = (r_l[2] - r_c[2]) / ray[0, 2]
+        hit = r_c + s * ray[0]
+        out.append(
+            {
+                "t_ns": t,
+                "landmark": str(f.landmark_id),
+                "lock": f.state is TrackState.LOCK,
+                "height_m": float(truth.height_m),
+                "error_px": err_px,
+                "error_m": err_px * float(truth.footprint_m),
+                "offset_e_m": float(r_l[0] - hit[0]),
+                "offset_n_m": float(r_l[1] - hit[1]),
+            }
+        )
     return out
 
 

@@ -230,7 +230,6 @@ class PyrenderView:
         # level k alone (its full variant) when it provably fills the frame, as the flight camera draws it
         # (edl.truth.camera.level_covers_frame: its parent and the backdrop would be hidden)
         self._full = {v.level: v.geom for v in scene.variants if not v.sunk}
-        self._z_lo = [float(np.min(lv.height_m)) for lv in scene.levels]
         self.solo_frames = 0
         self._closed = False
 
@@ -250,7 +249,7 @@ class PyrenderView:
         elif not 0 <= level < len(levels):
             raise RenderError(f"PyrenderView.render: level must be in [0, {len(levels) - 1}], got {level!r}")
         znear, zfar, h = clip_planes(levels, self.intrinsics, r, R, level)
-        if level_covers_frame(self.scene, self.intrinsics, level, r, R, self._z_lo[level]):
+        if level_covers_frame(self.scene, self.intrinsics, level, r, R):
             shown = {self._full[level]} if level in self._full else set(self.scene.level_set(level))
             self.solo_frames += 1
         else:

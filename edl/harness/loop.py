@@ -935,6 +935,19 @@ def map_to_world(cfg):
     return lambda p: (np.asarray(p, dtype=np.float64) - d) @ Rt.T
 
 
+def fixes_with_truth(sim):
+    """Yield ``(t_ns, fix, truth, error_px)`` for every MOC fix of a flown ``sim`` whose frame's true
+    camera (``CameraTruth``) was recorded: ``error_px`` is the fix's pixel against its landmark's map
+    position projected with that true pose (the benchmarks' fix errors)."""
+    for t, res, _ in sim.processor.results:
+        truth = sim.state.frames_truth.get(int(t))
+        if truth is None:
+            continue
+        for f in res.fixes:
+            uv = truth.project(np.asarray(f.r_LN_N, dtype=np.float64)[None])[0]
+            yield int(t), f, truth, float(math.hypot(f.u - uv[0], f.v - uv[1]))
+
+
 LATENCY_BINS_MS = (0.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, math.inf)
 """Histogram bins of :func:`fix_latency`, ms (the last open)."""
 
