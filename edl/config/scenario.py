@@ -63,6 +63,7 @@ from edl.config.quantities import (
     DragCoefficient,
     Duration_s,
     Force_n,
+    Fraction,
     Gain_per_s,
     GasConstant,
     Gravity_mps2,
@@ -75,6 +76,7 @@ from edl.config.quantities import (
     NonNegDuration_s,
     Offset_m,
     PhysicsStep_ns,
+    PosFinite,
     Rate_hz,
     Seed,
     Sigma,
@@ -215,6 +217,31 @@ class ParachuteConfig(_Section):
     mode); the tether (riser) is then ``tether_length_m - line_length_m`` long, so the trailing distance stays
     ``tether_length_m``; it must be shorter than that (checked when a "tables" world is built). Viking-type
     DGB lines are ~1.7 D0; 30 m here keeps mars-edl's 40 m trailing distance with a 10 m riser."""
+    packed_diameter_m: bounded(Length_m, hi=10.0, why="a mortar canister within the backshell") = 0.8
+    """(aero_model "tables") the packed canopy, a solid sphere of this diameter (inertia 2/5 m r^2), until line
+    stretch; from then on the inflated canopy, a thin shell of ``diameter_m`` (2/3 m r^2), and the canopy's
+    angular velocity drops by the inertia ratio (angular momentum conserved: the packed bag's spin is lost
+    in the opening canopy). ``drag_only`` keeps the shell's inertia throughout."""
+    swivel: bool = True
+    """(aero_model "tables") True: a swivel between the riser and the backshell's bridle, so the riser carries
+    no torsion and a spinning capsule does not spin the canopy (MSL, Mars 2020). False: no swivel; the triple
+    bridle resists a twist of the riser against the backshell with its geometric stiffness
+    ``k = T r_b^2 / l_b`` (T the riser tension, taken as the canopy's drag; ``bridle_radius_m`` r_b the legs'
+    spread on the backshell; ``bridle_leg_length_m`` l_b) and a damping ratio ``riser_torsion_damping``, so
+    the capsule and the canopy exchange spin (no aerodynamic roll moment acts on either: the axial angular
+    momentum of the two is conserved)."""
+    bridle_radius_m: bounded(Length_m, hi=10.0, why="within the backshell") = 1.0
+    bridle_leg_length_m: bounded(Length_m, hi=100.0) = 3.0
+    riser_torsion_damping: bounded(Damping, lo_open=False, hi=2.0) = 0.05
+    """Damping ratio of the no-swivel riser's torsion mode (structural: webbing under load)."""
+    area_oscillation: bounded(Fraction, hi=0.5, why="the canopy's projected area stays positive") = 0.0
+    """(aero_model "tables") amplitude of the supersonic DGB's area oscillation ("breathing"), a fraction of the
+    inflated projected area: ``A = A_inflated (1 + a(M) sin(phi))``, ``a(M) = area_oscillation`` from Mach 1
+    up, falling linearly to 0 at Mach 0.8 (the canopy is steady subsonic), ``d phi / dt = 2 pi St V / D0``
+    (``area_oscillation_strouhal``), the phase starting at a seeded draw (``scenario.rng("parachute_area")``).
+    0 (default) is off; supersonic DGB wind-tunnel and flight data show oscillations of order +-10-20 %."""
+    area_oscillation_strouhal: bounded(PosFinite, hi=1.0) = 0.05
+    """Strouhal number ``f D0 / V`` of the area oscillation (0.05: ~1 Hz at 430 m/s for D0 = 21.5 m)."""
 
     @property
     def area_m2(self) -> float:

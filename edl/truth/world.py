@@ -206,6 +206,8 @@ class World:
         self.aero_tables: AeroDatabase | None = None
         if scenario.vehicle.aero_model == "tables" and self.prescribed is None:
             self.aero_tables = _load_scenario_aero(scenario)
+        elif self.prescribed is None:
+            _check_drag_only_parachute(scenario)
         env = scenario.environment
         self.gravity = env.gravity_mps2
         self.atmosphere = Atmosphere(
@@ -269,7 +271,7 @@ class World:
         pb.mass = chute.mass_kg
         # Canopy inertia: thin shell of radius D/2 (2/3 m r^2 about every axis, order of magnitude only;
         # no torque acts on it, see models/parachute/parachute.xml).
-        i_canopy = 2.0 / 3.0 * chute.mass_kg * (chute.diameter_m / 2) ** 2
+        i_canopy = canopy_inertia_kgm2(chute, packed=self.aero_tables is not None)
         pb.inertia = [i_canopy, i_canopy, i_canopy]
         spec.tendon("tether").range = [0.0, chute.tether_length_m]
         if self.aero_tables is not None:
@@ -336,7 +338,9 @@ class World:
             self.aero[name] = (body.id, int(m.jnt_qposadr[jnt]), int(m.jnt_dofadr[jnt]))
         self._eq = {m.equality(i).name: i for i in range(m.neq)}
         self._sites = {
-            name: m.site(name).id for name in ("aero_apex", "heatshield_apex") if _has(m.site, name)
+            name: m.site(name).id
+            for name in ("aero_apex", "heatshield_apex", "bridle", "confluence")
+            if _has(m.site, name)
         }
         self._tether_id = m.tendon("tether").id if _has(m.tendon, "tether") else None
         self.lander_geoms = {
@@ -393,7 +397,13 @@ class World:
         self.deploy_time_ns: int | None = None
         self.line_stretch_time_ns: int | None = None
         self.canopy_fill_distance_m = 0.0
+        self.riser_twist_rad = 0.0
+        """No-swivel riser ([parachute] swivel = false): the canopy's rotation about the riser against the
+        backshell's since line stretch, rad."""
+        self._area_phase = float(self.scenario.rng("parachute_area").uniform(0.0, 2.0 * math.pi))
         self._assembly_cache: dict = {}
+        if self.aero_tables is not None and "parachute" in self.aero:
+            self._set_canopy_inertia(canopy_inertia_kgm2(self.scenario.parachute, packed=True))
         if self.aero_tables is not None and self._tether_id is not None:
             # The packed canopy's confluence lies line_length_m ahead of it, far from the bridle: the riser
             # is slack (unlimited) until the lines, paying out after the mortar fires, bring it within reach.
@@ -472,8 +482,11 @@ class World:
         for _ in range(n):
             before = d.warning.number.copy()
             if self.prescribed is None:
+                # mj_step1 computes the kinematics of the current state (site_xpos, xipos: the loads' points
+                # and arms), the loads are applied on it, and mj_step2 integrates: mj_step's two halves.
+                mujoco.mj_step1(m, d)
                 self._apply_loads(dt_s)
-                mujoco.mj_step(m, d)
+                mujoco.mj_step2(m, d)
             else:
                 self._set_prescribed((self.time_ns + dt_ns) * 1e-9)
                 mujoco.mj_step(m, d)
@@ -584,8 +597,9 @@ class World:
                 if conf.moment_reference == "cg"
                 else tuple(d.site_xpos[self._sites[conf.moment_reference]])
             )
-            # site_xpos / xipos come from the last forward pass (one step old): the arm is a difference of
-            # two points of one rigid assembly, so only its rotation (omega dt, ~1e-3 rad) is stale.
+            # site_xpos / xipos are the current state's (World.step applies the loads between mj_step1 and
+            # mj_step2); one-step-old points made the arm lag by omega dt, an O(dt) damping: the Mach 1.2
+            # growth of test_aero came out 13 % low at 2 ms, 0.3 % high now.
             arm = (p[0] - com[0], p[1] - com[1], p[2] - com[2])
             tau = _add(mom, _cross(arm, f))
             self._load_assembly(members, shares, com, f, tau)
@@ -679,13 +693,19 @@ class World:
                 self.cda["parachute"] = 0.0
                 return
             self.line_stretch_time_ns = self.time_ns
+            self._open_canopy()
         bid, h, v_rel, rot, omega_n = self._body_state("parachute")
         vx, vy, vz = v_rel
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         self.canopy_fill_distance_m += speed * dt_s
         frac = min(1.0, (self.canopy_fill_distance_m / (pa.fill_constant * chute.diameter_m)) ** 2)
-        cd = pa.drag_coefficient(speed / self._speed_of_sound)
+        mach = speed / self._speed_of_sound
+        cd = pa.drag_coefficient(mach)
         area = chute.area_m2 * frac
+        if chute.area_oscillation > 0.0:
+            self._area_phase += 2.0 * math.pi * chute.area_oscillation_strouhal * speed / chute.diameter_m * dt_s
+            amp = chute.area_oscillation * min(1.0, max(0.0, (mach - 0.8) / 0.2))
+            area *= 1.0 + amp * math.sin(self._area_phase)
         self.cda["parachute"] = cd * area
         if speed < 1e-9:
             return
@@ -704,7 +724,68 @@ class World:
             mom += q * area * length * pa.cm_alpha_per_rad * math.sin(alpha) * np.cross(e / s, nose)
         w_t = omega_n - float(omega_n @ nose) * nose
         mom += q * area * length * (length / (2.0 * speed)) * pa.cmq * w_t
+        if not chute.swivel:
+            mom += self._riser_torsion(dt_s, omega_n, q * cd * area)
         d.xfrc_applied[bid, 3:] = mom
+
+    def _set_canopy_inertia(self, inertia: float) -> None:
+        """The canopy's (isotropic) inertia in the model, with the free joint's mj_setConst quantities (the
+        rotational dof_M0 and the inverse weights, as :meth:`set_lander_mass`)."""
+        m = self.model
+        pid = self.aero["parachute"][0]
+        old = float(m.body_inertia[pid][0])
+        a = int(m.body_dofadr[pid])
+        m.body_inertia[pid] = inertia
+        m.dof_M0[a + 3 : a + 6] = inertia
+        m.dof_invweight0[a + 3 : a + 6] *= old / inertia
+        m.body_invweight0[pid, 1] *= old / inertia
+
+    def _open_canopy(self) -> None:
+        """Line stretch: the packed canopy's inertia becomes the inflated shell's and its angular velocity
+        drops by their ratio (its angular momentum kept)."""
+        chute = self.scenario.parachute
+        packed = canopy_inertia_kgm2(chute, packed=True)
+        inflated = canopy_inertia_kgm2(chute, packed=False)
+        self._set_canopy_inertia(inflated)
+        da = self.aero["parachute"][2]
+        self.data.qvel[da + 3 : da + 6] *= packed / inflated
+
+    def _riser_torsion(self, dt_s: float, omega_canopy_n: np.ndarray, tension_n: float) -> np.ndarray:
+        """No swivel: the torque of the twisted riser on the canopy (returned) and its reaction on the body
+        the bridle is on (added to its assembly as couples by inertia share).
+
+        u = the riser's direction (bridle -> confluence); the twist rate is (omega_canopy - omega_backshell) . u,
+        integrated into ``riser_twist_rad``; the torque on the canopy is -(k theta + c theta_dot) u with the
+        bridle's geometric stiffness k = T r_b^2 / l_b and c = 2 zeta sqrt(k I_eff), I_eff the reduced axial
+        inertia of canopy and capsule."""
+        d, m = self.data, self.model
+        chute = self.scenario.parachute
+        u = d.site_xpos[self._sites["confluence"]] - d.site_xpos[self._sites["bridle"]]
+        n = float(np.linalg.norm(u))
+        if n < 1e-9:
+            return np.zeros(3)
+        u = u / n
+        _, _, _, _, omega_b = self._body_state("backshell")
+        rate = float((omega_canopy_n - omega_b) @ u)
+        self.riser_twist_rad += rate * dt_s
+        if "backshell" in self.separated:
+            members, shares = [(self.aero["backshell"][0], 0.0)], [1.0]
+        else:
+            members, shares = self._assembly("entry" if "heatshield" not in self.separated else "backshell_lander")
+        i_capsule = 0.0
+        for bid, _ in members:
+            rot = d.ximat[bid].reshape(3, 3)  # the principal axes of body_inertia
+            i_capsule += float(u @ rot @ (m.body_inertia[bid] * (rot.T @ u)))
+        pid = self.aero["parachute"][0]
+        rot = d.ximat[pid].reshape(3, 3)
+        i_canopy = float(u @ rot @ (m.body_inertia[pid] * (rot.T @ u)))
+        k = tension_n * chute.bridle_radius_m**2 / chute.bridle_leg_length_m
+        c = 2.0 * chute.riser_torsion_damping * math.sqrt(k * i_canopy * i_capsule / (i_canopy + i_capsule))
+        tau = -(k * self.riser_twist_rad + c * rate) * u
+        xfrc = d.xfrc_applied
+        for (bid, _), share in zip(members, shares, strict=True):
+            xfrc[bid, 3:] -= share * tau
+        return tau
 
     @property
     def angle_of_attack_deg(self) -> float:
@@ -992,6 +1073,30 @@ def _load_scenario_aero(scenario: Scenario) -> AeroDatabase:
             f'than tether_length_m = {chute.tether_length_m} with aero_model = "tables" (the riser is the difference)'
         )
     return load_aero(path)
+
+
+def canopy_inertia_kgm2(chute, *, packed: bool) -> float:
+    """The canopy's isotropic inertia: packed, a solid sphere of ``packed_diameter_m`` (2/5 m r^2); inflated,
+    a thin shell of ``diameter_m`` (2/3 m r^2; order of magnitude: no added air mass)."""
+    if packed:
+        return 0.4 * chute.mass_kg * (chute.packed_diameter_m / 2) ** 2
+    return 2.0 / 3.0 * chute.mass_kg * (chute.diameter_m / 2) ** 2
+
+
+def _check_drag_only_parachute(scenario: Scenario) -> None:
+    """The canopy dynamics keys need the canopy as a body (aero_model "tables"): refuse them on drag_only."""
+    chute = scenario.parachute
+    bad = []
+    if not chute.swivel:
+        bad.append("swivel = false")
+    if chute.area_oscillation > 0.0:
+        bad.append(f"area_oscillation = {chute.area_oscillation:g}")
+    if bad:
+        raise ScenarioError(
+            f"scenario {scenario.name!r}: [parachute] {' and '.join(bad)} needs the canopy dynamics of "
+            '[vehicle] aero_model = "tables" (drag_only flies the canopy as a growing drag area); set '
+            'aero_model = "tables" or remove the key'
+        )
 
 
 def camera_axes_B(world) -> tuple[np.ndarray, np.ndarray]:

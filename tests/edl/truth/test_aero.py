@@ -51,7 +51,8 @@ def _stack_mass_properties(world: World) -> tuple[float, float, float]:
         (veh.lander_mass_kg, veh.lander_inertia_kgm2[0], 0.0),
         (veh.heatshield_mass_kg, veh.heatshield_inertia_kgm2[0], m.body("heatshield").pos[2] - z0),
         (veh.backshell_mass_kg, veh.backshell_inertia_kgm2[0], m.body("backshell").pos[2] - z0),
-        (ch.mass_kg, 2.0 / 3.0 * ch.mass_kg * (ch.diameter_m / 2) ** 2, m.body("parachute").pos[2] - z0),
+        # the packed canopy (a "tables" world: inflated only from line stretch), a solid sphere 2/5 m r^2
+        (ch.mass_kg, 0.4 * ch.mass_kg * (ch.packed_diameter_m / 2) ** 2, m.body("parachute").pos[2] - z0),
     ]
     mass = sum(p[0] for p in parts)
     zc = sum(p[0] * p[2] for p in parts) / mass
@@ -186,16 +187,19 @@ def test_released_at_20_deg_at_mach_2_swings_through_trim_as_the_planar_model():
     # moment swings the stack through trim (0: no cg offset) with the period the planar model gives (~6 s).
     # The table's cmq(Mach 2) = +0.05 (weak dynamic instability) makes the amplitude grow ~3 % a half cycle in
     # this level flight, as in the planar model; a descending entry's rising density damps it (mars-edl).
-    # Tolerance 1.0 deg: MuJoCo's soft welds and its 2 ms implicit step against DOP853 over 8 s
-    # (measured 0.72 deg, the planar amplitude growing slightly faster).
+    # Tolerance 0.2 deg: MuJoCo's soft welds and its 2 ms implicit step against DOP853 over 8 s (measured
+    # 0.033 deg; 0.72 deg while the loads' arms were one step stale).
     world = _capsule_world(2.0, 10_000.0)
     _start(world, 2.0, 20.0, 0.0)
     t_w, a_w = _fly(world, 8.0)
     t_p, a_p = _planar(world, 2.0, 20.0, 0.0, 8.0 + 1e-9)
     n = min(len(t_w), len(t_p))
-    assert np.max(np.abs(a_w[:n] - a_p[:n])) < 1.0
+    assert np.max(np.abs(a_w[:n] - a_p[:n])) < 0.2
     crossings = t_w[1:][np.diff(np.sign(a_w)) != 0]
-    assert 1.5 < crossings[0] < 2.5  # towards trim: through 0 deg a quarter period after release
+    crossings_p = t_p[1:][np.diff(np.sign(a_p)) != 0]
+    # towards trim: through 0 deg a quarter period after release (1.52 s; the period ~6 s), as the planar
+    # model within two of its 0.02 s samples
+    assert 1.0 < crossings[0] < 2.5 and abs(crossings[0] - crossings_p[0]) <= 0.04
     assert a_w.min() < -15.0  # and out the other side (a restoring moment, not a damper)
 
 
@@ -213,9 +217,10 @@ def test_mach_1_2_oscillation_grows_as_the_pitch_damping_table_implies():
     growth_w = amp_w[-1] / amp_w[0]
     assert growth_p > 1.2  # the table's positive Cmq: the oscillation grows
     assert amp_0[-1] / amp_0[0] < growth_p  # and it is Cmq that grows it
-    # MuJoCo follows the planar model: measured growth 2.16 vs 2.36 over 10 s (-8 %; the soft welds and the
-    # 2 ms implicit step damp a little), so 12 %.
-    assert growth_w == pytest.approx(growth_p, rel=0.12)
+    # MuJoCo follows the planar model: measured growth 2.814 vs 2.805 over 10 s (+0.3 %, the soft welds and
+    # the 2 ms step), so 2 %. (With the loads' arms one step stale, World.step before mj_step1 / mj_step2, it
+    # was 13 % low: an O(dt) numerical damping this test now catches.)
+    assert growth_w == pytest.approx(growth_p, rel=0.02)
 
 
 @pytest.mark.slow
