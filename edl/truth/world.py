@@ -703,7 +703,9 @@ class World:
         cd = pa.drag_coefficient(mach)
         area = chute.area_m2 * frac
         if chute.area_oscillation > 0.0:
-            self._area_phase += 2.0 * math.pi * chute.area_oscillation_strouhal * speed / chute.diameter_m * dt_s
+            self._area_phase += (
+                2.0 * math.pi * chute.area_oscillation_strouhal * speed / chute.diameter_m * dt_s
+            )
             amp = chute.area_oscillation * min(1.0, max(0.0, (mach - 0.8) / 0.2))
             area *= 1.0 + amp * math.sin(self._area_phase)
         self.cda["parachute"] = cd * area
@@ -771,7 +773,9 @@ class World:
         if "backshell" in self.separated:
             members, shares = [(self.aero["backshell"][0], 0.0)], [1.0]
         else:
-            members, shares = self._assembly("entry" if "heatshield" not in self.separated else "backshell_lander")
+            members, shares = self._assembly(
+                "entry" if "heatshield" not in self.separated else "backshell_lander"
+            )
         i_capsule = 0.0
         for bid, _ in members:
             rot = d.ximat[bid].reshape(3, 3)  # the principal axes of body_inertia
