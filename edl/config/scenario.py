@@ -323,6 +323,12 @@ class DynamicTrajectory(_Section):
     """Direction of the horizontal velocity, degrees clockwise from north (90 = towards east)."""
     spin_rate_dps: SpinRate_dps = 0.0
     """Spin about the body symmetry axis z_B, deg/s (the heat shield faces the air-relative velocity)."""
+    canopy_open: bool = False
+    """(aero_model "tables") start hanging under the open parachute, for a segment that begins under the
+    canopy: the canopy inflated, trailing the stack along its air-relative velocity with the riser taut (line
+    stretch and inflation done, not the opening shock of a deployment), the sequencer in its parachute phase
+    from t = 0 (the deploy event at t = 0). False: the parachute packed, the mortar firing when the deploy
+    trigger holds."""
 
 
 class PrescribedTrajectory(_Section):

@@ -88,6 +88,10 @@ class EdlSequencer:
     def __post_init__(self) -> None:
         self.phase = Phase.PRESCRIBED if self.world.prescribed is not None else Phase.ENTRY
         self._t_event_ns = 0
+        if self.phase is Phase.ENTRY and self.world.deploy_time_ns is not None:
+            self._fire(
+                "parachute_deploy", Phase.PARACHUTE
+            )  # [trajectory] canopy_open: under the canopy at t = 0
 
     def _fire(self, name: str, phase: Phase) -> Event:
         w = self.world

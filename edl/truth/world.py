@@ -440,7 +440,39 @@ class World:
         q = mat_to_quat(rot)
         omega_b = np.array([0.0, 0.0, math.radians(tr.spin_rate_dps)])
         self.set_stack_state(r, v, q, omega_b)
+        if tr.canopy_open:
+            self._start_under_canopy(-z_b)
         mujoco.mj_forward(m, d)
+
+    def _start_under_canopy(self, v_rel_hat: np.ndarray) -> None:
+        """``[trajectory] canopy_open``: the canopy released from its stowage, inflated and trailing the
+        placed stack along the air-relative velocity, the confluence at the riser's length from the bridle
+        (the riser just taut), moving with the stack, no rotation; deployed, line stretch and fill done."""
+        m, d = self.model, self.data
+        chute = self.scenario.parachute
+        self._release("parachute_stowed")
+        mujoco.mj_kinematics(m, d)
+        bridle = d.site_xpos[self._sites["bridle"]].copy()
+        riser = chute.tether_length_m - chute.line_length_m
+        # canopy origin (its centre of pressure) upstream of the confluence by line_length_m; its nose -z
+        # along the air-relative velocity (towards the confluence)
+        pos = bridle - v_rel_hat * (riser + chute.line_length_m)
+        z_c = -v_rel_hat
+        x_c = np.cross([0.0, 1.0, 0.0], z_c)
+        x_c = x_c / np.linalg.norm(x_c) if np.linalg.norm(x_c) > 1e-9 else np.array([1.0, 0.0, 0.0])
+        rot = np.column_stack([x_c, np.cross(z_c, x_c), z_c])
+        _, qa, da = self.aero["parachute"]
+        _, _, dv = self.aero["vehicle"]
+        d.qpos[qa : qa + 3] = pos
+        d.qpos[qa + 3 : qa + 7] = mat_to_quat(rot)
+        d.qvel[da : da + 3] = d.qvel[dv : dv + 3]
+        d.qvel[da + 3 : da + 6] = 0.0
+        self._set_canopy_inertia(canopy_inertia_kgm2(chute, packed=False))
+        m.tendon_limited[self._tether_id] = 1
+        m.geom_rgba[self.canopy_geoms, 3] = 1.0
+        self.deploy_time_ns = 0
+        self.line_stretch_time_ns = 0
+        self.canopy_fill_distance_m = self.aero_tables.parachute.fill_constant * chute.diameter_m
 
     def set_stack_state(self, r_BN_N, v_BN_N, q_BN, omega_BN_B) -> None:
         """Place the stack rigidly: lander at (r, q), every other free body (heat shield, backshell, canopy;
@@ -1092,12 +1124,14 @@ def _check_drag_only_parachute(scenario: Scenario) -> None:
     chute = scenario.parachute
     bad = []
     if not chute.swivel:
-        bad.append("swivel = false")
+        bad.append("[parachute] swivel = false")
     if chute.area_oscillation > 0.0:
-        bad.append(f"area_oscillation = {chute.area_oscillation:g}")
+        bad.append(f"[parachute] area_oscillation = {chute.area_oscillation:g}")
+    if scenario.trajectory.canopy_open:
+        bad.append("[trajectory] canopy_open = true")
     if bad:
         raise ScenarioError(
-            f"scenario {scenario.name!r}: [parachute] {' and '.join(bad)} needs the canopy dynamics of "
+            f"scenario {scenario.name!r}: {' and '.join(bad)} needs the canopy dynamics of "
             '[vehicle] aero_model = "tables" (drag_only flies the canopy as a growing drag area); set '
             'aero_model = "tables" or remove the key'
         )
