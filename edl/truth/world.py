@@ -511,14 +511,22 @@ class World:
         m, d = self.model, self.data
         dt_ns = self.scenario.sim.physics_step_ns
         dt_s = dt_ns * 1e-9
+        rk4 = m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
         for _ in range(n):
             before = d.warning.number.copy()
-            if self.prescribed is None:
+            if self.prescribed is None and not rk4:
                 # mj_step1 computes the kinematics of the current state (site_xpos, xipos: the loads' points
                 # and arms), the loads are applied on it, and mj_step2 integrates: mj_step's two halves.
                 mujoco.mj_step1(m, d)
                 self._apply_loads(dt_s)
                 mujoco.mj_step2(m, d)
+            elif self.prescribed is None:
+                # RK4 has no step1 / step2 split (MuJoCo falls back to Euler): the current kinematics for the
+                # table loads' points, then the whole step (the loads held over its four stages).
+                if self.aero_tables is not None:
+                    mujoco.mj_kinematics(m, d)
+                self._apply_loads(dt_s)
+                mujoco.mj_step(m, d)
             else:
                 self._set_prescribed((self.time_ns + dt_ns) * 1e-9)
                 mujoco.mj_step(m, d)
@@ -544,9 +552,8 @@ class World:
             # few rad/s at most, far below that rate).
             _, qa, da = self.aero["vehicle"]
             v_rel = qvel[da : da + 3] - self.wind(float(qpos[qa + 2]))
+            # finite: mj_step1 (mj_checkVel) has reset a non-finite state, raised by _check_warnings
             airspeed = math.sqrt(float(v_rel @ v_rel))
-            if not math.isfinite(airspeed):
-                raise WorldError(f"non-finite lander velocity {qvel[da : da + 3]} at t = {self.time_ns} ns")
             self.wind.step(dt_s * self._wind_every, airspeed)
         self._step_count += 1
         if self.aero_tables is not None:

@@ -57,8 +57,8 @@ def test_mujoco_warning_becomes_world_error():
     with pytest.raises(WorldError, match="MuJoCo warning mjWARN_BAD"):
         world.step()
     turbulent = World(load_scenario("mars-edl"))
-    turbulent.data.qvel[da] = np.nan  # caught before MuJoCo: the gust model needs a finite airspeed
-    with pytest.raises(WorldError, match="non-finite lander velocity"):
+    turbulent.data.qvel[da] = np.nan  # mj_step1 flags it before the loads (the gust model needs an airspeed)
+    with pytest.raises(WorldError, match="MuJoCo warning mjWARN_BADQVEL"):
         turbulent.step()
 
 
