@@ -166,11 +166,12 @@ class VehicleConfig(_Section):
     lander_area_m2: Area_m2 = 7.0
     engine_max_thrust_n: Force_n = 3100.0
     """Per engine; MSL's 8 Mars Lander Engines gave ~3.1 kN each."""
-    aero_model: Literal["drag_only", "tables"] = "drag_only"
-    """``"drag_only"``: drag ``Cd A`` at each body's centre of mass (the cd_* keys above), no moments, the
-    parachute's drag area growing over ``inflation_time_s``. ``"tables"``: axial + normal force, pitching
-    moment and pitch damping per configuration from ``aero_file`` (edl.truth.aero), the canopy as a pendulum
-    on its lines with Cd(Mach) and inflation over a fill distance (see docs/world.md)."""
+    aero_model: Literal["drag_only", "tables"] = "tables"
+    """``"tables"`` (default): axial + normal force, pitching moment and pitch damping per configuration from
+    ``aero_file`` (edl.truth.aero), the canopy as a pendulum on its lines with Cd(Mach) and inflation over a
+    fill distance (see docs/world.md). ``"drag_only"``: drag ``Cd A`` at each body's centre of mass (the cd_*
+    keys above), no moments (the stack attitude-neutral in the air), the parachute's drag area growing over
+    ``inflation_time_s``."""
     aero_file: str | None = None
     """Aero tables (TOML) for ``aero_model = "tables"``; None = the packaged models/aero/msl_70deg.toml; a
     relative path resolves against the scenario file's folder."""

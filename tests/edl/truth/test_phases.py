@@ -52,11 +52,12 @@ def test_event_sequence_and_msl_anchors(mars_edl_flight):
     # Deploy to touchdown: MSL took ~170 s from a lower-drag entry; this stack needs 100-250 s.
     assert 100.0 <= td.time_s - deploy.time_s <= 250.0
     assert np.all(np.diff(log.altitude_m) <= 0.5)  # the lander never climbs (0.5 m: touchdown bounce)
-    # Scenario design, not physics: the start offset (-10.06 km E, -0.39 km N) was chosen so that this
+    # Scenario design, not physics: the start offset (-10.00 km E, -0.42 km N) was chosen so that this
     # the paper's descent (winds included) ends over the terrain's finest levels, near the site (~1 m here).
     assert np.hypot(*world.r_BN_N[:2]) < 100.0
     # and the controller's position loop (k_p = k_h^2 / 4) steers onto the target in powered descent
-    # (measured 0.21 m; without the loop this seed ended ~70 m off on the terminal segment)
+    # (measured 0.34 m with the aero tables, 0.21 m drag_only; without the loop this seed ended ~70 m off on
+    # the terminal segment)
     assert np.hypot(*world.r_BN_N[:2]) < 2.0
 
 
