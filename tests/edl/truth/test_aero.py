@@ -224,28 +224,33 @@ def test_mach_1_2_oscillation_grows_as_the_pitch_damping_table_implies():
 
 
 @pytest.mark.slow
-def test_mars_edl_attitude_bars_with_tables():
-    """Issue 21's bars, from the World stepped directly (no MOC; to backshell separation, ~102 s simulated,
-    ~2-6 min wall here).
+@pytest.mark.parametrize("name", ["mars-edl", "mars-edl-spin"])
+def test_mars_edl_attitude_bars_with_tables(name):
+    """Issue 21's bars, from the truth loop (edl.truth.validation.attitude_timeline: World + sequencer +
+    truth-side controller, no MOC; to touchdown, ~10-25 s wall here), for mars-edl and its spinning variant.
 
     Before deploy (t < 7.5 s) MSL flew a few degrees and a few deg/s (Schoenenberger et al. 2014): total angle
-    of attack <= 5 deg, transverse rates <= 10 deg/s (measured 1.6 deg, 1.2 deg/s). Under the parachute
-    (deploy to backshell separation: heat shield on, then off) the capsule swings in the pendulum / wrist mode: 5-20 deg and
-    <= 40 deg/s (measured 8.5 deg and 17.8 deg/s over the whole parachute descent, mostly after heat-shield
-    separation, 4.5 deg to 60 s; 2.7 deg, 10 deg/s with the heat shield on)."""
-    from edl.truth.phases import EdlSequencer
+    of attack <= 5 deg, transverse rates <= 10 deg/s (measured 1.35 deg, 1.18 deg/s; spinning 1.44, 1.30).
+    Under the parachute (deploy to backshell separation: heat shield on, then off) the capsule swings in the
+    pendulum / wrist mode: 5-20 deg and <= 40 deg/s (measured 8.5 deg and 32.0 deg/s, the rate peak in the
+    opening snatch with the heat shield on, 17.8 deg/s after; spinning 8.2 deg, 27.1 deg/s). The spinning
+    variant keeps its 10 deg/s about z_B through every phase (no roll moment; a swivel: the canopy ~0)."""
+    from edl.truth.validation import attitude_timeline
 
-    sc = load_scenario("mars-edl").with_overrides(vehicle={"aero_model": "tables"})
-    world = World(sc)
-    seq = EdlSequencer(world, sc.phases)
-    rows = []
-    while world.time_s < 110.0 and seq.phase.value in ("entry", "parachute", "heatshield_off"):
-        world.step(10)
-        seq.update()
-        rates = math.degrees(float(np.linalg.norm(world.omega_BN_B[:2])))
-        rows.append((seq.phase.value, world.angle_of_attack_deg, rates))
-    entry = np.array([r[1:] for r in rows if r[0] == "entry"])
-    chute = np.array([r[1:] for r in rows if r[0] in ("parachute", "heatshield_off")])
-    assert len(entry) > 100 and len(chute) > 1000
-    assert entry[:, 0].max() <= 5.0 and entry[:, 1].max() <= 10.0
-    assert 5.0 <= chute[:, 0].max() <= 20.0 and chute[:, 1].max() <= 40.0
+    tl = attitude_timeline(load_scenario(name))
+    entry = tl.phases["entry"]
+    chute = [tl.phases["parachute"], tl.phases["heatshield_off"]]
+    assert set(tl.events) >= {
+        "parachute_deploy",
+        "heatshield_separation",
+        "backshell_separation",
+        "touchdown",
+    }
+    assert entry.duration_s > 5.0 and sum(p.duration_s for p in chute) > 60.0
+    assert entry.aoa_max_deg <= 5.0 and entry.rate_max_dps <= 10.0
+    assert 5.0 <= max(p.aoa_max_deg for p in chute) <= 20.0
+    assert max(p.rate_max_dps for p in chute) <= 40.0
+    spin = load_scenario(name).trajectory.spin_rate_dps
+    for phase in tl.phases.values():
+        assert phase.spin_mean_dps == pytest.approx(spin, abs=0.05)
+    assert abs(tl.phases["heatshield_off"].canopy_spin_mean_dps) < 0.1
