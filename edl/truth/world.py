@@ -14,25 +14,33 @@ Frames and conventions
     [BN] = R^T). Time is an integer number of nanoseconds (``time_ns``); MuJoCo's float ``data.time`` is only
     a mirror.
 
-Loads, applied before every physics step through ``data.xfrc_applied``; two models ([vehicle] aero_model)
-    ``"tables"``: the axisymmetric force, pitching moment and pitch damping of the flying configuration
-    (edl.truth.aero: entry stack, free heat shield, backshell + lander, lander) about its moment reference
-    site, moved to the composite centre of mass of the welded bodies and split over them by mass (force) and
-    inertia share (moment, :meth:`World._load_assembly`); the canopy + lines as one body hinged at the
-    confluence (``line_length_m`` ahead of its centre of pressure), no drag until line stretch, then Cd(Mach)
-    on an area growing over the fill distance ``fill_constant * D0``, plus its own static moment and damping;
-    the riser (tendon) is slack while the lines pay out and carries no torsion (a swivel). After backshell
-    separation the backshell on the parachute gets drag only (cd_backshell).
-    ``"drag_only"`` (default), at each aero body's centre of mass:
+Loads, applied on every physics step through ``data.xfrc_applied`` on the current kinematics (:meth:`World.step`:
+mj_step1, the loads, mj_step2; RK4, which has no split: mj_kinematics, the loads, mj_step); two models
+([vehicle] aero_model)
+    ``"tables"`` (default): the axisymmetric force, pitching moment and pitch damping of the flying
+    configuration (edl.truth.aero: entry stack, free heat shield, backshell + lander, lander) about its moment
+    reference site, moved to the composite centre of mass of the welded bodies and split over them by mass
+    (force) and inertia share (moment, :meth:`World._load_assembly`); the canopy + lines as one body hinged at
+    the confluence (``line_length_m`` ahead of its centre of pressure), packed (a small solid sphere) until
+    line stretch, then the inflated shell (angular momentum kept), no drag until line stretch, then Cd(Mach)
+    on an area growing over the fill distance ``fill_constant * D0`` (optionally breathing supersonic,
+    ``area_oscillation``), plus its own static moment and damping; the riser (tendon) is slack while the
+    lines pay out; with ``swivel`` (default) it carries no torsion, without it the bridle's geometric
+    torsion stiffness couples canopy and capsule spin (:meth:`World._riser_torsion`). After backshell
+    separation the backshell on the parachute gets drag only (cd_backshell). ``[trajectory] canopy_open``
+    starts a segment under the inflated canopy (:meth:`World._start_under_canopy`).
+    ``"drag_only"``, at each aero body's centre of mass:
     Drag ``-1/2 rho |v - w| (v - w) CdA`` per body with the wind-relative velocity (edl.truth.environment): while
     stacked, the aeroshell's drag sits on the heat-shield body; after heat-shield separation the backshell
     carries the backshell+lander drag and the free heat shield its own; after backshell separation the lander
     its own. The parachute's drag area grows as (t / t_inflation)^2 after deployment (diameter linear in
-    time) up to Cd * pi D^2 / 4. Gravity is MuJoCo's (uniform Mars g). No aerodynamic moments: drag acts at
-    the centre of mass, the stack is attitude-neutral in the air; its attitude under the parachute comes from
-    the tether pulling at the backshell bridle. Propellant depletion: the runner (edl.harness.loop) lowers the lander's
-    mass as the engines burn (:meth:`World.set_lander_mass`, inertia scaled with the mass: the propellant is
-    taken as distributed like the vehicle, centre of mass fixed); MSL burned ~390 kg over powered descent.
+    time) up to Cd * pi D^2 / 4. No aerodynamic moments: drag acts at the centre of mass, the stack is
+    attitude-neutral in the air; its attitude under the parachute comes from the tether pulling at the
+    backshell bridle.
+    Gravity is MuJoCo's (uniform Mars g). Propellant depletion: the runner (edl.harness.loop) lowers the
+    lander's mass as the engines burn (:meth:`World.set_lander_mass`, inertia scaled with the mass: the
+    propellant is taken as distributed like the vehicle, centre of mass fixed); MSL burned ~390 kg over
+    powered descent.
 
 Prescribed motion (``trajectory.mode = "prescribed"``, the paper's run)
     The vehicle body becomes a MuJoCo mocap body driven by :class:`PrescribedDescent`; the separable parts,
@@ -269,8 +277,8 @@ class World:
         chute = sc.parachute
         pb = spec.body("parachute")
         pb.mass = chute.mass_kg
-        # Canopy inertia: thin shell of radius D/2 (2/3 m r^2 about every axis, order of magnitude only;
-        # no torque acts on it, see models/parachute/parachute.xml).
+        # Canopy inertia: "tables" starts packed (a solid sphere, inflated at line stretch); "drag_only" keeps
+        # the thin shell of radius D/2 (no torque acts on its canopy, see models/parachute/parachute.xml).
         i_canopy = canopy_inertia_kgm2(chute, packed=self.aero_tables is not None)
         pb.inertia = [i_canopy, i_canopy, i_canopy]
         spec.tendon("tether").range = [0.0, chute.tether_length_m]

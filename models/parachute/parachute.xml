@@ -7,6 +7,9 @@
   nor the drag produces a torque: the canopy's attitude does not enter the translational dynamics and is
   shown as initialised (axis +z). The canopy geoms start hidden (alpha 0, "packed") and edl.world shows them
   at deployment. No geom collides with anything (a canopy passes through the ground).
+  With [vehicle] aero_model = "tables" (the default) edl.truth.world moves the confluence site line_length_m
+  ahead of the canopy's centre of pressure (the canopy + lines a pendulum on the riser), gives it the packed
+  inertia until line stretch and applies its drag, static moment and damping (docs/world.md).
 -->
 <mujoco model="mars_parachute">
   <compiler angle="degree" autolimits="true"/>
