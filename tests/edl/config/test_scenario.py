@@ -143,8 +143,9 @@ def test_extends_lays_tables_over_the_base(tmp_path):
     base = load_scenario("mars-edl")
     term = load_scenario("mars-edl-terminal")
     assert term.name == "mars-edl-terminal" and term.trajectory.altitude_m == 2600.0
-    assert term.vehicle == base.vehicle and term.sim == base.sim and term.seed == base.seed
-    assert term.vehicle.aero_model == "tables" and term.trajectory.canopy_open
+    # the terminal segment overrides only the aerodynamic model of [vehicle] (drag_only, see its header)
+    assert term.vehicle == base.vehicle.model_copy(update={"aero_model": "drag_only"})
+    assert base.vehicle.aero_model == "tables" and term.sim == base.sim and term.seed == base.seed
     # a user variant of a variant, and a cycle refused with the chain named
     (tmp_path / "mine.toml").write_text(
         'extends = "mars-edl-terminal"\n[scenario]\nname = "mine"\nseed = 7\n'
