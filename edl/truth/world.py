@@ -442,10 +442,7 @@ class World:
                 "to face; change [trajectory] speed_mps / heading_deg or the [wind] profile"
             )
         z_b = -(v - w0) / v_rel
-        x_b = np.cross([0.0, 0.0, 1.0], z_b)
-        x_b = x_b / np.linalg.norm(x_b) if np.linalg.norm(x_b) > 1e-9 else np.array([1.0, 0.0, 0.0])
-        rot = np.column_stack([x_b, np.cross(z_b, x_b), z_b])
-        q = mat_to_quat(rot)
+        q = mat_to_quat(_frame_with_z(z_b, (0.0, 0.0, 1.0)))  # x_B horizontal
         omega_b = np.array([0.0, 0.0, math.radians(tr.spin_rate_dps)])
         self.set_stack_state(r, v, q, omega_b)
         if tr.canopy_open:
@@ -465,10 +462,7 @@ class World:
         # canopy origin (its centre of pressure) upstream of the confluence by line_length_m; its nose -z
         # along the air-relative velocity (towards the confluence)
         pos = bridle - v_rel_hat * (riser + chute.line_length_m)
-        z_c = -v_rel_hat
-        x_c = np.cross([0.0, 1.0, 0.0], z_c)
-        x_c = x_c / np.linalg.norm(x_c) if np.linalg.norm(x_c) > 1e-9 else np.array([1.0, 0.0, 0.0])
-        rot = np.column_stack([x_c, np.cross(z_c, x_c), z_c])
+        rot = _frame_with_z(-v_rel_hat, (0.0, 1.0, 0.0))
         _, qa, da = self.aero["parachute"]
         _, _, dv = self.aero["vehicle"]
         d.qpos[qa : qa + 3] = pos
@@ -1124,6 +1118,14 @@ def _load_scenario_aero(scenario: Scenario) -> AeroDatabase:
             f'than tether_length_m = {chute.tether_length_m} with aero_model = "tables" (the riser is the difference)'
         )
     return load_aero(path)
+
+
+def _frame_with_z(z: np.ndarray, ref) -> np.ndarray:
+    """Rotation matrix whose third column is the unit vector ``z`` and whose first is ``ref x z`` normalised
+    (x_N when ``ref`` is parallel to ``z``)."""
+    x = np.cross(ref, z)
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    return np.column_stack([x, np.cross(z, x), z])
 
 
 def canopy_inertia_kgm2(chute, *, packed: bool) -> float:
