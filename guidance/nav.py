@@ -47,6 +47,17 @@ Up to 8 fixes every subset is tried; beyond (a bank over the landing ellipse sea
 landmarks are out of view and their peaks are look-alikes) the set is grown from the pairs that agree
 (:meth:`NavFilter._consensus`; tested: 4 true fixes among 11 look-alikes kept exactly).
 
+Weak peaks: the MOC's fix sigma ``clip(c / PSR, 0.1, 5)`` px describes the localisation error of a *true*
+peak; a weak peak is mostly not one. On three dispersed mars-edl flights (the campaign's draws 0-2, the
+nominal bank: 5578 fixes against truth) 92-94 % of the fixes with PSR < 12 were more than 5 px from their
+landmark, 75 % at 12-16, 16 % at 16-25, 1.7 % at 25-40, 0.1 % at 40-80, none above. A 20 px look-alike of a
+PSR-9 fix (sigma 5 px) is inside both the joint acquisition test and the gate after it: in draw 2 such a
+pair was confirmed at 7.4 km and the filter settled 40-60 m and 5-7 mrad off at ~10 sigma (an error of
+position and tilt that nearly cancels in the pixels). ``min_psr`` rejects a fix below it as ``weak`` before
+any gate; ``acquisition_min_psr`` keeps weaker acquisition fixes out of the joint test (``weak_acquisition``).
+Both default to 0 here; a scenario's ``[nav] min_fix_psr`` / ``acquisition_min_psr`` set 12 / 25. A fix
+without a PSR (``LandmarkFix.psr`` None) is exempt.
+
 Landmark bias: a landmark's fixes are not independent. The correlation peak of one composite filter on
 one patch of terrain sits a fraction of a pixel off in a way that changes slowly as the scale and the
 perspective change (measured on mars-edl's LOCK fixes against truth: per-landmark means 0.06-0.15 px);
@@ -329,6 +340,11 @@ class NavConfig:
         radius (~130 px) then stays inside the radius over which the bank planner checked each landmark
         for a stronger look-alike (``edl.ground.plan``: 2.5 patch radii = 160 px).
     acquisition_min_landmarks: fixes of distinct landmarks needed to confirm an acquisition (>= 2).
+    min_psr: a fix whose peak's PSR (:attr:`LandmarkFix.psr`) is below this is rejected as ``weak``
+        before any gate (0, default: none is). Module docstring, "Weak peaks".
+    acquisition_min_psr: an *acquisition* fix (predicted 1-σ above ``acquisition_sigma_px``) below this PSR
+        takes no part in the joint consistency test and is rejected as ``weak_acquisition`` (0, default:
+        every fix takes part).
     landmark_bias_sigma_px: 1-σ of each landmark's own fix bias, px (module docstring, "Landmark bias");
         0 (default) models none: the filter has its 15 states and every fix's error is white.
     landmark_bias_tau_s: correlation time of a landmark's bias (first-order Gauss-Markov), s.
@@ -348,6 +364,8 @@ class NavConfig:
     iterations: int = 3
     acquisition_sigma_px: float = 30.0
     acquisition_min_landmarks: int = 2
+    min_psr: float = 0.0
+    acquisition_min_psr: float = 0.0
     landmark_bias_sigma_px: float = 0.0
     landmark_bias_tau_s: float = 30.0
     landmark_bias_slots: int = 8
@@ -404,6 +422,11 @@ class NavConfig:
                 f"acquisition test), got {a!r}"
             )
         object.__setattr__(self, "acquisition_sigma_px", float(a))
+        for name in ("min_psr", "acquisition_min_psr"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and 0 <= v <= 1e6):
+                raise GuidanceInputError(f"NavConfig.{name} must be a PSR in [0, 1e6] (0: no test), got {v!r}")
+            object.__setattr__(self, name, float(v))
         b = self.landmark_bias_sigma_px
         if isinstance(b, bool) or not isinstance(b, int | float) or not (math.isfinite(b) and 0 <= b <= 50):
             raise GuidanceInputError(
@@ -441,17 +464,25 @@ class LandmarkFix:
     uv_px: measured pixel (u, v) (px). r_LN_N: landmark map position in the site frame (m).
     cov_px2: 2x2 pixel covariance (px^2), symmetric positive definite (e.g. from the PSR).
     landmark_id: identifier carried through to the rejection log.
+    psr: the correlation peak's peak-to-sidelobe ratio, or None (unknown: the PSR tests of
+        :class:`NavConfig` do not apply to this fix).
     """
 
     uv_px: np.ndarray
     r_LN_N: np.ndarray
     cov_px2: np.ndarray
     landmark_id: int = -1
+    psr: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "uv_px", readonly(as_vector("LandmarkFix.uv_px", self.uv_px, 2)))
         object.__setattr__(self, "r_LN_N", readonly(as_vector("LandmarkFix.r_LN_N", self.r_LN_N, 3)))
         object.__setattr__(self, "cov_px2", readonly(as_covariance("LandmarkFix.cov_px2", self.cov_px2, 2)))
+        if self.psr is not None:
+            v = self.psr
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v >= 0):
+                raise GuidanceInputError(f"LandmarkFix.psr must be a finite number >= 0 or None, got {v!r}")
+            object.__setattr__(self, "psr", float(v))
 
 
 @dataclass(frozen=True, eq=False)
@@ -597,6 +628,8 @@ class NavFilter:
                 "landmark_rejected_outside_image",
                 "landmark_rejected_unconfirmed",
                 "landmark_rejected_inconsistent",
+                "landmark_rejected_weak",
+                "landmark_rejected_weak_acquisition",
                 "acquisitions",
                 "measurement_rejected_stale",
                 "late_events",
@@ -971,10 +1004,13 @@ class NavFilter:
         reasons: list[str | None] = []
         nis_all: list[float] = []
         sigma_pred = 0.0  # worst predicted-pixel 1-sigma of the fixes that passed their own gate
+        min_psr = self.config.min_psr
         for fix in fixes:
             reason = None
             u, v = fix.uv_px
-            if not (0.0 <= u <= cam.width and 0.0 <= v <= cam.height):
+            if fix.psr is not None and fix.psr < min_psr:
+                reason = "weak"
+            elif not (0.0 <= u <= cam.width and 0.0 <= v <= cam.height):
                 reason = "outside_image"
             else:
                 out = self._project(xt, R_NB, fix)
@@ -991,6 +1027,11 @@ class NavFilter:
             reasons.append(reason)
         cand = [i for i, r in enumerate(reasons) if r is None]
         if cand and sigma_pred > self.config.acquisition_sigma_px:
+            floor = self.config.acquisition_min_psr
+            for i in cand:
+                if fixes[i].psr is not None and fixes[i].psr < floor:
+                    reasons[i] = "weak_acquisition"
+            cand = [i for i in cand if reasons[i] is None]
             keep = self._consistent_subset([fixes[i] for i in cand])
             few = len({tuple(fixes[i].r_LN_N) for i in cand}) < self.config.acquisition_min_landmarks
             for j, i in enumerate(cand):

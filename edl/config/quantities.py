@@ -199,6 +199,7 @@ GasConstant = quantity("a specific gas constant", "J/(kg K)", 0.0, 1.0e4, lo_ope
                        why="hydrogen's is 4124")  # fmt: skip
 Mach = quantity("a Mach number", "", 0.0, 50.0, lo_open=True)
 Sigma = quantity("a standard deviation", "", 0.0, 1.0e6)
+PeakRatio = quantity("a peak-to-sidelobe ratio", "", 0.0, 1.0e6, why="0 switches a PSR test off")
 """A non-negative 1-sigma (noise, error); the unit is the field's (see its name)."""
 PosSigma = bounded(Sigma, lo_open=True)
 NoiseDensity = quantity("a noise density", "unit/sqrt(Hz)", 0.0, 1.0, lo_open=True,

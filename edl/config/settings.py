@@ -38,6 +38,7 @@ from edl.config.quantities import (
     NoiseDensity,
     NonNegDuration_s,
     Offset_m,
+    PeakRatio,
     Pixels,
     PosSigma,
     Rate_hz,
@@ -123,6 +124,15 @@ class NavSettings(_Table):
     a value above any prediction (e.g. ``1e6``, 2000 frames wide) gates each fix alone (a scenario's numbers
     are finite: ``inf`` is refused)."""
     acquisition_min_landmarks: bounded(Count, lo=2, hi=64) = _default(NavConfig, "acquisition_min_landmarks")
+    min_fix_psr: PeakRatio = 12.0
+    """Fixes of a weaker peak are rejected before any gate (``guidance.nav.NavConfig.min_psr``; 0: none).
+    Measured (docs/guidance.md "Weak peaks"): below PSR 12, 83-94 % of the MOC's fixes were > 5 px from
+    the truth in every set (three dispersed mars-edl flights, the nominal flight), while their c/PSR sigma
+    (>= 4 px) puts a 20 px look-alike inside the gate."""
+    acquisition_min_psr: PeakRatio = 25.0
+    """Acquisition fixes (predicted sigma above ``acquisition_sigma_px``) weaker than this take no part in
+    the joint consistency test (``guidance.nav.NavConfig.acquisition_min_psr``; 0: all do). Measured on the
+    same fixes: 16-25 % wrong at PSR 16-25 in the dispersed flights, 1.7 % at 25-40, 0.1 % at 40-80."""
     landmark_bias_sigma_px: bounded(Pixels, hi=50.0) = 0.15
     """1-σ of each landmark's own fix bias, px (guidance.nav, "Landmark bias": 2 states per landmark,
     first-order Gauss-Markov); 0: every fix's error white (the 15-state filter). 0.15 px: the LOCK fixes'

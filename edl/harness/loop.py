@@ -311,6 +311,8 @@ class Simulation:
             iterations=nc.iterations,
             acquisition_sigma_px=nc.acquisition_sigma_px,
             acquisition_min_landmarks=nc.acquisition_min_landmarks,
+            min_psr=nc.min_fix_psr,
+            acquisition_min_psr=nc.acquisition_min_psr,
             landmark_bias_sigma_px=nc.landmark_bias_sigma_px,
             landmark_bias_tau_s=nc.landmark_bias_tau_s,
             landmark_bias_slots=nc.landmark_bias_slots,
@@ -515,7 +517,7 @@ class Simulation:
             sig = float(psr_to_sigma_px(m.psr, self.nav_cfg.psr_sigma_c_px))
             ref = self.lm_ref_px[lid]
             pixel = np.array([ref[0] + m.dx_px, ref[1] + m.dy_px])
-            fix = LandmarkFix(pixel, self.lm_r_N[lid], np.eye(2) * sig * sig, lid)
+            fix = LandmarkFix(pixel, self.lm_r_N[lid], np.eye(2) * sig * sig, lid, psr=float(m.psr))
             groups.setdefault(m.t_exposure_ns, []).append(fix)
         c1 = time.perf_counter()
         for t_exp in sorted(groups):

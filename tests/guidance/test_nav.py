@@ -453,6 +453,63 @@ def test_acquisition_refuses_a_lone_fix_and_a_disagreeing_pair():
         NavConfig(imu=IMU, acquisition_sigma_px=float("nan"))
 
 
+def _with_psr(fix, psr, shift_px=(0.0, 0.0), c_px=50.0):
+    """The fix as the MOC reports it at ``psr``: sigma = clip(c / PSR, 0.1, 5) px (correlator.tracker), its
+    pixel moved by ``shift_px`` (a wrong peak)."""
+    s = float(np.clip(c_px / psr, 0.1, 5.0))
+    uv = fix.uv_px + np.asarray(shift_px, dtype=float)
+    return LandmarkFix(uv, fix.r_LN_N, np.eye(2) * s * s, fix.landmark_id, psr=psr)
+
+
+def test_a_weak_peak_cannot_confirm_an_acquisition():
+    # The campaign's false acquisition (docs/guidance.md "Weak peaks"): a strong true fix (PSR 30, 1.7 px)
+    # and a weak one (PSR 9: sigma clipped to 5 px) on a peak 20 px off its landmark agree within their
+    # sigmas, so the joint test confirms the pair and the wrong peak is applied (here 11 m of error; in the
+    # flight the weak landmark's later 20 px peaks passed the then-tighter gate too, and the filter settled
+    # 40-60 m and 5-7 mrad off at 10 sigma). A PSR-9 peak is a look-alike 9 times in 10 (the measured
+    # table), not a 5 px Gaussian. With acquisition_min_psr the weak fix takes no part: the strong one
+    # alone is unconfirmed, nothing is applied; two strong fixes then acquire as before.
+    lax = NavConfig(imu=IMU, camera=nadir_camera(30.0))
+    nav, truth, fixes = _wide_prior_filter(lax)
+    t = int(truth.t_ns[-1])
+    pair = [_with_psr(fixes[0], 30.0), _with_psr(fixes[1], 9.0, (3.0, -20.0))]
+    assert nav.landmarks(t, pair).accepted == 2  # the hole: a 20 px wrong peak confirmed
+    assert np.linalg.norm((truth.r[-1] - nav.estimate().r_BN_N)[:2]) > 8.0
+
+    strict = NavConfig(imu=IMU, camera=nadir_camera(30.0), acquisition_min_psr=25.0)
+    nav, truth, fixes = _wide_prior_filter(strict)
+    r0 = nav.estimate().r_BN_N.copy()
+    pair = [_with_psr(fixes[0], 30.0), _with_psr(fixes[1], 9.0, (3.0, -20.0))]
+    res = nav.landmarks(t, pair)
+    assert res.accepted == 0 and res.rejected == ((fixes[0].landmark_id, "unconfirmed"),
+                                                  (fixes[1].landmark_id, "weak_acquisition"))  # fmt: skip
+    np.testing.assert_array_equal(nav.estimate().r_BN_N, r0)
+    assert nav.counters["landmark_rejected_weak_acquisition"] == 1
+    assert nav.landmarks(t, [_with_psr(fixes[0], 30.0), _with_psr(fixes[2], 40.0)]).accepted == 2
+    est = nav.estimate()
+    err = truth.r[-1] - est.r_BN_N
+    assert np.linalg.norm(err[:2]) < 15.0 and np.all(np.abs(err[:2]) <= 3 * est.position_sigma_m[:2])
+    # converged: the acquisition floor no longer applies, a PSR-20 fix is gated alone and accepted
+    assert nav.landmarks(t, [_with_psr(fixes[1], 20.0)]).accepted == 1
+
+
+def test_min_psr_rejects_weak_peaks_before_the_gate():
+    cfg = NavConfig(imu=IMU, camera=nadir_camera(30.0), min_psr=12.0, acquisition_sigma_px=np.inf)
+    nav, truth, fixes = _wide_prior_filter(cfg)
+    t = int(truth.t_ns[-1])
+    res = nav.landmarks(t, [_with_psr(fixes[0], 11.9), fixes[1], _with_psr(fixes[2], 12.0)])
+    # PSR 11.9 refused; a fix without a PSR (None) and one at the floor are gated as before
+    assert res.accepted == 2 and res.rejected == ((fixes[0].landmark_id, "weak"),)
+    assert nav.counters["landmark_rejected_weak"] == 1
+    for bad in (-1.0, float("nan"), float("inf"), True):
+        with pytest.raises(GuidanceInputError, match="min_psr"):
+            NavConfig(imu=IMU, min_psr=bad)
+        with pytest.raises(GuidanceInputError, match="acquisition_min_psr"):
+            NavConfig(imu=IMU, acquisition_min_psr=bad)
+    with pytest.raises(GuidanceInputError, match=r"LandmarkFix\.psr"):
+        LandmarkFix([1.0, 2.0], [0, 0, 0.0], np.eye(2), 1, psr=float("nan"))
+
+
 def test_acquisition_consensus_finds_the_true_fixes_among_many_look_alikes():
     # A bank over the landing ellipse searches ~20 landmarks blind, most out of view: their LOCK fixes are
     # look-alike peaks. 4 true fixes among 11 false ones (each a distinct landmark, its pixel anywhere in
