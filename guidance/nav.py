@@ -55,7 +55,7 @@ PSR-9 fix (sigma 5 px) is inside both the joint acquisition test and the gate af
 pair was confirmed at 7.4 km and the filter settled 40-60 m and 5-7 mrad off at ~10 sigma (an error of
 position and tilt that nearly cancels in the pixels). ``min_psr`` rejects a fix below it as ``weak`` before
 any gate; ``acquisition_min_psr`` keeps weaker acquisition fixes out of the joint test (``weak_acquisition``).
-Both default to 0 here; a scenario's ``[nav] min_fix_psr`` / ``acquisition_min_psr`` set 12 / 25. A fix
+Both default to 0 here; a scenario's ``[nav] min_fix_psr`` / ``acquisition_min_psr`` set 12 / 20. A fix
 without a PSR (``LandmarkFix.psr`` None) is exempt.
 
 Landmark bias: a landmark's fixes are not independent. The correlation peak of one composite filter on

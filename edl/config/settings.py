@@ -129,10 +129,13 @@ class NavSettings(_Table):
     Measured (docs/guidance.md "Weak peaks"): below PSR 12, 83-94 % of the MOC's fixes were > 5 px from
     the truth in every set (three dispersed mars-edl flights, the nominal flight), while their c/PSR sigma
     (>= 4 px) puts a 20 px look-alike inside the gate."""
-    acquisition_min_psr: PeakRatio = 25.0
+    acquisition_min_psr: PeakRatio = 20.0
     """Acquisition fixes (predicted sigma above ``acquisition_sigma_px``) weaker than this take no part in
-    the joint consistency test (``guidance.nav.NavConfig.acquisition_min_psr``; 0: all do). Measured on the
-    same fixes: 16-25 % wrong at PSR 16-25 in the dispersed flights, 1.7 % at 25-40, 0.1 % at 40-80."""
+    the joint consistency test (``guidance.nav.NavConfig.acquisition_min_psr``; 0: all do). A pair whose
+    fixes differ by d px passes that test (4 dof, 23.5 at p = 0.9999) while d² / (σ1² + σ2²) <= 23.5: the
+    20 px look-alike of docs/guidance.md "Weak peaks" (σ 5 px at PSR 9, beside a PSR-30 fix) passes, and
+    it fails for σ2 < 3.8 px (PSR > 13). 20 (σ <= 2.5 px) also leaves the weak tail out: of six dispersed
+    flights' fixes 1.0 % were wrong at PSR >= 20, 3.6 % at >= 16."""
     landmark_bias_sigma_px: bounded(Pixels, hi=50.0) = 0.15
     """1-σ of each landmark's own fix bias, px (guidance.nav, "Landmark bias": 2 states per landmark,
     first-order Gauss-Markov); 0: every fix's error white (the 15-state filter). 0.15 px: the LOCK fixes'
