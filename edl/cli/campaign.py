@@ -4,7 +4,8 @@ Options are checked before any run: ``--runs`` >= 1, ``--workers`` 1..4096, ``--
 [0, 100], ``--max-sim-s`` finite in (0, 1e6], ``--seed`` in [0, 2**63), ``--out`` writable (created).
 ``--compare`` flies ``imu+alt`` and ``imu+alt+moc`` (plus ``--sensors``) on the same draws (the draws
 depend only on the seed, the run index and the dispersions) and writes ``compare.md`` and
-``landing_cdf.png`` beside one folder per sensor set. Errors exit 2 with one line (``edl.cli``); exit 1
+``landing_cdf.png`` beside one folder per sensor set. ``--bank-dir`` flies a given bank directory (loaded
+and checked before the runs) instead of planning the ``--bank`` cover. Errors exit 2 with one line (``edl.cli``); exit 1
 when some runs failed.
 """
 
@@ -28,11 +29,27 @@ COMPARE_SENSORS = ("imu+alt", "imu+alt+moc")
 """``--compare`` flies these sensor sets (and ``--sensors``) on the same draws."""
 
 
+def _bank_dir(path: str) -> Path:
+    """``--bank-dir``: a bank directory that loads (every check of ``correlator.bank.FilterBank.load``),
+    before any run."""
+    from correlator.bank import FilterBank
+    from correlator.errors import CorrelatorError
+    from edl.errors import ScenarioError
+
+    try:
+        FilterBank.load(path)
+    except (CorrelatorError, OSError) as e:
+        raise ScenarioError(f"--bank-dir {path}: not a loadable filter bank ({e}); build one with moc-sim bank "
+                            "build, or drop --bank-dir to plan the campaign's bank") from e  # fmt: skip
+    return Path(path)
+
+
 def _cli(args: argparse.Namespace) -> int:
     disp = Dispersions.from_toml(args.dispersions) if args.dispersions else Dispersions()
     if args.scale != 1.0:
         disp = disp.scaled(args.scale)
     writable_dir(args.out, "--out")  # before the runs, not after them
+    bank_dir = _bank_dir(args.bank_dir) if args.bank_dir else None
     from edl.mission import run_campaign
 
     sets = [args.sensors]
@@ -53,6 +70,7 @@ def _cli(args: argparse.Namespace) -> int:
             telemetry_dir=(out / "telemetry") if args.telemetry else None,
             progress=not args.quiet,
             bank_cover=args.bank,
+            **({"bank_dir": bank_dir} if bank_dir is not None else {}),
         )
         paths = write_outputs(result, out)
         print(format_summary(result))
@@ -113,6 +131,12 @@ def register(subparsers) -> None:
         default="ellipse",
         help="the one pre-launch bank covers the dispersions' landing ellipse (default) or the nominal "
         "flight only (the bank moc-sim run flies)",
+    )
+    p.add_argument(
+        "--bank-dir",
+        default=None,
+        help="fly this bank directory (moc-sim bank build, or a campaign's cached bank) instead of planning "
+        "the --bank cover: the same bank for campaigns of different navigation settings",
     )
     p.add_argument("--quiet", action="store_true", help="no per-run progress lines")
     p.set_defaults(func=_cli)

@@ -459,6 +459,12 @@ def test_cli_campaign_configuration_errors(tmp_path, capsys):
     assert "unknown field(s) ['wind_sigma']" in capsys.readouterr().err
     assert main(["campaign", "no-such-scenario", "--runs", "1", "--out", str(tmp_path)]) == 2
     assert "no embedded scenario of that name" in capsys.readouterr().err
+    # --bank-dir is loaded (every FilterBank check) before any run: a folder without a bank is refused
+    (tmp_path / "empty").mkdir()
+    assert main(["campaign", "mars-edl", "--runs", "1", "--bank-dir", str(tmp_path / "empty"),
+                 "--out", str(tmp_path)]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "--bank-dir" in err and "not a loadable filter bank" in err and "no manifest.json" in err
 
 
 def test_a_campaign_bank_covers_its_own_landing_ellipse():
