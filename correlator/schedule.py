@@ -290,6 +290,8 @@ class FilterScheduler:
                 continue
             if not (s.in_band(h, self.band_margin) and s.in_sector(rot, self.angle_margin_deg)):
                 continue
+            if s.ref_altitude_m is not None and not h + float(hint.ground_height_m) - s.r_LN_N[2] > 0:
+                continue  # the camera is not above the landmark: no virtual view of it (correlator.warp)
             uv, slack = None, 0.0
             if hint.predicted_px is not None and s.landmark_id in hint.predicted_px:
                 uv = hint.predicted_px[s.landmark_id]

@@ -49,6 +49,23 @@ def test_eligibility_band_sector_and_frame():
     assert sorted(blind.indices) == [0, 2, 4, 5]
 
 
+def test_a_landmark_the_camera_is_not_above_is_not_scheduled():
+    # A bank over the landing ellipse has landmarks on the valley's slopes, above the site: in the last
+    # metres one can be higher than the camera (a campaign run: camera 19.7 m up, a landmark at 33.1 m).
+    # A virtual-camera filter needs the height above its landmark (correlator.warp.hint_warp refuses the
+    # frame otherwise), so the scheduler leaves it out; a landmark below the camera is scheduled as before.
+    def virtual(lid, z):
+        return FilterSpec(lid, (0.0, 0.0, z), (10.0, 40.0), (0.0, 360.0), C, ref_altitude_m=20.0)
+
+    sch = FilterScheduler([virtual("high", 33.1), virtual("low", 3.0), virtual("level", 19.7)], FRAME,
+                          frame_rate_hz=20)  # fmt: skip
+    got = sch.select(NavHint(0, 19.7, 0.0, None))
+    assert got.landmark_ids == ("low",)
+    # the camera's height is the hint's altitude above the ground it is measured from
+    assert set(sch.select(NavHint(0, 19.7, 0.0, None, ground_height_m=20.0)).landmark_ids) == {"low", "level",
+                                                                                             "high"}
+
+
 def test_search_sigmas_keep_a_landmark_predicted_just_outside_under_a_wide_prior():
     # A hint 40 px uncertain predicts "c" 60 px beyond the right edge (u = 571, frame 0..511): with
     # search_sigmas = 2 it is searched up to 80 px outside, not at 100 px; the tracker's own predictions
