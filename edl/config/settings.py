@@ -136,11 +136,13 @@ class NavSettings(_Table):
     20 px look-alike of docs/guidance.md "Weak peaks" (σ 5 px at PSR 9, beside a PSR-30 fix) passes, and
     it fails for σ2 < 3.8 px (PSR > 13). 20 (σ <= 2.5 px) also leaves the weak tail out: of six dispersed
     flights' fixes 1.0 % were wrong at PSR >= 20, 3.6 % at >= 16."""
-    landmark_bias_sigma_px: bounded(Pixels, hi=50.0) = 0.15
+    landmark_bias_sigma_px: bounded(Pixels, hi=50.0) = 0.6
     """1-σ of each landmark's own fix bias, px (guidance.nav, "Landmark bias": 2 states per landmark,
-    first-order Gauss-Markov); 0: every fix's error white (the 15-state filter). 0.15 px: the LOCK fixes'
-    per-landmark mean errors on a mars-edl descent were 0.06-0.15 px (frame px, against truth) while their
-    white part is c / PSR."""
+    first-order Gauss-Markov); 0: every fix's error white (the 15-state filter). 0.6 px: on three dispersed
+    mars-edl flights (lines of sight the bank was not trained on) the LOCK fixes' per-landmark mean errors
+    against truth were 0.61 px rms per axis (PSR >= 25, errors < 5 px), on the nominal flight 0.11 px. A
+    6-run campaign with the ellipse bank (docs/campaign.md): position NEES inside its 95 % bounds p50 61 %
+    with 0.6 against 43 % with 0.15, the same landings."""
     landmark_bias_tau_s: bounded(Duration_s, hi=3600.0) = 10.0
     """Correlation time of a landmark's fix bias, s: its appearance changes with scale and perspective
     across a band (a band is crossed in ~5-30 s)."""
